@@ -1,0 +1,30 @@
+"""mrmjax: distributed task-space tracking for teams of manipulators with
+uncertain kinematics and dynamics (Xu, Li, Chen 2016), in JAX.
+
+The public surface::
+
+    sc = mrmjax.load_scenario("sim2")
+    sol = mrmjax.simulate(sc.params, sc.state0, sc.horizon, integrator=sc.integrator)
+"""
+
+import jax as _jax
+
+# float64 is the default for reproduction; float32 scenarios are built with
+# load_scenario(..., dtype=jnp.float32).
+_jax.config.update("jax_enable_x64", True)
+
+from mrmjax import robots  # noqa: E402
+from mrmjax._controller import (  # noqa: E402
+    filtered_velocity_law, forward_dynamics, measured_velocity_law, modified_reference_acceleration, reference_velocity)
+from mrmjax._graph import (  # noqa: E402
+    Graph, GraphError, complete, consensus_error, from_edges, h_matrix, lambda_min_h, laplacian, make_graph,
+    paper_graph, path, random_connected, ring, star, validate)
+from mrmjax._integrate import RK4, Adaptive, rk4_step, spectral_radius  # noqa: E402
+from mrmjax._leader import Circle, LeaderFunction, observer_bounds, paper_circle  # noqa: E402
+from mrmjax._linalg import sr_inverse  # noqa: E402
+from mrmjax._observer import observer, sign  # noqa: E402
+from mrmjax._rollout import Health, Solution, default_save, rollout, simulate  # noqa: E402
+from mrmjax._scenario import BUILTIN, Scenario, ScenarioError, load_scenario, parse_scenario, read_config  # noqa: E402
+from mrmjax._system import CONTROLLERS, GAIN_NAMES, Aux, Gains, Params, State, evaluate, initial_state, measure, vector_field  # noqa: E402
+
+__version__ = "0.1.0"

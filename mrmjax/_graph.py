@@ -1,0 +1,183 @@
+"""Communication graphs (spec section 1): adjacency, leader access, L and H.
+
+Validation runs eagerly on NumPy arrays, before anything is traced; inside a
+rollout the graph is two array leaves (``adjacency``, ``leader_access``), so one
+compiled program serves every graph of the same size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class GraphError(ValueError):
+    """An adjacency / leader-access pair the theory does not cover."""
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Graph:
+    """Undirected follower graph plus the virtual leader's edges.
+
+    Attributes:
+      adjacency: ``A`` (N, N), symmetric, zero diagonal, entries ≥ 0.
+      leader_access: ``b`` (N,), ``b_i = a_i0 ≥ 0``.
+    """
+
+    adjacency: jax.Array
+    leader_access: jax.Array
+
+    @property
+    def n_agents(self) -> int:
+        return self.adjacency.shape[-1]
+
+
+def laplacian(adjacency: jax.Array) -> jax.Array:
+    """``L = D − A``."""
+    return jnp.diag(jnp.sum(adjacency, -1)) - adjacency
+
+
+def h_matrix(graph: Graph) -> jax.Array:
+    """``H = L + diag(b)`` (Lemma 2)."""
+    return laplacian(graph.adjacency) + jnp.diag(graph.leader_access)
+
+
+def consensus_error(graph: Graph, z: jax.Array, z0: jax.Array) -> jax.Array:
+    """``Σ_j A_ij (z_i − z_j) + b_i (z_i − z0)`` for every agent: ``(H z − b z0)_i``.
+
+    ``z`` is (N, d), ``z0`` is (d,). This is the only place agents couple.
+    """
+    a, b = graph.adjacency, graph.leader_access
+    return jnp.sum(a, -1)[:, None] * z - a @ z + b[:, None] * (z - z0)
+
+
+def lambda_min_h(graph: Graph) -> jax.Array:
+    """Smallest eigenvalue of ``H`` (Lemma 3's ``λmin(H)``)."""
+    return jnp.linalg.eigvalsh(h_matrix(graph))[..., 0]
+
+
+def _components(a: np.ndarray) -> list[list[int]]:
+    n, seen, comps = a.shape[0], set(), []
+    for s in range(n):
+        if s in seen:
+            continue
+        stack, comp = [s], []
+        seen.add(s)
+        while stack:
+            i = stack.pop()
+            comp.append(i)
+            for j in np.nonzero(a[i] > 0)[0]:
+                if int(j) not in seen:
+                    seen.add(int(j))
+                    stack.append(int(j))
+        comps.append(sorted(comp))
+    return comps
+
+
+def validate(adjacency, leader_access, *, allow_indefinite: bool = False, where: str = "graph") -> tuple[np.ndarray, np.ndarray]:
+    """Check a graph eagerly and return it as float64 NumPy arrays.
+
+    Raises :class:`GraphError` naming what is wrong and how to mend it: shapes,
+    non-finite or negative weights, self-loops, asymmetry, a disconnected graph
+    or no agent with leader access (the last two make ``H`` singular, Lemma 2,
+    unless ``allow_indefinite``).
+    """
+    a = np.asarray(adjacency, dtype=np.float64)
+    b = np.asarray(leader_access, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise GraphError(f"{where}.adjacency must be a square N×N matrix, got shape {a.shape}")
+    n = a.shape[0]
+    if n < 2:
+        raise GraphError(f"{where}: a team needs at least 2 agents, got N = {n}")
+    if b.shape != (n,):
+        raise GraphError(f"{where}.leader_access must have one entry per agent, shape ({n},), got {b.shape}: "
+                         "list the agents that see the leader (1-based) or give a 0/1 vector of length N")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise GraphError(f"{where}: adjacency and leader_access must be finite (found NaN or inf)")
+    if np.any(a < 0):
+        i, j = np.argwhere(a < 0)[0]
+        raise GraphError(f"{where}.adjacency[{i + 1},{j + 1}] = {a[i, j]} is negative; weights must be ≥ 0")
+    if np.any(b < 0):
+        raise GraphError(f"{where}.leader_access has a negative weight {b.min()}; weights must be ≥ 0")
+    if np.any(np.diag(a) != 0):
+        i = int(np.nonzero(np.diag(a))[0][0])
+        raise GraphError(f"{where}.adjacency has a self-loop at agent {i + 1}; set the diagonal to 0")
+    if not np.allclose(a, a.T, rtol=0, atol=1e-12):
+        i, j = np.argwhere(~np.isclose(a, a.T, rtol=0, atol=1e-12))[0]
+        raise GraphError(f"{where}.adjacency is not symmetric: A[{i + 1},{j + 1}] = {a[i, j]} but "
+                         f"A[{j + 1},{i + 1}] = {a[j, i]}; the paper's graphs are undirected, so give each edge both ways")
+    if not allow_indefinite:
+        comps = _components(a)
+        if len(comps) > 1:
+            shown = "; ".join("{" + ", ".join(str(i + 1) for i in c) + "}" for c in comps)
+            raise GraphError(f"{where} is disconnected: components {shown}. Lemma 2 needs a connected graph: "
+                             "add an edge between the components (or set allow_indefinite_h = true to simulate anyway)")
+        if not np.any(b > 0):
+            raise GraphError(f"{where}: no agent has leader access, so H = L is singular (Lemma 2). "
+                             "Give at least one agent leader access (or set allow_indefinite_h = true to simulate anyway)")
+    return a, b
+
+
+def make_graph(adjacency, leader_access, *, allow_indefinite: bool = False) -> Graph:
+    """A validated :class:`Graph` (see :func:`validate`)."""
+    a, b = validate(adjacency, leader_access, allow_indefinite=allow_indefinite)
+    return Graph(jnp.asarray(a), jnp.asarray(b))
+
+
+# -- generators -----------------------------------------------------------------
+def from_edges(n: int, edges, *, one_based: bool = True) -> np.ndarray:
+    """Adjacency with unit weights from an undirected edge list."""
+    a = np.zeros((n, n))
+    off = 1 if one_based else 0
+    for e in edges:
+        if len(e) not in (2, 3):
+            raise GraphError(f"edge {list(e)} must be [i, j] or [i, j, weight]")
+        i, j = int(e[0]) - off, int(e[1]) - off
+        if not (0 <= i < n and 0 <= j < n):
+            raise GraphError(f"edge {list(e)} names an agent outside 1..{n}" if one_based else
+                             f"edge {list(e)} names an agent outside 0..{n - 1}")
+        w = float(e[2]) if len(e) == 3 else 1.0
+        a[i, j] = a[j, i] = w
+    return a
+
+
+def ring(n: int) -> np.ndarray:
+    return from_edges(n, [(i, (i + 1) % n) for i in range(n)], one_based=False)
+
+
+def path(n: int) -> np.ndarray:
+    return from_edges(n, [(i, i + 1) for i in range(n - 1)], one_based=False)
+
+
+def star(n: int) -> np.ndarray:
+    return from_edges(n, [(0, i) for i in range(1, n)], one_based=False)
+
+
+def complete(n: int) -> np.ndarray:
+    return np.ones((n, n)) - np.eye(n)
+
+
+def random_connected(n: int, p: float, seed: int, *, max_tries: int = 10_000) -> np.ndarray:
+    """Erdős–Rényi G(n, p) conditioned on connectivity (rejection sampling)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(max_tries):
+        upper = np.triu(rng.random((n, n)) < p, 1)
+        a = (upper | upper.T).astype(np.float64)
+        if len(_components(a)) == 1:
+            return a
+    raise GraphError(f"no connected G({n}, {p}) drawn in {max_tries} tries; raise p")
+
+
+def paper_graph(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's graphs (spec section 8; the edge sets are an assumption, the
+    figures being missing): (a) ring 1–2–3–4–1 with the leader → 3, 4;
+    (b) path 1–2–3–4–5 with the leader → 5."""
+    if name == "a":
+        return ring(4), np.array([0.0, 0.0, 1.0, 1.0])
+    if name == "b":
+        return path(5), np.array([0.0, 0.0, 0.0, 0.0, 1.0])
+    raise GraphError(f"paper graph {name!r} is unknown; use 'a' or 'b'")

@@ -1,0 +1,170 @@
+"""Integrators: fixed-step RK4 with a step schedule, and RK4 whose step follows
+the vector field's own spectral radius (spec section 7).
+
+Both advance ``y`` over one save interval at a time and share :func:`rk4_step`.
+The vector field is ``f(y, t) -> (dy/dt, aux)`` with ``aux.w`` the per-agent
+``|det Ĵ|`` that health reports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+#: |h λ| below which classical RK4 is stable on the negative real axis (2.785)
+#: and on the imaginary axis (2.828), with a little margin.
+RK4_STABILITY = 2.5
+
+
+@dataclasses.dataclass(frozen=True)
+class RK4:
+    """Classical RK4 at fixed steps; differentiable in reverse mode.
+
+    Attributes:
+      dt: step after the schedule's last segment.
+      schedule: ``((t_end, dt), ...)``: step ``dt`` until ``t_end``, in order.
+        Segment ends snap to the save grid; each step is shrunk (never grown)
+        to divide the save interval.
+      checkpoint: rematerialise each save interval in the backward pass, so a
+        gradient stores one state per saved sample, not per step.
+    """
+
+    dt: float = 1e-3
+    schedule: tuple = ()
+    checkpoint: bool = False
+
+    def refined(self, factor: float) -> "RK4":
+        """The same schedule with every step ``factor`` times smaller."""
+        return dataclasses.replace(self, dt=self.dt / factor,
+                                   schedule=tuple((t, h / factor) for t, h in self.schedule))
+
+
+@dataclasses.dataclass(frozen=True)
+class Adaptive:
+    """Dormand–Prince 5(4) whose step answers to two limits (spec section 7):
+
+    * stability: ``h ≤ safety · 2.5 / ρ``, ``ρ`` the spectral radius of
+      ``∂f/∂y`` from ``n_power`` warm-started power iterations with ``jvp`` at
+      each accepted state (``sgn`` has zero derivative, so the observer's
+      discontinuity does not disturb it);
+    * accuracy: the embedded error estimate of every component EXCEPT the
+      observer's ``v̂, ξ`` must be ≤ ``atol + rtol |y|`` (max norm). The observer's
+      ``sgn`` would otherwise collapse the step once it slides; its accuracy is
+      set by ``h_max`` instead.
+
+    A step is rejected and retried when the error test fails, the new state's
+    ``ρ h`` leaves the stability region, or a value is non-finite. Forward mode
+    only (``while_loop``): use :class:`RK4` for reverse-mode gradients.
+
+    Attributes:
+      rtol, atol: error tolerances of the non-observer components.
+      safety: fraction of the stability limit used.
+      h_max: largest step (sets the observer's accuracy).
+      h_min: a step below this stalls the trajectory (reported, state NaN).
+      n_power, n_power_init: power iterations per step / at the start.
+      max_steps: steps per save interval before the trajectory is stalled.
+    """
+
+    rtol: float = 1e-7
+    atol: float = 1e-7
+    safety: float = 0.5
+    h_max: float = 5e-4
+    h_min: float = 1e-11
+    n_power: int = 2
+    n_power_init: int = 20
+    max_steps: int = 1_000_000
+
+    def refined(self, factor: float) -> "Adaptive":
+        """A ``factor`` times tighter run: tolerances, safety and ``h_max`` divided by it."""
+        return dataclasses.replace(self, rtol=self.rtol / factor, atol=self.atol / factor,
+                                   safety=self.safety / factor, h_max=self.h_max / factor)
+
+
+# Dormand–Prince 5(4) tableau.
+_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
+_DP_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (44 / 45, -56 / 15, 32 / 9),
+    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+    (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+)
+_DP_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0)
+_DP_E = tuple(b - b4 for b, b4 in zip(_DP_B, (5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200,
+                                               187 / 2100, 1 / 40)))
+
+
+def dp5_step(f, y, t, h):
+    """One Dormand–Prince step: ``(y5, y5 − y4, aux at (y, t))``."""
+    ks, aux = [], None
+    for i, (c, row) in enumerate(zip(_DP_C, _DP_A)):
+        yi = y
+        for a, k in zip(row, ks):
+            if a != 0.0:
+                yi = _axpy(h * a, k, yi)
+        k, a_ = f(yi, t + c * h)
+        aux = a_ if i == 0 else aux
+        ks.append(k)
+    comb = lambda w: jax.tree.map(lambda *kk: sum(wi * ki for wi, ki in zip(w, kk) if wi != 0.0), *ks)
+    return _axpy(h, comb(_DP_B), y), jax.tree.map(lambda e: h * e, comb(_DP_E)), aux
+
+
+def _axpy(a, x, y):
+    return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
+
+
+def rk4_step(f, y, t, h):
+    """One classical RK4 step; returns ``(y(t + h), aux at (y, t))``."""
+    k1, aux = f(y, t)
+    k2, _ = f(_axpy(h / 2, k1, y), t + h / 2)
+    k3, _ = f(_axpy(h / 2, k2, y), t + h / 2)
+    k4, _ = f(_axpy(h, k3, y), t + h)
+    incr = jax.tree.map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, k1, k2, k3, k4)
+    return _axpy(h, incr, y), aux
+
+
+def tree_norm(x) -> jax.Array:
+    return jnp.sqrt(sum(jnp.sum(jnp.square(leaf)) for leaf in jax.tree.leaves(x)))
+
+
+def tree_finite(x) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(x)]))
+
+
+def spectral_radius(f, y, t, v, n: int):
+    """``n`` power iterations of ``∂f/∂y`` from the unit pytree ``v``.
+
+    Returns ``(ρ, v)``: the largest ``‖J v_k‖`` seen (an upper-leaning estimate
+    that also copes with complex dominant pairs) and the last iterate.
+    """
+    fy = lambda y_: f(y_, t)[0]
+
+    def it(_, carry):
+        rho, v = carry
+        _, u = jax.jvp(fy, (y,), (v,))
+        nu = tree_norm(u)
+        safe = jnp.where(nu > 0, nu, 1.0)
+        v = jax.tree.map(lambda ui, vi: jnp.where(nu > 0, ui / safe, vi), u, v)
+        return jnp.maximum(rho, nu), v
+
+    rho0 = jnp.zeros((), jnp.result_type(*jax.tree.leaves(y)))
+    return jax.lax.fori_loop(0, n, it, (rho0, v))
+
+
+def segments(integrator: RK4, horizon: float, save_every: float) -> list[tuple[int, int, float]]:
+    """The fixed-step plan: ``[(n_intervals, n_substeps, h), ...]`` covering the
+    save grid of ``[0, horizon]``."""
+    n_total = int(round(horizon / save_every))
+    plan, start = [], 0
+    for t_end, dt in tuple(integrator.schedule) + ((horizon, integrator.dt),):
+        end = min(n_total, int(round(t_end / save_every)))
+        if end > start:
+            n_sub = max(1, math.ceil(save_every / dt - 1e-9))
+            plan.append((end - start, n_sub, save_every / n_sub))
+            start = end
+    return plan

@@ -1,0 +1,70 @@
+"""The virtual leader ``X0(t)`` (spec sections 3 and 8).
+
+A leader is a pytree with a ``derivatives(t, order)`` method returning the
+stack ``[X0, Ẋ0, Ẍ0, ...]`` of shape ``(order + 1, n_x)``. :class:`Circle` has
+them in closed form; :class:`LeaderFunction` wraps any JAX function of ``t``
+and gets them by forward-mode autodiff.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Circle:
+    """``X0(t) = center + radius [cos(ω t + φ), sin(ω t + φ)]``; the paper's is
+    ``center = [1, 1]``, ``radius = 0.5``, ``ω = 1``, ``φ = 0``."""
+
+    center: jax.Array
+    radius: jax.Array
+    omega: jax.Array
+    phase: jax.Array
+
+    def derivatives(self, t: jax.Array, order: int = 1) -> jax.Array:
+        theta = self.omega * t + self.phase
+        out = [self.center + self.radius * jnp.stack([jnp.cos(theta), jnp.sin(theta)])]
+        for k in range(1, order + 1):
+            # d^k/dt^k [cos, sin](θ) = ω^k [cos, sin](θ + k π/2)
+            th = theta + k * jnp.pi / 2
+            out.append(self.radius * self.omega**k * jnp.stack([jnp.cos(th), jnp.sin(th)]))
+        return jnp.stack(out)
+
+
+def paper_circle(dtype=jnp.float64) -> Circle:
+    return Circle(jnp.asarray([1.0, 1.0], dtype), jnp.asarray(0.5, dtype), jnp.asarray(1.0, dtype), jnp.asarray(0.0, dtype))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LeaderFunction:
+    """Any JAX function ``fn(t) -> X0`` (shape ``(n_x,)``); derivatives by
+    nested forward-mode AD. ``fn`` is static: a new function recompiles."""
+
+    fn: Callable = dataclasses.field(metadata=dict(static=True))
+
+    def derivatives(self, t: jax.Array, order: int = 1) -> jax.Array:
+        fns = [self.fn]
+        for _ in range(order):
+            fns.append(jax.jacfwd(fns[-1]))
+        return jnp.stack([f(t) for f in fns])
+
+
+def observer_bounds(leader, k1: float, horizon: float, *, n_grid: int = 4001) -> tuple[float, float]:
+    """The constants of Eq. (16): ``c1 = sup ‖φ_d‖`` and ``c2 = sup ‖φ̇_d‖`` over
+    ``[0, horizon]``, ``φ_d = −X0⃛ − (k1 + 1) Ẍ0`` (spec section 3).
+
+    Evaluated on a grid of ``n_grid`` points (exact for the circle, whose norms
+    are constant); eager, for reports and checks.
+    """
+    ts = jnp.linspace(0.0, horizon, n_grid, dtype=jnp.float64)
+    d = jax.vmap(lambda t: leader.derivatives(t, 4))(ts)  # (T, 5, n_x)
+    phi = -d[:, 3] - (k1 + 1) * d[:, 2]
+    phi_dot = -d[:, 4] - (k1 + 1) * d[:, 3]
+    return float(np.max(np.linalg.norm(phi, axis=-1))), float(np.max(np.linalg.norm(phi_dot, axis=-1)))

@@ -1,0 +1,42 @@
+"""Small dense algebra in closed form where the size is known (2×2), with a
+general fallback, and the singularity-robust inverse of spec section 6."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def det(a: jax.Array) -> jax.Array:
+    if a.shape == (2, 2):
+        return a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    return jnp.linalg.det(a)
+
+
+def solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a⁻¹ b`` for a square ``a``; Cramer's rule for 2×2."""
+    if a.shape == (2, 2):
+        d = det(a)
+        inv = jnp.array([[a[1, 1], -a[0, 1]], [-a[1, 0], a[0, 0]]]) / d
+        return inv @ b
+    return jnp.linalg.solve(a, b)
+
+
+def sr_inverse(j: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Singularity-robust inverse (spec section 6): ``Ĵᵀ (Ĵ Ĵᵀ + μ² I)⁻¹`` with
+    ``μ² = μ0² (1 − (w / w0)²)`` for ``w < w0`` and ``μ = 0`` above, which is the
+    exact ``Ĵ⁻¹`` there. ``w = √det(Ĵ Ĵᵀ)`` (= ``|det Ĵ|`` when square).
+
+    One formula for both zones, so it is continuous at ``w = w0``, finite at
+    ``w = 0`` and differentiable in every direction AD takes.
+
+    Returns:
+      ``(inverse, w)``.
+    """
+    jjt = j @ j.T
+    w2 = det(jjt)
+    mu2 = mu0**2 * jnp.maximum(0.0, 1.0 - w2 / w0**2)
+    eye = jnp.eye(jjt.shape[0], dtype=j.dtype)
+    inv = j.T @ solve(jjt + mu2 * eye, eye)
+    # w is reported, never differentiated (sqrt' is infinite at a singularity).
+    return inv, jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))

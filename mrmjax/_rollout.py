@@ -1,0 +1,203 @@
+"""Rollouts: the whole network as one ``jax.lax.scan`` over save intervals.
+
+``rollout(params, state0, horizon, ...)`` is pure and traceable (vmap it over
+scenarios, differentiate it with the fixed-step integrator); :func:`simulate`
+is its jitted entry point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+from mrmjax._integrate import RK4, RK4_STABILITY, Adaptive, dp5_step, rk4_step, segments, spectral_radius, tree_finite, tree_norm
+from mrmjax._system import Params, State, evaluate, measure
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Health:
+    """How a trajectory went, as values (one per trajectory under ``vmap``).
+
+    Attributes:
+      nonfinite: some saved or final value is NaN or inf.
+      stalled: the adaptive integrator gave up (step below ``h_min`` or
+        ``max_steps`` in one save interval); the state is then NaN.
+      min_w: (N,) smallest ``|det Ĵ|`` per agent, at step starts.
+      damping_active: (N,) the singularity-robust inverse damped at some step
+        (``min_w < w0``).
+      accepted_steps, rejected_steps: step counts (rejections: adaptive only).
+      min_step: smallest accepted step.
+    """
+
+    nonfinite: jax.Array
+    stalled: jax.Array
+    min_w: jax.Array
+    damping_active: jax.Array
+    accepted_steps: jax.Array
+    rejected_steps: jax.Array
+    min_step: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Solution:
+    """``ts`` (T,) save times; ``ys`` what ``save`` returned, stacked (T, ...);
+    ``final`` the state at the horizon; ``health`` a :class:`Health`."""
+
+    ts: jax.Array
+    ys: Any
+    final: State
+    health: Health
+
+
+def default_save(params: Params, state: State, t: jax.Array) -> dict:
+    """The ``.npz`` fields: leader ``X0, Xd0``; per agent ``X, q, qd, tau, vhat,
+    ahat_d, ahat_k``."""
+    lead = params.leader.derivatives(t, 1)
+    x, _ = measure(params, state)
+    _, aux = evaluate(params, state, t)
+    return dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=aux.tau,
+                vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
+
+
+def _nan_like(y):
+    return jax.tree.map(lambda a: jnp.full_like(a, jnp.nan), y)
+
+
+def rollout(params: Params, state0: State, horizon: float, *, save_every: float = 0.01,
+            integrator: RK4 | Adaptive = Adaptive(), save: Callable = default_save) -> Solution:
+    """Integrate the network from ``t = 0`` to ``horizon``, saving every
+    ``save_every`` seconds (``horizon`` and ``save_every`` are static: they fix
+    the number of samples).
+
+    Args:
+      params: :class:`Params`.
+      state0: :class:`State` at ``t = 0`` (see :func:`mrmjax.initial_state`).
+      horizon, save_every: seconds; ``horizon / save_every`` must be whole.
+      integrator: :class:`Adaptive` (default, adapts to the stiff start) or
+        :class:`RK4` (fixed steps, for gradients and sweeps).
+      save: ``save(params, state, t) -> pytree`` recorded at each sample.
+    """
+    n_int = int(round(horizon / save_every))
+    if n_int < 1 or abs(n_int * save_every - horizon) > 1e-9 * max(1.0, horizon):
+        raise ValueError(f"horizon = {horizon} must be a positive whole multiple of save_every = {save_every}")
+    dtype = jnp.result_type(*jax.tree.leaves(state0))
+    f = lambda y, t: evaluate(params, y, t)
+    n = params.n_agents
+    inf = jnp.asarray(jnp.inf, dtype)
+    first = save(params, state0, jnp.asarray(0.0, dtype))
+
+    if isinstance(integrator, RK4):
+        y, min_w, steps, min_h, chunks = state0, jnp.full((n,), inf), 0, inf, []
+        offset = 0
+        for n_seg, n_sub, h in segments(integrator, horizon, save_every):
+            h_arr = jnp.asarray(h, dtype)
+
+            def interval(carry, k, n_sub=n_sub, h_arr=h_arr):
+                y, mw = carry
+                t_k = k * jnp.asarray(save_every, dtype)
+
+                def sub(c, j):
+                    y, mw = c
+                    y, aux = rk4_step(f, y, t_k + j * h_arr, h_arr)
+                    return (y, jnp.minimum(mw, aux.w)), None
+
+                (y, mw), _ = jax.lax.scan(sub, (y, mw), jnp.arange(n_sub, dtype=dtype))
+                return (y, mw), save(params, y, t_k + jnp.asarray(save_every, dtype))
+
+            if integrator.checkpoint:
+                interval = jax.checkpoint(interval)
+            ks = jnp.arange(offset, offset + n_seg, dtype=dtype)
+            (y, min_w), out = jax.lax.scan(interval, (y, min_w), ks)
+            chunks.append(out)
+            offset += n_seg
+            steps += n_seg * n_sub
+            min_h = jnp.minimum(min_h, h_arr)
+        saved = jax.tree.map(lambda a, *bs: jnp.concatenate([a[None], *bs]), first, *chunks)
+        counts = (jnp.asarray(steps), jnp.asarray(0), min_h, jnp.asarray(False))
+    elif isinstance(integrator, Adaptive):
+        y, min_w, saved, counts = _spectral(f, params, state0, n_int, save_every, integrator, save, first, dtype)
+    else:
+        raise TypeError(f"integrator must be RK4 or Adaptive, got {type(integrator).__name__}")
+
+    accepted, rejected, min_h, stalled = counts
+    finite = tree_finite(y) & tree_finite(saved)
+    health = Health(nonfinite=~finite, stalled=stalled, min_w=min_w, damping_active=min_w < params.w0,
+                    accepted_steps=accepted, rejected_steps=rejected, min_step=min_h)
+    ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
+    return Solution(ts=ts, ys=saved, final=y, health=health)
+
+
+def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
+    """Adaptive stepping inside the scan: a ``while_loop`` per save interval."""
+    n = params.n_agents
+    c = jnp.asarray(RK4_STABILITY, dtype)
+    leaves, tdef = jax.tree.flatten(state0)
+    keys = jax.random.split(jax.random.PRNGKey(0), len(leaves))
+    v0 = jax.tree.unflatten(tdef, [jax.random.normal(k, l.shape, dtype) for k, l in zip(keys, leaves)])
+    v0 = jax.tree.map(lambda a: a / tree_norm(v0), v0)
+    rho0, v0 = spectral_radius(f, state0, jnp.asarray(0.0, dtype), v0, opts.n_power_init)
+    # Error control on everything but the observer (spec section 7).
+    def err_norm(y, y1, e):
+        skip = lambda s: s.replace(vhat=None, xi=None)
+        scale = lambda a, b, d: jnp.max(jnp.abs(d) / (opts.atol + opts.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))), initial=0.0)
+        ratios = jax.tree.map(scale, skip(y), skip(y1), skip(e))
+        return jnp.max(jnp.stack(jax.tree.leaves(ratios)))
+
+    def interval(carry, k):
+        y, v, rho, h_err, mw, acc, rej, min_h, stalled = carry
+        t_end = (k + 1) * jnp.asarray(save_every, dtype)
+        t_start = k * jnp.asarray(save_every, dtype)
+
+        def cond(s):
+            return (s[1] < t_end) & ~s[10]
+
+        def body(s):
+            y, t, v, rho, h_err, mw, acc, rej, min_h, count, stop = s
+            remaining = t_end - t
+            h_free = jnp.minimum(jnp.minimum(opts.h_max, opts.safety * c / rho), h_err)
+            h_free = jnp.where(jnp.isfinite(h_free), h_free, 0.0)
+            # Land exactly on the save time; never leave a sliver behind.
+            snap = h_free >= remaining - 1e-6 * jnp.asarray(save_every, dtype)
+            h = jnp.where(snap, remaining, h_free)
+            y1, e, aux = dp5_step(f, y, t, h)
+            rho1, v1 = spectral_radius(f, y1, t + h, v, opts.n_power)
+            err = err_norm(y, y1, e)
+            finite = tree_finite(y1) & jnp.isfinite(rho1) & jnp.isfinite(err)
+            accept = finite & (rho1 * h <= c) & (err <= 1.0)
+            fac = jnp.clip(0.9 * jnp.where(err > 0, err, 1e-10) ** -0.2, 0.2, 5.0)
+            h_err = jnp.where(finite, h * fac, h * 0.25)
+            t1 = jnp.where(snap, t_end, t + h)
+            y = jax.tree.map(lambda a, b: jnp.where(accept, a, b), y1, y)
+            v = jax.tree.map(lambda a, b: jnp.where(finite, a, b), v1, v)
+            rho = jnp.where(accept | ~finite, jnp.where(finite, rho1, 4 * rho), jnp.maximum(rho1, rho))
+            mw = jnp.minimum(mw, aux.w)
+            min_h = jnp.where(accept, jnp.minimum(min_h, h), min_h)
+            count = count + 1
+            stop = (h_free < opts.h_min) | (count >= opts.max_steps)
+            return (y, jnp.where(accept, t1, t), v, rho, h_err, mw, acc + accept, rej + (~accept), min_h, count, stop)
+
+        s = (y, t_start, v, rho, h_err, mw, acc, rej, min_h, jnp.asarray(0), stalled)
+        y, t, v, rho, h_err, mw, acc, rej, min_h, _, stop = jax.lax.while_loop(cond, body, s)
+        y = jax.tree.map(lambda a, b: jnp.where(stop, a, b), _nan_like(y), y)
+        stalled = stalled | stop
+        return (y, v, rho, h_err, mw, acc, rej, min_h, stalled), save(params, y, t_end)
+
+    init = (state0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.asarray(0),
+            jnp.asarray(0), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
+    (y, _, _, _, mw, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
+    saved = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)
+    return y, mw, saved, (acc, rej, min_h, stalled)
+
+
+@functools.partial(jax.jit, static_argnames=("horizon", "save_every", "integrator", "save"))
+def simulate(params: Params, state0: State, horizon: float, *, save_every: float = 0.01,
+             integrator: RK4 | Adaptive = Adaptive(), save: Callable = default_save) -> Solution:
+    """Jitted :func:`rollout`. One compilation serves every graph, gain and
+    initial state of the same shapes."""
+    return rollout(params, state0, horizon, save_every=save_every, integrator=integrator, save=save)

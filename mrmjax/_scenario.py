@@ -1,0 +1,317 @@
+"""Scenarios as TOML files (stdlib ``tomllib``), validated eagerly.
+
+Every key is checked against :data:`SCHEMA` before anything is traced: an
+unknown key, a wrong type, a wrong shape, a NaN or a negative gain raises
+:class:`ScenarioError` naming the key and saying how to mend it. A file may
+``extends = "sim2"`` (an embedded name or a path) and override only what differs.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import importlib.resources
+import math
+import pathlib
+import tomllib
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from mrmjax import robots
+from mrmjax._graph import Graph, GraphError, from_edges, validate
+from mrmjax._integrate import RK4, Adaptive
+from mrmjax._leader import Circle
+from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
+
+BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")
+
+#: Defaults for what a file may omit: the paper's gains and arm, spec section 8.
+DEFAULTS: dict[str, Any] = {
+    "controller": "c29",
+    "horizon": 20.0,
+    "save_every": 0.01,
+    "leader": {"kind": "circle", "center": [1.0, 1.0], "radius": 0.5, "omega": 1.0, "phase": 0.0},
+    "robot": {"model": "planar2", "gravity": False, "g": 9.81, "l1": 1.0, "l2": 1.2, "m1": 1.0, "m2": 1.0,
+              "lg1": 0.5, "lg2": 0.6, "base": [0.0, 0.0]},
+    "gains": {"k1": 2.0, "k2": 8.0, "k3": 5.0, "k4": 5.0, "k5": 10.0, "k6": 10.0, "alpha": 20.0,
+              "gamma1": 3.0, "gamma2": 0.05, "gamma3": 1.0, "gamma4": 1.0, "lambda1": 10.0},
+    "singularity": {"w0": 0.5, "mu0": 0.3},
+    "observer": {"sign_eps": 0.0},
+    "integrator": {"method": "adaptive"},
+}
+
+_NUM, _INT, _STR, _BOOL, _LIST = "number", "integer", "string", "boolean", "array"
+SCHEMA: dict[str, Any] = {
+    "extends": _STR, "name": _STR, "description": _STR, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
+    "graph": {"n_agents": _INT, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST,
+              "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "note": _STR},
+    "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
+    "robot": {"model": _STR, "gravity": _BOOL, "g": _NUM, "l1": None, "l2": None, "m1": None, "m2": None,
+              "lg1": None, "lg2": None, "base": _LIST},
+    "gains": {k: _NUM for k in GAIN_NAMES},
+    "singularity": {"w0": _NUM, "mu0": _NUM},
+    "observer": {"sign_eps": _NUM},
+    "initial": {"q": _LIST, "qd": _LIST, "vhat": _LIST, "ahat_k": _LIST, "ahat_d": _LIST},
+    "integrator": {"method": _STR, "rtol": _NUM, "atol": _NUM, "safety": _NUM, "h_max": _NUM, "h_min": _NUM, "n_power": _INT,
+                   "n_power_init": _INT, "max_steps": _INT, "dt": _NUM, "schedule": _LIST, "checkpoint": _BOOL},
+}
+
+
+class ScenarioError(ValueError):
+    """A scenario file or dict that cannot be simulated as written."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: what :func:`mrmjax.simulate` needs, plus its name.
+
+    ``config`` is the merged, checked dictionary it was built from.
+    """
+
+    name: str
+    description: str
+    horizon: float
+    save_every: float
+    integrator: RK4 | Adaptive
+    params: Params
+    state0: State
+    config: dict
+
+
+# -- reading -----------------------------------------------------------------------
+def _builtin_text(name: str) -> str:
+    return importlib.resources.files("mrmjax.scenarios").joinpath(f"{name}.toml").read_text()
+
+
+def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
+    """The merged dict of a scenario: an embedded name, a TOML path or a dict,
+    with ``extends`` resolved. Raises :class:`ScenarioError`."""
+    if _depth > 8:
+        raise ScenarioError("extends: chain longer than 8 (is there a cycle?)")
+    if isinstance(source, dict):
+        cfg, where = copy.deepcopy(source), "<dict>"
+    else:
+        where = str(source)
+        if where in BUILTIN:
+            text = _builtin_text(where)
+        else:
+            p = pathlib.Path(where)
+            if not p.is_file():
+                raise ScenarioError(f"scenario {where!r} is neither an embedded name ({', '.join(BUILTIN)}) nor a file")
+            text = p.read_text()
+        try:
+            cfg = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as err:
+            raise ScenarioError(f"{where}: not valid TOML: {err}") from None
+    _check_keys(cfg, SCHEMA, "")
+    parent = cfg.pop("extends", None)
+    if parent is not None:
+        base = read_config(parent, _depth + 1)
+        base.pop("name", None)
+        cfg = _merge(base, cfg)
+    return cfg
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _check_keys(cfg: dict, schema: dict, prefix: str) -> None:
+    for key, value in cfg.items():
+        path = f"{prefix}{key}"
+        if key not in schema:
+            known = ", ".join(sorted(schema))
+            raise ScenarioError(f"unknown key {path!r}; known keys here: {known}")
+        kind = schema[key]
+        if isinstance(kind, dict):
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{path!r} must be a table ([{path}]), got {type(value).__name__}")
+            _check_keys(value, kind, path + ".")
+            continue
+        ok = {
+            _NUM: isinstance(value, (int, float)) and not isinstance(value, bool),
+            _INT: isinstance(value, int) and not isinstance(value, bool),
+            _STR: isinstance(value, str), _BOOL: isinstance(value, bool), _LIST: isinstance(value, list),
+            None: True,
+        }[kind]
+        if not ok:
+            raise ScenarioError(f"{path!r} must be a {kind}, got {value!r}")
+        if kind == _NUM and not math.isfinite(value):
+            raise ScenarioError(f"{path!r} = {value} is not finite; give a finite number")
+
+
+def _array(value, shape: tuple, path: str, *, broadcast_from: tuple | None = None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{path!r} must be numbers of shape {shape}, got {value!r}") from None
+    if broadcast_from is not None and arr.shape == broadcast_from:
+        arr = np.broadcast_to(arr, shape).copy()
+    if arr.shape != shape:
+        hint = f" (or {broadcast_from}, shared by every agent)" if broadcast_from is not None else ""
+        raise ScenarioError(f"{path!r} must have shape {shape}{hint}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"{path!r} contains NaN or inf; every entry must be finite")
+    return arr
+
+
+def _positive(value: float, path: str, *, strict: bool) -> float:
+    if (value <= 0) if strict else (value < 0):
+        raise ScenarioError(f"{path!r} = {value} must be {'> 0' if strict else '≥ 0'}")
+    return float(value)
+
+
+# -- building ------------------------------------------------------------------------
+def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, overrides: dict | None = None) -> Scenario:
+    """Validate a scenario and build its parameters and initial state.
+
+    Args:
+      source: an embedded name (``"sim2"``), a TOML path, or a dict.
+      dtype: ``jnp.float64`` (default; needs ``jax_enable_x64``) or ``jnp.float32``.
+      overrides: a dict merged over the file (same layout), checked the same way.
+    """
+    cfg = read_config(source)
+    if overrides:
+        _check_keys(overrides, SCHEMA, "")
+        cfg = _merge(cfg, overrides)
+    cfg = _merge(DEFAULTS, cfg)
+    name = cfg.get("name", pathlib.Path(str(source)).stem if not isinstance(source, dict) else "scenario")
+
+    controller = cfg["controller"]
+    if controller not in CONTROLLERS:
+        raise ScenarioError(f"controller = {controller!r} is unknown; choose one of {', '.join(CONTROLLERS)}")
+    horizon = _positive(cfg["horizon"], "horizon", strict=True)
+    save_every = _positive(cfg["save_every"], "save_every", strict=True)
+    n_save = round(horizon / save_every)
+    if abs(n_save * save_every - horizon) > 1e-9 * horizon:
+        raise ScenarioError(f"horizon = {horizon} must be a whole multiple of save_every = {save_every}")
+
+    # Graph.
+    g = cfg.get("graph")
+    if g is None:
+        raise ScenarioError("missing table [graph]: give n_agents, edges (or adjacency) and leader_access")
+    if "n_agents" not in g:
+        raise ScenarioError("graph.n_agents is missing: the number of follower agents")
+    n = g["n_agents"]
+    if n < 2:
+        raise ScenarioError(f"graph.n_agents = {n}: a team needs at least 2 agents")
+    if ("edges" in g) == ("adjacency" in g):
+        raise ScenarioError("graph: give exactly one of 'edges' (1-based pairs) or 'adjacency' (N×N)")
+    try:
+        if "edges" in g:
+            a = from_edges(n, g["edges"])
+        else:
+            a = _array(g["adjacency"], (n, n), "graph.adjacency")
+        access = g.get("leader_access")
+        if access is None:
+            raise ScenarioError("graph.leader_access is missing: list the agents (1-based) that see the leader")
+        if not all(isinstance(i, int) and not isinstance(i, bool) for i in access):
+            raise ScenarioError(f"graph.leader_access must list agent numbers (integers 1..{n}), got {access!r}")
+        if any(not 1 <= i <= n for i in access):
+            raise ScenarioError(f"graph.leader_access = {access} names an agent outside 1..{n}")
+        b = np.zeros(n)
+        b[[i - 1 for i in access]] = _positive(g.get("leader_weight", 1.0), "graph.leader_weight", strict=True)
+        a, b = validate(a, b, allow_indefinite=g.get("allow_indefinite_h", False), where="graph")
+    except GraphError as err:
+        raise ScenarioError(str(err)) from None
+
+    # Robot, true parameters per agent.
+    r = cfg["robot"]
+    try:
+        robot = robots.get(r["model"], gravity=r["gravity"], g=float(r["g"]))
+    except ValueError as err:
+        raise ScenarioError(str(err)) from None
+    body = {}
+    for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
+        arr = _array(r[key], (n,), f"robot.{key}", broadcast_from=())
+        if np.any(arr <= 0):
+            raise ScenarioError(f"robot.{key} must be > 0 for every agent, got {arr.tolist()}")
+        body[key] = arr
+    base = _array(r["base"], (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
+
+    # Leader.
+    lead = cfg["leader"]
+    if lead.get("kind", "circle") != "circle":
+        raise ScenarioError(f"leader.kind = {lead['kind']!r}: TOML scenarios support 'circle'; "
+                            "pass a mrmjax.LeaderFunction in Python for any other trajectory")
+    center = _array(lead["center"], (2,), "leader.center")
+    radius = _positive(lead["radius"], "leader.radius", strict=False)
+    omega, phase = float(lead["omega"]), float(lead.get("phase", 0.0))
+
+    # Gains, damping, observer.
+    gains = {k: _positive(v, f"gains.{k}", strict=False) for k, v in cfg["gains"].items()}
+    w0 = _positive(cfg["singularity"]["w0"], "singularity.w0", strict=True)
+    mu0 = _positive(cfg["singularity"]["mu0"], "singularity.mu0", strict=True)
+    sign_eps = _positive(cfg["observer"]["sign_eps"], "observer.sign_eps", strict=False)
+
+    # Initial state.
+    init = cfg.get("initial", {})
+    need = ("vhat",) if controller == "observer" else ("q", "qd", "vhat")
+    for key in need:
+        if key not in init:
+            raise ScenarioError(f"initial.{key} is missing: give one row per agent, shape ({n}, 2)")
+    q = _array(init.get("q", [[0.0, math.pi / 2]] * n), (n, robot.n_q), "initial.q")
+    qd = _array(init.get("qd", [[0.0, 0.0]] * n), (n, robot.n_q), "initial.qd")
+    vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat")
+    a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    ahat_k = _array(init.get("ahat_k", a_k), (n, robot.n_k), "initial.ahat_k", broadcast_from=(robot.n_k,))
+    ahat_d = _array(init.get("ahat_d", a_d), (n, robot.n_d), "initial.ahat_d", broadcast_from=(robot.n_d,))
+
+    integrator = _integrator(cfg["integrator"])
+
+    as_ = lambda x: jnp.asarray(x, dtype)
+    params = Params(
+        graph=Graph(as_(a), as_(b)), gains=Gains(**{k: as_(v) for k, v in gains.items()}),
+        leader=Circle(as_(center), as_(radius), as_(omega), as_(phase)),
+        a_k=as_(a_k), a_d=as_(a_d), base=as_(base), w0=as_(w0), mu0=as_(mu0),
+        robot=robot, controller=controller, sign_eps=sign_eps)
+    state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
+    return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
+                    integrator=integrator, params=params, state0=state0, config=cfg)
+
+
+def _integrator(c: dict) -> RK4 | Adaptive:
+    method = c.get("method", "adaptive")
+    if method == "adaptive":
+        allowed = {"method", "rtol", "atol", "safety", "h_max", "h_min", "n_power", "n_power_init", "max_steps"}
+        cls = Adaptive
+    elif method == "rk4":
+        allowed = {"method", "dt", "schedule", "checkpoint"}
+        cls = RK4
+    else:
+        raise ScenarioError(f"integrator.method = {method!r} is unknown; use 'adaptive' or 'rk4'")
+    extra = set(c) - allowed
+    if extra:
+        raise ScenarioError(f"integrator.{sorted(extra)[0]} does not apply to method {method!r}; "
+                            f"its keys are {', '.join(sorted(allowed - {'method'}))}")
+    kw = {k: v for k, v in c.items() if k != "method"}
+    for k in ("rtol", "atol", "safety", "h_max", "h_min", "dt"):
+        if k in kw:
+            kw[k] = _positive(kw[k], f"integrator.{k}", strict=True)
+    for k in ("n_power", "n_power_init", "max_steps"):
+        if k in kw and kw[k] < 1:
+            raise ScenarioError(f"integrator.{k} = {kw[k]} must be ≥ 1")
+    if "schedule" in kw:
+        sched = kw["schedule"]
+        try:
+            pairs = tuple((float(t), float(h)) for t, h in sched)
+        except (TypeError, ValueError):
+            raise ScenarioError(f"integrator.schedule must be [[t_end, dt], ...], got {sched!r}") from None
+        for t, h in pairs:
+            if not (t > 0 and h > 0 and math.isfinite(t) and math.isfinite(h)):
+                raise ScenarioError(f"integrator.schedule entry [{t}, {h}]: t_end and dt must be finite and > 0")
+        if list(pairs) != sorted(pairs):
+            raise ScenarioError("integrator.schedule must be in increasing t_end")
+        kw["schedule"] = pairs
+    return cls(**kw)
+
+
+def load_scenario(source, **kw) -> Scenario:
+    """Alias of :func:`parse_scenario`."""
+    return parse_scenario(source, **kw)

@@ -1,0 +1,190 @@
+"""The network: parameters, state, and the vector field as a pipeline of pure
+stages (measurement → observer → controller → adaptation → plant).
+
+Parameters hold what a rollout does not change (true robots, gains, graph,
+leader, damping); state holds what it integrates. Both are pytrees with the
+agent axis first; only the robot model, the controller's name and the sign
+smoothing are static.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from mrmjax._controller import filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity
+from mrmjax._graph import Graph, consensus_error
+from mrmjax._linalg import sr_inverse
+from mrmjax._observer import observer
+
+CONTROLLERS = ("observer", "c29", "c43")
+GAIN_NAMES = ("k1", "k2", "k3", "k4", "k5", "k6", "alpha", "gamma1", "gamma2", "gamma3", "gamma4", "lambda1")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """Every gain of the paper, as scalar array leaves (so ``grad`` reaches them).
+
+    Observer (8): ``k1, k2, k3``. Controller (29)/(30): ``k4, alpha, gamma1,
+    gamma2``. Controller (43)/(44): ``k5, k6, alpha, gamma1, gamma3, gamma4,
+    lambda1``.
+    """
+
+    k1: jax.Array
+    k2: jax.Array
+    k3: jax.Array
+    k4: jax.Array
+    k5: jax.Array
+    k6: jax.Array
+    alpha: jax.Array
+    gamma1: jax.Array
+    gamma2: jax.Array
+    gamma3: jax.Array
+    gamma4: jax.Array
+    lambda1: jax.Array
+
+    def replace(self, **kw) -> "Gains":
+        return dataclasses.replace(self, **kw)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """Everything fixed during a rollout.
+
+    Attributes:
+      graph: adjacency and leader access.
+      gains: :class:`Gains`.
+      leader: a leader pytree (:class:`mrmjax.Circle`, :class:`mrmjax.LeaderFunction`).
+      a_k, a_d: TRUE kinematic (N, n_k) and dynamic (N, n_d) parameters; the
+        controllers never read them.
+      base: (N, n_x) known base offsets of the arms.
+      w0, mu0: singularity-robust inverse (spec section 6).
+      robot: the robot model (static).
+      controller: ``"observer"`` (plant frozen), ``"c29"`` or ``"c43"`` (static).
+      sign_eps: 0 for the exact ``sgn``; > 0 for ``tanh(x/eps)`` (static).
+    """
+
+    graph: Graph
+    gains: Gains
+    leader: Any
+    a_k: jax.Array
+    a_d: jax.Array
+    base: jax.Array
+    w0: jax.Array
+    mu0: jax.Array
+    robot: Any = dataclasses.field(metadata=dict(static=True))
+    controller: str = dataclasses.field(default="c29", metadata=dict(static=True))
+    sign_eps: float = dataclasses.field(default=0.0, metadata=dict(static=True))
+
+    @property
+    def n_agents(self) -> int:
+        return self.a_k.shape[-2]
+
+    def replace(self, **kw) -> "Params":
+        return dataclasses.replace(self, **kw)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
+    """Everything a rollout integrates, agent axis first.
+
+    ``q, qd`` (N, n_q) joints; ``vhat, xi`` (N, n_x) observer (8);
+    ``ahat_d`` (N, n_d), ``ahat_k`` (N, n_k) estimates; ``z`` (N, n_x) and
+    ``W`` (N, n_x, n_k) filters (40)-(41) and ``qd_mr`` (N, n_q) modified
+    reference (42), used by controller (43) only (constant otherwise).
+    """
+
+    q: jax.Array
+    qd: jax.Array
+    vhat: jax.Array
+    xi: jax.Array
+    ahat_d: jax.Array
+    ahat_k: jax.Array
+    z: jax.Array
+    W: jax.Array
+    qd_mr: jax.Array
+
+    def replace(self, **kw) -> "State":
+        return dataclasses.replace(self, **kw)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Aux:
+    """What the vector field computes on the way that a rollout reports:
+    torque ``tau`` (N, n_q) and ``w = |det Ĵ|`` (N,)."""
+
+    tau: jax.Array
+    w: jax.Array
+
+
+def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
+    """Task-space position and velocity with the TRUE kinematics, Eqs. (4)-(5)."""
+    robot = params.robot
+    x = jax.vmap(robot.forward_kinematics)(state.q, params.a_k) + params.base
+    j = jax.vmap(robot.jacobian)(state.q, params.a_k)
+    return x, jnp.einsum("nij,nj->ni", j, state.qd)
+
+
+def evaluate(params: Params, state: State, t: jax.Array) -> tuple[State, Aux]:
+    """The vector field and what it computes on the way: ``(dstate/dt, aux)``."""
+    robot, g, graph = params.robot, params.gains, params.graph
+    lead = params.leader.derivatives(t, 1)
+    x0, xd0 = lead[0], lead[1]
+
+    # Observer (8)-(9).
+    vbar = consensus_error(graph, state.vhat, xd0)
+    dvhat, dxi = observer(state.vhat, state.xi, vbar, g.k1, g.k2, g.k3, params.sign_eps)
+
+    zeros = jax.tree.map(jnp.zeros_like, state)
+    if params.controller == "observer":
+        w = jax.vmap(lambda q, ak: sr_inverse(robot.jacobian(q, ak), params.w0, params.mu0)[1])(state.q, state.ahat_k)
+        return zeros.replace(vhat=dvhat, xi=dxi), Aux(jnp.zeros_like(state.q), w)
+
+    x, xdot = measure(params, state)
+    e = consensus_error(graph, x, x0)
+    if params.controller == "c29":
+        de = consensus_error(graph, xdot, xd0)
+        law = lambda *a: measured_velocity_law(robot, g, params.w0, params.mu0, *a)
+        tau, dak, dad, w = jax.vmap(law)(state.q, state.qd, state.vhat, dvhat, state.ahat_k, state.ahat_d, e, de, xdot)
+        extra = {}
+    elif params.controller == "c43":
+        jhat = jax.vmap(robot.jacobian)(state.q, state.ahat_k)
+        e_hat_dot = consensus_error(graph, jnp.einsum("nij,nj->ni", jhat, state.qd), xd0)
+        law = lambda *a: filtered_velocity_law(robot, g, params.w0, params.mu0, *a)
+        tau, dak, dad, dz, dw, qdd_mr, w = jax.vmap(law)(
+            state.q, state.qd, x, state.vhat, dvhat, state.ahat_k, state.ahat_d, state.z, state.W, state.qd_mr, e, e_hat_dot)
+        extra = dict(z=dz, W=dw, qd_mr=qdd_mr)
+    else:
+        raise ValueError(f"controller {params.controller!r} is unknown; choose one of {CONTROLLERS}")
+
+    qdd = jax.vmap(lambda q, qd, tau_, ad: forward_dynamics(robot, q, qd, tau_, ad))(state.q, state.qd, tau, params.a_d)
+    deriv = zeros.replace(q=state.qd, qd=qdd, vhat=dvhat, xi=dxi, ahat_d=dad, ahat_k=dak, **extra)
+    return deriv, Aux(tau, w)
+
+
+def vector_field(params: Params, state: State, t: jax.Array) -> State:
+    """``dstate/dt = f(params, state, t)`` for the whole network."""
+    return evaluate(params, state, t)[0]
+
+
+def initial_state(params: Params, q, qd, vhat, ahat_k, ahat_d, t0: float = 0.0) -> State:
+    """The paper's initial state: ``ξ(0) = 0``, ``z(0) = X(0)``, ``W(0) = 0`` and
+    ``q̇_mr(0) = Ĵ⁻¹ (v̂ − k5 Σ_j a_ij (X_i − X_j))`` (spec section 5)."""
+    dtype = jnp.asarray(params.a_k).dtype
+    q, qd, vhat, ahat_k, ahat_d = (jnp.asarray(a, dtype) for a in (q, qd, vhat, ahat_k, ahat_d))
+    n, robot = q.shape[0], params.robot
+    s = State(q=q, qd=qd, vhat=vhat, xi=jnp.zeros_like(vhat), ahat_d=ahat_d, ahat_k=ahat_k,
+              z=jnp.zeros_like(vhat), W=jnp.zeros((n, robot.n_x, robot.n_k), dtype), qd_mr=jnp.zeros_like(q))
+    x, _ = measure(params, s)
+    x0 = params.leader.derivatives(jnp.asarray(t0, dtype), 0)[0]
+    e = consensus_error(params.graph, x, x0)
+    qd_mr = jax.vmap(lambda q_, ak, v, e_: reference_velocity(robot, q_, ak, v, e_, params.gains.k5, params.w0, params.mu0)[0])(
+        q, ahat_k, vhat, e)
+    return s.replace(z=x, qd_mr=qd_mr)
