@@ -32,6 +32,8 @@ class Health:
         (``min_w < w0``).
       accepted_steps, rejected_steps: step counts (rejections: adaptive only).
       min_step: smallest accepted step.
+      peak_torque: (N,) largest ``|τ|`` per agent at any step start (the
+        start-up peak lasts a few ms, shorter than a save interval).
     """
 
     nonfinite: jax.Array
@@ -41,6 +43,7 @@ class Health:
     accepted_steps: jax.Array
     rejected_steps: jax.Array
     min_step: jax.Array
+    peak_torque: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -63,6 +66,10 @@ def default_save(params: Params, state: State, t: jax.Array) -> dict:
     _, aux = evaluate(params, state, t)
     return dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=aux.tau,
                 vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
+
+
+def _peak(aux):
+    return jnp.max(jnp.abs(aux.tau), axis=-1)
 
 
 def _nan_like(y):
@@ -93,27 +100,26 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     first = save(params, state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
-        y, min_w, steps, min_h, chunks = state0, jnp.full((n,), inf), 0, inf, []
+        y, min_w, peak, steps, min_h, chunks = state0, jnp.full((n,), inf), jnp.zeros((n,), dtype), 0, inf, []
         offset = 0
         for n_seg, n_sub, h in segments(integrator, horizon, save_every):
             h_arr = jnp.asarray(h, dtype)
 
             def interval(carry, k, n_sub=n_sub, h_arr=h_arr):
-                y, mw = carry
                 t_k = k * jnp.asarray(save_every, dtype)
 
                 def sub(c, j):
-                    y, mw = c
+                    y, mw, pt = c
                     y, aux = rk4_step(f, y, t_k + j * h_arr, h_arr)
-                    return (y, jnp.minimum(mw, aux.w)), None
+                    return (y, jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux))), None
 
-                (y, mw), _ = jax.lax.scan(sub, (y, mw), jnp.arange(n_sub, dtype=dtype))
-                return (y, mw), save(params, y, t_k + jnp.asarray(save_every, dtype))
+                carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_sub, dtype=dtype))
+                return carry, save(params, carry[0], t_k + jnp.asarray(save_every, dtype))
 
             if integrator.checkpoint:
                 interval = jax.checkpoint(interval)
             ks = jnp.arange(offset, offset + n_seg, dtype=dtype)
-            (y, min_w), out = jax.lax.scan(interval, (y, min_w), ks)
+            (y, min_w, peak), out = jax.lax.scan(interval, (y, min_w, peak), ks)
             chunks.append(out)
             offset += n_seg
             steps += n_seg * n_sub
@@ -121,14 +127,14 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
         saved = jax.tree.map(lambda a, *bs: jnp.concatenate([a[None], *bs]), first, *chunks)
         counts = (jnp.asarray(steps), jnp.asarray(0), min_h, jnp.asarray(False))
     elif isinstance(integrator, Adaptive):
-        y, min_w, saved, counts = _spectral(f, params, state0, n_int, save_every, integrator, save, first, dtype)
+        y, min_w, peak, saved, counts = _spectral(f, params, state0, n_int, save_every, integrator, save, first, dtype)
     else:
         raise TypeError(f"integrator must be RK4 or Adaptive, got {type(integrator).__name__}")
 
     accepted, rejected, min_h, stalled = counts
     finite = tree_finite(y) & tree_finite(saved)
     health = Health(nonfinite=~finite, stalled=stalled, min_w=min_w, damping_active=min_w < params.w0,
-                    accepted_steps=accepted, rejected_steps=rejected, min_step=min_h)
+                    accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
     ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
     return Solution(ts=ts, ys=saved, final=y, health=health)
 
@@ -150,15 +156,15 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
         return jnp.max(jnp.stack(jax.tree.leaves(ratios)))
 
     def interval(carry, k):
-        y, v, rho, h_err, mw, acc, rej, min_h, stalled = carry
+        y, v, rho, h_err, mw, pt, acc, rej, min_h, stalled = carry
         t_end = (k + 1) * jnp.asarray(save_every, dtype)
         t_start = k * jnp.asarray(save_every, dtype)
 
         def cond(s):
-            return (s[1] < t_end) & ~s[10]
+            return (s[1] < t_end) & ~s[11]
 
         def body(s):
-            y, t, v, rho, h_err, mw, acc, rej, min_h, count, stop = s
+            y, t, v, rho, h_err, mw, pt, acc, rej, min_h, count, stop = s
             remaining = t_end - t
             h_free = jnp.minimum(jnp.minimum(opts.h_max, opts.safety * c / rho), h_err)
             h_free = jnp.where(jnp.isfinite(h_free), h_free, 0.0)
@@ -176,23 +182,24 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
             y = jax.tree.map(lambda a, b: jnp.where(accept, a, b), y1, y)
             v = jax.tree.map(lambda a, b: jnp.where(finite, a, b), v1, v)
             rho = jnp.where(accept | ~finite, jnp.where(finite, rho1, 4 * rho), jnp.maximum(rho1, rho))
-            mw = jnp.minimum(mw, aux.w)
+            mw = jnp.fmin(mw, aux.w)
+            pt = jnp.fmax(pt, _peak(aux))
             min_h = jnp.where(accept, jnp.minimum(min_h, h), min_h)
             count = count + 1
             stop = (h_free < opts.h_min) | (count >= opts.max_steps)
-            return (y, jnp.where(accept, t1, t), v, rho, h_err, mw, acc + accept, rej + (~accept), min_h, count, stop)
+            return (y, jnp.where(accept, t1, t), v, rho, h_err, mw, pt, acc + accept, rej + (~accept), min_h, count, stop)
 
-        s = (y, t_start, v, rho, h_err, mw, acc, rej, min_h, jnp.asarray(0), stalled)
-        y, t, v, rho, h_err, mw, acc, rej, min_h, _, stop = jax.lax.while_loop(cond, body, s)
+        s = (y, t_start, v, rho, h_err, mw, pt, acc, rej, min_h, jnp.asarray(0), stalled)
+        y, t, v, rho, h_err, mw, pt, acc, rej, min_h, _, stop = jax.lax.while_loop(cond, body, s)
         y = jax.tree.map(lambda a, b: jnp.where(stop, a, b), _nan_like(y), y)
         stalled = stalled | stop
-        return (y, v, rho, h_err, mw, acc, rej, min_h, stalled), save(params, y, t_end)
+        return (y, v, rho, h_err, mw, pt, acc, rej, min_h, stalled), save(params, y, t_end)
 
-    init = (state0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.asarray(0),
+    init = (state0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.zeros((n,), dtype), jnp.asarray(0),
             jnp.asarray(0), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
-    (y, _, _, _, mw, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
+    (y, _, _, _, mw, pt, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
     saved = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)
-    return y, mw, saved, (acc, rej, min_h, stalled)
+    return y, mw, pt, saved, (acc, rej, min_h, stalled)
 
 
 @functools.partial(jax.jit, static_argnames=("horizon", "save_every", "integrator", "save"))

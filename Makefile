@@ -1,0 +1,33 @@
+# Two commands for a fresh machine with Python 3.11 and pip:
+#   make reproduce   (set up .venv if missing, run the paper's four scenarios)
+#   make test        (same set-up, then the whole test suite)
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+OUT ?= out/reproduce
+
+.PHONY: reproduce test test-fast bench bench-quick clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $@
+
+reproduce: $(BIN)/.installed
+	$(BIN)/mrmjax reproduce --out $(OUT)
+
+test: $(BIN)/.installed
+	$(BIN)/python -m pytest -q
+
+test-fast: $(BIN)/.installed
+	$(BIN)/python -m pytest -q -m "not slow"
+
+bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/run.py
+
+bench-quick: $(BIN)/.installed
+	$(BIN)/python benchmarks/quick.py
+
+clean:
+	rm -rf $(VENV) out

@@ -1,0 +1,173 @@
+"""The ``mrmjax`` command line: ``reproduce``, ``simulate``, ``check``,
+``sweep``, ``report``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+#: Paper figure numbers: observer figures of Simulation 1, controller figures.
+PAPER_FIGURES = {"sim1a": ("observer", 3, "a"), "sim1b": ("observer", 5, "b"), "sim2": ("c29", 8, None),
+                 "sim3": ("c43", 13, None)}
+
+
+def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", horizon: float | None = None,
+                 figures: bool = True, quiet: bool = False) -> dict:
+    """Simulate one scenario; write ``NAME.npz``, its figures; return its metrics."""
+    import jax
+    import jax.numpy as jnp
+
+    import mrmjax
+    from mrmjax import _plots
+    from mrmjax.quantity import scenario_metrics
+
+    dtype = {"float64": jnp.float64, "float32": jnp.float32}[dtype_name]
+    sc = mrmjax.load_scenario(source, dtype=dtype, overrides={"horizon": horizon} if horizon else None)
+    t0 = time.perf_counter()
+    sol = mrmjax.simulate(sc.params, sc.state0, sc.horizon, save_every=sc.save_every, integrator=sc.integrator)
+    jax.block_until_ready(sol)
+    wall = time.perf_counter() - t0
+    data = {"t": np.asarray(sol.ts)} | {k: np.asarray(v) for k, v in sol.ys.items()}
+    h = sol.health
+    np.savez_compressed(out / f"{sc.name}.npz", **data, health_min_w=np.asarray(h.min_w),
+                        health_damping_active=np.asarray(h.damping_active), health_nonfinite=np.asarray(h.nonfinite),
+                        health_peak_torque=np.asarray(h.peak_torque))
+    m = scenario_metrics(sol.ts, sol.ys, h, sc.horizon, plant=sc.params.controller != "observer")
+    m["wall_s"] = round(wall, 3)
+    m["controller"] = sc.params.controller
+    if figures:
+        kind, first, graph = PAPER_FIGURES.get(sc.name, (sc.params.controller, None, None))
+        if sc.params.controller == "observer":
+            m["figures"] = _plots.observer_figures(sc.name, data, out, graph or sc.name, first or 3)
+        else:
+            m["figures"] = _plots.controller_figures(sc.name, data, out, sc.params.controller,
+                                                     first or (8 if sc.params.controller == "c29" else 13))
+    if not quiet:
+        e = m["tracking_error"]["end"] if sc.params.controller != "observer" else m["observer_error"]["end"]
+        what = "tracking" if sc.params.controller != "observer" else "observer"
+        print(f"{sc.name:>6}: {sc.horizon:g} s in {wall:.1f} s (compile included), {m['accepted_steps']} steps, "
+              f"{what} error at end {e:.3g}, non-finite {m['nonfinite']}, damping active {m['damping_active']}")
+    return m
+
+
+def _write_metrics(out: pathlib.Path, metrics: dict) -> None:
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+
+
+def cmd_reproduce(args) -> int:
+    import mrmjax
+
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = {name: run_scenario(name, out, dtype_name=args.dtype) for name in mrmjax.BUILTIN}
+    _write_metrics(out, metrics)
+    print(f"wrote {out}/metrics.json, {len(mrmjax.BUILTIN)} .npz files and "
+          f"{sum(len(m.get('figures', [])) for m in metrics.values())} figures")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    m = run_scenario(args.scenario, out, dtype_name=args.dtype, horizon=args.horizon, figures=not args.no_figures)
+    name = pathlib.Path(args.scenario).stem
+    _write_metrics(out, {name: m})
+    return 0
+
+
+def check_report(source) -> tuple[list[str], bool]:
+    """Lemma 2 and Lemma 3's conditions with their numbers; ``(lines, all_ok)``."""
+    import jax.numpy as jnp
+
+    import mrmjax
+
+    sc = mrmjax.load_scenario(source)
+    p, g = sc.params, sc.params.gains
+    h = np.asarray(mrmjax.h_matrix(p.graph))
+    eig = np.linalg.eigvalsh(h)
+    lam = float(eig[0])
+    k1, k2, k3 = float(g.k1), float(g.k2), float(g.k3)
+    c1, c2 = mrmjax.observer_bounds(p.leader, k1, sc.horizon)
+    lines, ok = [f"scenario {sc.name}: N = {p.n_agents}, controller {p.controller}, horizon {sc.horizon:g} s"], True
+    lemma2 = lam > 1e-12
+    ok &= lemma2
+    lines.append(f"[{'ok' if lemma2 else 'FAIL'}] Lemma 2: H = L + diag(b) positive definite, λmin(H) = {lam:.6g} "
+                 f"(eigenvalues {np.array2string(eig, precision=4)})")
+    if not lemma2:
+        lines.append("       mend: connect the graph and give at least one agent leader access")
+    cond1 = k3 > c1 + c2
+    ok &= cond1
+    lines.append(f"[{'ok' if cond1 else 'FAIL'}] Lemma 3: k3 > c1 + c2: k3 = {k3:g}, c1 = sup‖φ_d‖ = {c1:.6g}, "
+                 f"c2 = sup‖φ̇_d‖ = {c2:.6g}, c1 + c2 = {c1 + c2:.6g}")
+    if not cond1:
+        lines.append(f"       mend: raise gains.k3 above {c1 + c2:.4g} (or slow the leader: c1, c2 grow with k1 and ω)")
+    bound = 4 * k2 * lam
+    cond2 = k1 < bound
+    ok &= cond2
+    lines.append(f"[{'ok' if cond2 else 'FAIL'}] Lemma 3: k1 < 4 k2 λmin(H): k1 = {k1:g}, 4 k2 λmin(H) = {bound:.6g}")
+    if not cond2:
+        need = k1 / (4 * lam) if lam > 0 else float("inf")
+        lines.append(f"       mend: lower gains.k1 below {bound:.4g}, or raise gains.k2 above {need:.4g}, "
+                     "or add edges / leader links to raise λmin(H)")
+    lines.append("These are sufficient conditions: a scenario that fails them may still converge.")
+    del jnp
+    return lines, ok
+
+
+def cmd_check(args) -> int:
+    lines, ok = check_report(args.scenario)
+    print("\n".join(lines))
+    return 0 if ok else 1
+
+
+def _delegate(module: str, func: str, argv: list[str]) -> int:
+    import importlib
+
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as err:
+        print(f"mrmjax: {module} is not available in this build ({err})", file=sys.stderr)
+        return 2
+    return getattr(mod, func)(argv) or 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in ("sweep", "report"):
+        return _delegate("mrmjax.sweep", f"{argv[0]}_main", argv[1:])
+    ap = argparse.ArgumentParser(prog="mrmjax", description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("reproduce", help="run the paper's four scenarios and write figures, metrics.json, .npz")
+    r.add_argument("--out", default="out/reproduce")
+    r.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    r.set_defaults(fn=cmd_reproduce)
+    s = sub.add_parser("simulate", help="simulate one scenario (embedded name or TOML file)")
+    s.add_argument("scenario")
+    s.add_argument("--out", required=True)
+    s.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    s.add_argument("--horizon", type=float, default=None, help="override the scenario's horizon [s]")
+    s.add_argument("--no-figures", action="store_true")
+    s.set_defaults(fn=cmd_simulate)
+    c = sub.add_parser("check", help="Lemma 2 and Lemma 3's conditions for a scenario")
+    c.add_argument("scenario")
+    c.set_defaults(fn=cmd_check)
+    sub.add_parser("sweep", help="Monte Carlo sweep: mrmjax sweep SWEEP.toml --out DIR [--resume]")
+    sub.add_parser("report", help="plots and summary of a sweep: mrmjax report DIR")
+    args = ap.parse_args(argv)
+    from mrmjax._graph import GraphError
+    from mrmjax._scenario import ScenarioError
+
+    try:
+        return args.fn(args)
+    except (ScenarioError, GraphError) as err:
+        print(f"mrmjax: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""The command line: check, simulate (formats of .npz and metrics.json)."""
+
+import json
+
+import numpy as np
+
+from mrmjax import cli
+
+
+def test_check_paper_scenario(capsys):
+    assert cli.main(["check", "sim2"]) == 0
+    out = capsys.readouterr().out
+    assert "λmin(H) = 0.381966" in out and "c1 + c2 = 3.16228" in out and "4 k2 λmin(H) = 12.2229" in out
+
+
+def test_check_failing_conditions(tmp_path, capsys):
+    f = tmp_path / "weak.toml"
+    f.write_text('extends = "sim2"\n[gains]\nk3 = 1.0\nk1 = 20.0\n')
+    assert cli.main(["check", str(f)]) == 1
+    out = capsys.readouterr().out
+    assert out.count("[FAIL]") == 2 and "raise gains.k3 above" in out and "lower gains.k1" in out
+
+
+def test_bad_scenario_message(tmp_path, capsys):
+    f = tmp_path / "bad.toml"
+    f.write_text('extends = "sim2"\n[gains]\nalpha = -3.0\n')
+    assert cli.main(["simulate", str(f), "--out", str(tmp_path)]) == 2
+    assert "gains.alpha" in capsys.readouterr().err
+
+
+def test_simulate_writes_formats(tmp_path):
+    f = tmp_path / "short.toml"
+    f.write_text('extends = "sim2"\nname = "short"\nhorizon = 0.05\n')
+    assert cli.main(["simulate", str(f), "--out", str(tmp_path), "--no-figures"]) == 0
+    data = np.load(tmp_path / "short.npz")
+    T = 6
+    shapes = {"t": (T,), "X0": (T, 2), "Xd0": (T, 2), "X": (T, 4, 2), "q": (T, 4, 2), "qd": (T, 4, 2),
+              "tau": (T, 4, 2), "vhat": (T, 4, 2), "ahat_d": (T, 4, 3), "ahat_k": (T, 4, 2)}
+    for k, s in shapes.items():
+        assert data[k].shape == s, k
+    np.testing.assert_allclose(data["t"], np.arange(T) * 0.01)
+    m = json.loads((tmp_path / "metrics.json").read_text())["short"]
+    for k in ("observer_error", "tracking_error"):
+        assert set(m[k]) == {"2", "5", "10", "20", "end"}
+        assert m[k]["2"] is None and m[k]["end"] is not None
+    for k in ("settle_time_1e-2", "peak_torque", "min_det_jhat", "damping_active", "nonfinite", "horizon"):
+        assert k in m
+    assert m["damping_active"] is True and m["min_det_jhat"] < 1e-12 and m["peak_torque"] > 1e4

@@ -1,0 +1,21 @@
+"""Leader trajectory: analytic derivatives, autodiff derivatives, Eq. (16) bounds."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrmjax
+
+
+def test_circle_derivatives_match_autodiff():
+    circle = mrmjax.paper_circle()
+    generic = mrmjax.LeaderFunction(lambda t: jnp.stack([1 + 0.5 * jnp.cos(t), 1 + 0.5 * jnp.sin(t)]))
+    for t in (0.0, 0.7, 3.0):
+        np.testing.assert_allclose(circle.derivatives(jnp.asarray(t), 4), generic.derivatives(jnp.asarray(t), 4), atol=1e-13)
+
+
+def test_observer_bounds_closed_form():
+    """Spec section 3: for the paper's circle and k1 = 2, c1 = c2 = 0.5 √10."""
+    c1, c2 = mrmjax.observer_bounds(mrmjax.paper_circle(), 2.0, 20.0)
+    assert c1 == pytest.approx(0.5 * np.sqrt(10), rel=1e-9)
+    assert c2 == pytest.approx(0.5 * np.sqrt(10), rel=1e-9)

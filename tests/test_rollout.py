@@ -1,0 +1,89 @@
+"""Rollouts: jit vs eager, vmap vs loop, one compile for two graphs, gradients
+with respect to every gain, float32 against float64."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrmjax
+
+FIXED = mrmjax.RK4(dt=2e-5)
+
+
+def _short(sc, horizon=0.002, save_every=0.001, integrator=FIXED, fn=mrmjax.simulate):
+    return fn(sc.params, sc.state0, horizon, save_every=save_every, integrator=integrator)
+
+
+def test_jit_matches_eager(sim2):
+    jitted = _short(sim2, horizon=0.0002, save_every=0.0001)
+    with jax.disable_jit():
+        eager = _short(sim2, horizon=0.0002, save_every=0.0001, fn=mrmjax.rollout)
+    np.testing.assert_allclose(jitted.ys["X"], eager.ys["X"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(jitted.final.ahat_d, eager.final.ahat_d, rtol=1e-12, atol=1e-12)
+
+
+def test_vmap_matches_loop(sim2):
+    p, s0 = sim2.params, sim2.state0
+    q0 = jnp.stack([s0.q + 0.01 * k for k in range(3)])
+    states = jax.vmap(lambda q: mrmjax.initial_state(p, q, s0.qd, s0.vhat, s0.ahat_k, s0.ahat_d))(q0)
+    run = lambda s: mrmjax.rollout(p, s, 0.002, save_every=0.001, integrator=FIXED)
+    batched = jax.jit(jax.vmap(run))(states)
+    for k in range(3):
+        single = jax.jit(run)(jax.tree.map(lambda a: a[k], states))
+        np.testing.assert_allclose(batched.ys["X"][k], single.ys["X"], rtol=1e-12, atol=1e-13)
+        assert bool(batched.health.nonfinite[k]) == bool(single.health.nonfinite)
+
+
+def test_one_compile_serves_two_graphs(sim2):
+    """Graphs are array leaves: a ring and a complete graph of 4 share one program."""
+    run = jax.jit(lambda p, s: mrmjax.rollout(p, s, 0.001, save_every=0.001, integrator=FIXED).final.q)
+    a = sim2.params
+    b = a.replace(graph=mrmjax.Graph(jnp.asarray(mrmjax.complete(4)), jnp.asarray([1.0, 0.0, 0.0, 0.0])))
+    qa, qb = run(a, sim2.state0), run(b, sim2.state0)
+    assert run._cache_size() == 1
+    assert not np.allclose(qa, qb)
+
+
+@pytest.mark.parametrize("name", ["sim2", "sim3"])
+def test_grad_every_gain_finite(name):
+    """jax.grad of a tracking cost reaches every gain and is finite (smoothed sign)."""
+    sc = mrmjax.load_scenario(name, overrides={"observer": {"sign_eps": 0.05}})
+
+    def cost(gains):
+        p = sc.params.replace(gains=gains)
+        sol = mrmjax.rollout(p, sc.state0, 0.002, save_every=0.001, integrator=mrmjax.RK4(dt=2e-5, checkpoint=True))
+        return jnp.mean(jnp.sum((sol.ys["X"] - sol.ys["X0"][:, None]) ** 2, -1)) + 1e-8 * jnp.mean(sol.ys["tau"] ** 2)
+
+    grads = jax.jit(jax.grad(cost))(sc.params.gains)
+    for k in mrmjax.GAIN_NAMES:
+        assert np.isfinite(float(getattr(grads, k))), k
+    used = {"sim2": ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"],
+            "sim3": ["k1", "k2", "k3", "k5", "k6", "alpha", "gamma1", "gamma3", "gamma4", "lambda1"]}[name]
+    for k in used:
+        assert float(getattr(grads, k)) != 0.0, k
+
+
+def test_gradient_matches_finite_differences(sim2):
+    sc = mrmjax.load_scenario("sim2", overrides={"observer": {"sign_eps": 0.05}})
+
+    def cost(alpha, k4):
+        p = sc.params.replace(gains=sc.params.gains.replace(alpha=alpha, k4=k4))
+        sol = mrmjax.rollout(p, sc.state0, 0.002, save_every=0.001, integrator=mrmjax.RK4(dt=2e-5))
+        return jnp.sum((sol.final.q - 1.0) ** 2)
+
+    g = jax.jit(jax.grad(cost, argnums=(0, 1)))(sc.params.gains.alpha, sc.params.gains.k4)
+    f = jax.jit(cost)
+    for i, (a, k) in enumerate([(1e-4, 0.0), (0.0, 1e-4)]):
+        a0, k0 = sc.params.gains.alpha, sc.params.gains.k4
+        fd = (f(a0 + a, k0 + k) - f(a0 - a, k0 - k)) / 2e-4
+        assert float(g[i]) == pytest.approx(float(fd), rel=1e-5)
+
+
+def test_float32_runs_and_is_close_to_float64():
+    sc64 = mrmjax.load_scenario("sim2")
+    sc32 = mrmjax.load_scenario("sim2", dtype=jnp.float32)
+    a = _short(sc64, horizon=0.05, save_every=0.01)
+    b = _short(sc32, horizon=0.05, save_every=0.01)
+    assert b.ys["X"].dtype == jnp.float32 and not bool(b.health.nonfinite)
+    assert np.abs(np.asarray(a.ys["X"]) - np.asarray(b.ys["X"], np.float64)).max() < 1e-3

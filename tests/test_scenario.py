@@ -1,0 +1,95 @@
+"""Scenario files: embedded defaults, extends, and every bad input rejected
+with a message naming the key, before anything compiles."""
+
+import math
+
+import numpy as np
+import pytest
+
+import mrmjax
+from mrmjax import ScenarioError
+
+
+@pytest.mark.parametrize("name", mrmjax.BUILTIN)
+def test_builtin_scenarios_load(name):
+    sc = mrmjax.load_scenario(name)
+    assert sc.name == name and sc.horizon == 20.0
+    assert sc.params.n_agents == (5 if name == "sim1b" else 4)
+
+
+def test_sim3_extends_sim2():
+    s2, s3 = mrmjax.load_scenario("sim2"), mrmjax.load_scenario("sim3")
+    assert s3.params.controller == "c43" and float(s3.params.gains.k5) == 10.0
+    np.testing.assert_array_equal(s2.state0.q, s3.state0.q)
+    np.testing.assert_allclose(s2.params.a_d, [[1.61, 0.6, 0.36]] * 4)
+
+
+def test_initial_modified_reference(sim3):
+    """q̇_mr(0) = Ĵ⁻¹(v̂ − k5 e) (spec section 5), and z(0) = X(0)."""
+    p, s = sim3.params, sim3.state0
+    x, _ = mrmjax.measure(p, s)
+    np.testing.assert_allclose(s.z, x)
+    e = mrmjax.consensus_error(p.graph, x, p.leader.derivatives(0.0, 0)[0])
+    for i in range(3):  # agents 1-3 are away from the singularity
+        expected = np.linalg.solve(p.robot.jacobian(s.q[i], s.ahat_k[i]), s.vhat[i] - 10.0 * e[i])
+        np.testing.assert_allclose(s.qd_mr[i], expected, rtol=1e-10)
+
+
+def test_file_with_extends(tmp_path):
+    f = tmp_path / "mine.toml"
+    f.write_text('extends = "sim2"\nname = "mine"\nhorizon = 1.0\n[gains]\nalpha = 50.0\n')
+    sc = mrmjax.load_scenario(str(f))
+    assert sc.name == "mine" and sc.horizon == 1.0 and float(sc.params.gains.alpha) == 50.0
+
+
+@pytest.mark.parametrize("override, match", [
+    ({"gains": {"alpha": -1.0}}, r"gains.alpha.*≥ 0"),
+    ({"gains": {"kk": 1.0}}, r"unknown key 'gains.kk'"),
+    ({"colour": "red"}, r"unknown key 'colour'"),
+    ({"gains": {"k1": "two"}}, r"'gains.k1' must be a number"),
+    ({"gains": {"k3": math.nan}}, r"gains.k3.*not finite"),
+    ({"initial": {"q": [[0.0, 1.0]] * 3}}, r"initial.q.*shape \(4, 2\)"),
+    ({"initial": {"vhat": [[0.0, math.nan]] * 4}}, r"initial.vhat.*NaN"),
+    ({"initial": {"ahat_d": [1.0, 2.0]}}, r"initial.ahat_d.*shape"),
+    ({"graph": {"leader_access": []}}, r"no agent has leader access"),
+    ({"graph": {"leader_access": [7]}}, r"outside 1..4"),
+    ({"graph": {"edges": [[1, 2], [3, 4]]}}, r"disconnected"),
+    ({"graph": {"n_agents": 1, "edges": [], "leader_access": [1]}}, r"at least 2 agents"),
+    ({"controller": "pid"}, r"controller = 'pid'"),
+    ({"singularity": {"w0": 0.0}}, r"singularity.w0.*> 0"),
+    ({"robot": {"l1": [1.0, 1.0]}}, r"robot.l1.*shape \(4,\)"),
+    ({"robot": {"model": "scara"}}, r"robot.model"),
+    ({"horizon": 1.005}, r"whole multiple"),
+    ({"integrator": {"method": "rk4", "safety": 0.5}}, r"integrator.safety does not apply"),
+    ({"integrator": {"method": "euler"}}, r"integrator.method"),
+    ({"integrator": {"method": "rk4", "schedule": [[1.0, -1e-5]]}}, r"schedule"),
+])
+def test_bad_inputs_rejected(override, match):
+    with pytest.raises(ScenarioError, match=match):
+        mrmjax.load_scenario("sim2", overrides=override)
+
+
+def test_asymmetric_adjacency_rejected():
+    adj = [[0, 1, 0, 0], [0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0]]
+    cfg = mrmjax.read_config("sim2")
+    cfg["graph"].pop("edges")
+    cfg["graph"]["adjacency"] = adj
+    with pytest.raises(ScenarioError, match="not symmetric"):
+        mrmjax.load_scenario(cfg)
+
+
+def test_nan_in_toml_file(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text('extends = "sim2"\n[gains]\nk4 = nan\n')
+    with pytest.raises(ScenarioError, match="gains.k4"):
+        mrmjax.load_scenario(str(f))
+
+
+def test_indefinite_h_on_request():
+    sc = mrmjax.load_scenario("sim2", overrides={"graph": {"leader_access": [], "allow_indefinite_h": True}})
+    assert float(np.asarray(sc.params.graph.leader_access).sum()) == 0.0
+
+
+def test_missing_file():
+    with pytest.raises(ScenarioError, match="neither an embedded name"):
+        mrmjax.load_scenario("no_such_scenario")
