@@ -14,9 +14,10 @@ import math
 import jax
 import jax.numpy as jnp
 
-#: |h λ| below which classical RK4 is stable on the negative real axis (2.785)
-#: and on the imaginary axis (2.828), with a little margin.
-RK4_STABILITY = 2.5
+#: |h λ| kept below this: classical RK4 is stable on the negative real axis to
+#: 2.785 and on the imaginary axis to 2.828; Dormand–Prince 5(4) on the real
+#: axis to 3.307. 2.5 leaves a margin for both.
+STABILITY_LIMIT = 2.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +47,7 @@ class RK4:
 class Adaptive:
     """Dormand–Prince 5(4) whose step answers to two limits (spec section 7):
 
-    * stability: ``h ≤ safety · 2.5 / ρ``, ``ρ`` the spectral radius of
+    * stability: ``h ≤ safety · STABILITY_LIMIT / ρ`` (2.5), ``ρ`` the spectral radius of
       ``∂f/∂y`` from ``n_power`` warm-started power iterations with ``jvp`` at
       each accepted state (``sgn`` has zero derivative, so the observer's
       discontinuity does not disturb it);

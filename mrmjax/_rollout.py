@@ -14,7 +14,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from mrmjax._integrate import RK4, RK4_STABILITY, Adaptive, dp5_step, rk4_step, segments, spectral_radius, tree_finite, tree_norm
+from mrmjax._integrate import RK4, STABILITY_LIMIT, Adaptive, dp5_step, rk4_step, segments, spectral_radius, tree_finite, tree_norm
 from mrmjax._system import Params, State, evaluate, measure
 
 
@@ -142,7 +142,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
 def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
     """Adaptive stepping inside the scan: a ``while_loop`` per save interval."""
     n = params.n_agents
-    c = jnp.asarray(RK4_STABILITY, dtype)
+    c = jnp.asarray(STABILITY_LIMIT, dtype)
     leaves, tdef = jax.tree.flatten(state0)
     keys = jax.random.split(jax.random.PRNGKey(0), len(leaves))
     v0 = jax.tree.unflatten(tdef, [jax.random.normal(k, l.shape, dtype) for k, l in zip(keys, leaves)])

@@ -1,0 +1,180 @@
+"""``mrmjax sweep SWEEP.toml --out DIR [--resume]`` and ``mrmjax report DIR``.
+
+Both take ``argv`` (the words after the subcommand) and return an exit status;
+errors in the sweep file are reported as one line naming the entry, before
+anything compiles. matplotlib is imported only by ``report``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+
+import numpy as np
+
+from mrmjax.sweep import _store
+from mrmjax.sweep._config import SweepError, parse_sweep
+from mrmjax.sweep._stats import healthy, summary
+
+
+def sweep_main(argv: list[str]) -> int:
+    """``mrmjax sweep SWEEP.toml --out DIR [--resume] [--quiet]``."""
+    ap = argparse.ArgumentParser(prog="mrmjax sweep", description="Run a Monte Carlo sweep of scenarios.")
+    ap.add_argument("sweep", help="the sweep file (TOML)")
+    ap.add_argument("--out", required=True, help="result directory (chunks, manifest.json, summary.json)")
+    ap.add_argument("--resume", action="store_true", help="continue from the last complete chunk in --out")
+    ap.add_argument("--quiet", action="store_true", help="no progress line")
+    args = ap.parse_args(argv)
+    try:
+        spec = parse_sweep(args.sweep)
+        if spec["distributed"] or os.environ.get("MRMJAX_DISTRIBUTED") == "1":
+            import jax
+            jax.distributed.initialize()  # coordinator and process ids from the environment
+        from mrmjax.sweep._run import run_sweep
+        body = run_sweep(spec, args.out, resume=args.resume, progress=not args.quiet)
+    except SweepError as err:
+        print(f"mrmjax sweep: error: {err}", file=sys.stderr)
+        return 2
+    t = body["timing"]
+    fe, st = body["final_error"], body["settling_time"]
+    fmt = lambda v: "n/a" if v is None else f"{v:.4g}"
+    print(f"{body['n_complete']}/{body['n_scenarios']} scenarios; {body['n_nonfinite']} non-finite, "
+          f"{body['n_diverged']} diverged, {body['n_settled']} settled; final error median {fmt(fe['median'])} "
+          f"p95 {fmt(fe['p95'])}; settling time median {fmt(st['median'])} s; wall {t['wall_seconds']:.1f} s "
+          f"(compile {t['compile_seconds']:.1f} s), {t['agent_steps_per_second']:.3g} agent-steps/s")
+    return 0
+
+
+def _binned(x, y, ok, bins):
+    """Mean of ``y`` over ``ok`` entries in each bin of ``x``: (centres, means, counts)."""
+    centres, means, counts = [], [], []
+    for lo, hi in zip(bins[:-1], bins[1:]):
+        sel = ok & (x >= lo) & (x < hi) if hi != bins[-1] else ok & (x >= lo) & (x <= hi)
+        if sel.any():
+            centres.append(0.5 * (lo + hi))
+            means.append(float(np.mean(y[sel])))
+            counts.append(int(sel.sum()))
+    return np.asarray(centres), np.asarray(means), np.asarray(counts)
+
+
+def table(body: dict) -> str:
+    """The summary as a Markdown table (overall, then per team size)."""
+    fmt = lambda v: "–" if v is None else f"{v:.4g}"
+    rows = [("all", body)] + [(f"N = {n}", b) for n, b in body.get("by_n_agents", {}).items()]
+    lines = ["| team | n | non-finite | diverged | settled | final error mean / median / p95 | "
+             "settling time mean / median / p95 (s) |", "|---|---|---|---|---|---|---|"]
+    for name, b in rows:
+        fe, st = b["final_error"], b["settling_time"]
+        n = b.get("n", b.get("n_complete"))
+        lines.append(f"| {name} | {n} | {b['n_nonfinite']} | {b['n_diverged']} | {b['n_settled']} | "
+                     f"{fmt(fe['mean'])} / {fmt(fe['median'])} / {fmt(fe['p95'])} | "
+                     f"{fmt(st['mean'])} / {fmt(st['median'])} / {fmt(st['p95'])} |")
+    return "\n".join(lines)
+
+
+def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) -> list[pathlib.Path]:
+    """Distributions of settling time and final error; success rate and
+    settling time against λmin(H), the number of leader-connected agents and N."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    ok = healthy(cols)
+    settled = ok & np.isfinite(cols["settling_time"])
+    written = []
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    fe = cols["final_error"][ok]
+    if fe.size:
+        ax[0].hist(np.log10(np.maximum(fe, 1e-12)), bins=40)
+    ax[0].axvline(np.log10(threshold), color="k", ls="--", lw=1, label=f"threshold {threshold:g}")
+    ax[0].set(xlabel="log10 final tracking error (m), worst agent", ylabel="scenarios", title="final error")
+    ax[0].legend()
+    if settled.any():
+        ax[1].hist(cols["settling_time"][settled], bins=40)
+    ax[1].set(xlabel=f"settling time to {threshold:g} m (s)", ylabel="scenarios",
+              title=f"settling time ({int(settled.sum())}/{int(ok.sum())} settled)")
+    fig.tight_layout()
+    written.append(out / "distributions.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+
+    lam = cols["lambda_min_h"]
+    against = [("lambda_min_h", "λmin(H)", lam, np.quantile(lam, np.linspace(0, 1, 11)) if lam.size else [0, 1]),
+               ("n_leader", "leader-connected agents", cols["n_leader"].astype(float),
+                np.arange(cols["n_leader"].min(), cols["n_leader"].max() + 2) - 0.5),
+               ("n_agents", "team size N", cols["n_agents"].astype(float),
+                np.arange(cols["n_agents"].min(), cols["n_agents"].max() + 2) - 0.5)]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6.5))
+    for j, (key, label, x, bins) in enumerate(against):
+        bins = np.unique(np.asarray(bins, float))
+        if bins.size < 2:
+            bins = np.array([bins[0] - 0.5, bins[0] + 0.5])
+        c, rate, cnt = _binned(x, settled.astype(float), ok, bins)
+        axes[0, j].plot(c, rate, "o-")
+        axes[0, j].set(xlabel=label, ylabel=f"fraction settled below {threshold:g} m", ylim=(-0.02, 1.02))
+        c, st, cnt = _binned(x, cols["settling_time"], settled, bins)
+        axes[1, j].plot(c, st, "o-")
+        axes[1, j].set(xlabel=label, ylabel="mean settling time of settled (s)")
+        axes[1, j].scatter(x[settled], cols["settling_time"][settled], s=3, alpha=0.25, color="gray")
+    fig.tight_layout()
+    written.append(out / "against_graph.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+
+    fam = cols["family"]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    names, rates = [], []
+    for i, f in enumerate(families):
+        sel = ok & (fam == i)
+        if sel.any():
+            names.append(f)
+            rates.append(float(settled[sel].mean()))
+    ax.bar(names, rates)
+    ax.set(ylabel=f"fraction settled below {threshold:g} m", title="by graph family", ylim=(0, 1))
+    fig.tight_layout()
+    written.append(out / "by_family.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+    return written
+
+
+def report_main(argv: list[str]) -> int:
+    """``mrmjax report DIR [--no-plots]``: DIR/summary.json, DIR/summary.md
+    (also printed) and DIR/plots/*.png from the complete chunks in DIR."""
+    ap = argparse.ArgumentParser(prog="mrmjax report", description="Summarise and plot a sweep directory.")
+    ap.add_argument("dir", help="a directory written by `mrmjax sweep`")
+    ap.add_argument("--no-plots", action="store_true", help="write the summary only")
+    args = ap.parse_args(argv)
+    out = pathlib.Path(args.dir)
+    try:
+        manifest = _store.read_manifest(out)
+        if manifest is None:
+            raise SweepError(f"{out} holds no sweep ({_store.MANIFEST} is missing)")
+        cols = _store.load_columns(out)
+    except SweepError as err:
+        print(f"mrmjax report: error: {err}", file=sys.stderr)
+        return 2
+    body = summary(cols, manifest["n_scenarios"])
+    old = out / "summary.json"
+    if old.is_file():
+        prev = json.loads(old.read_text())
+        if "timing" in prev:
+            body["timing"] = prev["timing"]
+    _store.atomic_write_bytes(old, json.dumps(body, indent=1).encode())
+    text = f"# Sweep {manifest['config']['name']}: {body['n_complete']}/{body['n_scenarios']} scenarios\n\n" + (
+        table(body) if cols else "no complete chunk yet") + "\n"
+    _store.atomic_write_bytes(out / "summary.md", text.encode())
+    print(text)
+    if cols and not args.no_plots:
+        for p in plots(cols, out / "plots", manifest["config"]["settle_threshold"],
+                       manifest["config"]["graph"]["families"]):
+            print(f"wrote {p}")
+    return 0
+
+
+__all__ = ["sweep_main", "report_main", "table", "plots"]

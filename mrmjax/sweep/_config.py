@@ -1,0 +1,275 @@
+"""Sweep files: a TOML description of a scenario distribution, validated eagerly.
+
+Every key is checked against :data:`SCHEMA` before anything is traced or
+compiled; a bad entry raises :class:`SweepError` naming it and saying how to
+mend it. A gain (and every other drawn quantity) is either a number (fixed) or
+a two-element ``[low, high]`` (uniform per scenario).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import pathlib
+import tomllib
+from typing import Any
+
+from mrmjax._system import CONTROLLERS, GAIN_NAMES
+
+FAMILIES = ("random", "ring", "path", "star", "complete")
+
+_NUM, _INT, _STR, _BOOL, _LIST, _RANGE, _INTS = "number", "integer", "string", "boolean", "array", "range", "ints"
+
+SCHEMA: dict[str, Any] = {
+    "name": _STR, "description": _STR, "seed": _INT, "n_scenarios": _INT, "chunk_size": _INT, "device_batch": _INT,
+    "n_agents": _INTS, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
+    "settle_threshold": _NUM, "diverged_error": _NUM, "distributed": _BOOL,
+    "integrator": {"dt": _NUM, "schedule": _LIST},
+    "graph": {"families": _LIST, "edge_probability": _NUM, "leader_count": _INTS, "leader_probability": _NUM,
+              "leader_weight": _NUM, "max_tries": _INT},
+    "leader": {"center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
+    "robot": {"l1": _NUM, "l2": _NUM, "m1": _NUM, "m2": _NUM, "lg1": _NUM, "lg2": _NUM,
+              "length_spread": _NUM, "mass_spread": _NUM},
+    "initial": {"task_radius": _NUM, "min_abs_sin_q2": _NUM, "qd_max": _NUM, "vhat_spread": _NUM,
+                "ahat_k_error": _NUM, "ahat_d_error": _NUM, "max_tries": _INT},
+    "gains": {k: _RANGE for k in GAIN_NAMES},
+    "singularity": {"w0": _NUM, "mu0": _NUM},
+    "observer": {"sign_eps": _NUM},
+}
+
+#: What a sweep file may omit: the paper's arm, leader and gains (spec section 8).
+DEFAULTS: dict[str, Any] = {
+    "name": "sweep", "description": "", "seed": 0, "chunk_size": 128, "device_batch": 32, "controller": "c29",
+    "horizon": 20.0, "save_every": 0.01, "settle_threshold": 1e-2, "diverged_error": 10.0, "distributed": False,
+    "integrator": {"dt": 1e-3, "schedule": []},
+    "graph": {"families": ["random"], "edge_probability": 0.5, "leader_count": [1, 1], "leader_weight": 1.0,
+              "max_tries": 64},
+    "leader": {"center": [1.0, 1.0], "radius": 0.5, "omega": 1.0, "phase": 0.0},
+    "robot": {"l1": 1.0, "l2": 1.2, "m1": 1.0, "m2": 1.0, "lg1": 0.5, "lg2": 0.6,
+              "length_spread": 0.0, "mass_spread": 0.0},
+    "initial": {"task_radius": 0.3, "min_abs_sin_q2": 0.3, "qd_max": 0.0, "vhat_spread": 0.0,
+                "ahat_k_error": 0.0, "ahat_d_error": 0.0, "max_tries": 64},
+    "gains": {"k1": 2.0, "k2": 8.0, "k3": 5.0, "k4": 5.0, "k5": 10.0, "k6": 10.0, "alpha": 20.0,
+              "gamma1": 3.0, "gamma2": 0.05, "gamma3": 1.0, "gamma4": 1.0, "lambda1": 10.0},
+    "singularity": {"w0": 0.5, "mu0": 0.3},
+    "observer": {"sign_eps": 0.0},
+}
+
+
+class SweepError(ValueError):
+    """A sweep file that cannot be run as written."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SweepSpec:
+    """A validated sweep: the merged configuration and what the runner needs.
+
+    Attributes:
+      config: the merged, checked dictionary (defaults filled in).
+      sizes: the team sizes, one group of scenarios per size.
+      per_size: scenarios per team size (``n_scenarios / len(sizes)``).
+      gains: ``{name: (low, high)}``; ``low == high`` for a fixed gain.
+      digest: SHA-256 of the canonical configuration (a resume must match it).
+    """
+
+    config: dict
+    sizes: tuple[int, ...]
+    per_size: int
+    gains: dict
+    digest: str
+
+    @property
+    def n_scenarios(self) -> int:
+        return self.per_size * len(self.sizes)
+
+    @property
+    def chunk_size(self) -> int:
+        return self.config["chunk_size"]
+
+    @property
+    def device_batch(self) -> int:
+        return self.config["device_batch"]
+
+    def __getitem__(self, key):
+        return self.config[key]
+
+    # Hashable by content, so compiled programs can be cached per spec.
+    def __hash__(self) -> int:
+        return hash(self.digest)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, SweepSpec) and other.digest == self.digest
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_keys(cfg: dict, schema: dict, prefix: str) -> None:
+    for key, value in cfg.items():
+        path = f"{prefix}{key}"
+        if key not in schema:
+            raise SweepError(f"unknown key {path!r}; known keys here: {', '.join(sorted(schema))}")
+        kind = schema[key]
+        if isinstance(kind, dict):
+            if not isinstance(value, dict):
+                raise SweepError(f"{path!r} must be a table ([{path}]), got {type(value).__name__}")
+            _check_keys(value, kind, path + ".")
+            continue
+        if kind == _RANGE:
+            ok = _is_num(value) or (isinstance(value, list) and len(value) == 2 and all(map(_is_num, value)))
+            want = "a number (fixed) or [low, high] (drawn uniformly)"
+        elif kind == _INTS:
+            ok = _is_int(value) or (isinstance(value, list) and len(value) > 0 and all(map(_is_int, value)))
+            want = "an integer or a list of integers"
+        else:
+            ok = {_NUM: _is_num(value), _INT: _is_int(value), _STR: isinstance(value, str),
+                  _BOOL: isinstance(value, bool), _LIST: isinstance(value, list)}[kind]
+            want = f"a {kind}"
+        if not ok:
+            raise SweepError(f"{path!r} must be {want}, got {value!r}")
+        for v in (value if isinstance(value, list) else [value]):
+            if _is_num(v) and not math.isfinite(v):
+                raise SweepError(f"{path!r} = {value} is not finite; give finite numbers")
+
+
+def _require(cond: bool, msg: str) -> None:
+    if not cond:
+        raise SweepError(msg)
+
+
+def read_sweep(source: str | pathlib.Path | dict) -> dict:
+    """The raw dict of a sweep file (TOML path or dict), keys checked."""
+    if isinstance(source, dict):
+        cfg = copy.deepcopy(source)
+    else:
+        p = pathlib.Path(source)
+        _require(p.is_file(), f"sweep file {str(source)!r} does not exist")
+        try:
+            cfg = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as err:
+            raise SweepError(f"{p}: not valid TOML: {err}") from None
+    _check_keys(cfg, SCHEMA, "")
+    return cfg
+
+
+def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
+    """Validate a sweep file (path or dict) and return its :class:`SweepSpec`.
+
+    Raises :class:`SweepError` for an unknown key, a wrong type, a negative
+    gain, a team of fewer than 2 agents, an empty leader-access set, and every
+    other entry the runner could not honour.
+    """
+    raw = read_sweep(source)
+    _require("n_scenarios" in raw, "n_scenarios is missing: how many scenarios to draw")
+    _require("n_agents" in raw, "n_agents is missing: the team size, or a list of sizes (one group each)")
+    cfg = _merge(DEFAULTS, raw)
+
+    sizes = cfg["n_agents"] if isinstance(cfg["n_agents"], list) else [cfg["n_agents"]]
+    for n in sizes:
+        _require(n >= 2, f"n_agents = {cfg['n_agents']}: a team needs at least 2 agents (got {n})")
+    _require(len(set(sizes)) == len(sizes), f"n_agents = {sizes} lists a size twice")
+    _require(cfg["n_scenarios"] >= 1, f"n_scenarios = {cfg['n_scenarios']} must be ≥ 1")
+    _require(cfg["n_scenarios"] % len(sizes) == 0,
+             f"n_scenarios = {cfg['n_scenarios']} must divide evenly over the {len(sizes)} team sizes {sizes}")
+    _require(cfg["chunk_size"] >= 1, f"chunk_size = {cfg['chunk_size']} must be ≥ 1")
+    _require(cfg["device_batch"] >= 1 and cfg["chunk_size"] % cfg["device_batch"] == 0,
+             f"device_batch = {cfg['device_batch']} must be ≥ 1 and divide chunk_size = {cfg['chunk_size']}")
+    _require(cfg["seed"] >= 0, f"seed = {cfg['seed']} must be ≥ 0")
+    _require(cfg["controller"] in ("c29", "c43"),
+             f"controller = {cfg['controller']!r}: a sweep runs a closed loop; choose 'c29' or 'c43' "
+             f"(known controllers: {', '.join(CONTROLLERS)})")
+    for key in ("horizon", "save_every", "settle_threshold", "diverged_error"):
+        _require(cfg[key] > 0, f"{key} = {cfg[key]} must be > 0")
+    n_save = round(cfg["horizon"] / cfg["save_every"])
+    _require(n_save >= 1 and abs(n_save * cfg["save_every"] - cfg["horizon"]) <= 1e-9 * cfg["horizon"],
+             f"horizon = {cfg['horizon']} must be a whole multiple of save_every = {cfg['save_every']}")
+
+    it = cfg["integrator"]
+    _require(it["dt"] > 0, f"integrator.dt = {it['dt']} must be > 0")
+    try:
+        sched = [(float(t), float(h)) for t, h in it["schedule"]]
+    except (TypeError, ValueError):
+        raise SweepError(f"integrator.schedule must be [[t_end, dt], ...], got {it['schedule']!r}") from None
+    for t, h in sched:
+        _require(t > 0 and h > 0, f"integrator.schedule entry [{t}, {h}]: t_end and dt must be > 0")
+    _require(sched == sorted(sched), "integrator.schedule must be in increasing t_end")
+    it["schedule"] = [list(p) for p in sched]
+
+    g = cfg["graph"]
+    _require(len(g["families"]) > 0, f"graph.families is empty; choose from {', '.join(FAMILIES)}")
+    for fam in g["families"]:
+        _require(fam in FAMILIES, f"graph.families entry {fam!r} is unknown; choose from {', '.join(FAMILIES)}")
+    _require(0 < g["edge_probability"] <= 1, f"graph.edge_probability = {g['edge_probability']} must be in (0, 1]")
+    _require(g["leader_weight"] > 0, f"graph.leader_weight = {g['leader_weight']} must be > 0")
+    _require(g["max_tries"] >= 1, f"graph.max_tries = {g['max_tries']} must be ≥ 1")
+    if "leader_probability" in raw.get("graph", {}):
+        _require("leader_count" not in raw["graph"], "graph: give one of leader_count or leader_probability, not both")
+        g.pop("leader_count")
+        p = g["leader_probability"]
+        _require(0 < p <= 1, f"graph.leader_probability = {p}: must be in (0, 1]; 0 would leave the leader set empty "
+                 "(H = L is singular, Lemma 2)")
+    else:
+        lc = g["leader_count"]
+        lo, hi = (lc, lc) if isinstance(lc, int) else (tuple(lc) if len(lc) == 2 else (None, None))
+        _require(lo is not None, f"graph.leader_count = {lc} must be a count or [low, high]")
+        _require(lo >= 1, f"graph.leader_count = {lc}: the leader-access set would be empty; every scenario needs "
+                 "at least 1 leader-connected agent (H = L is singular otherwise, Lemma 2)")
+        _require(lo <= hi, f"graph.leader_count = {lc}: low must be ≤ high")
+        _require(hi <= min(sizes), f"graph.leader_count = {lc} exceeds the smallest team ({min(sizes)} agents)")
+        g["leader_count"] = [lo, hi]
+
+    lead = cfg["leader"]
+    _require(len(lead["center"]) == 2 and all(map(_is_num, lead["center"])), "leader.center must be [x, y]")
+    _require(lead["radius"] >= 0, f"leader.radius = {lead['radius']} must be ≥ 0")
+
+    r = cfg["robot"]
+    for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
+        _require(r[key] > 0, f"robot.{key} = {r[key]} must be > 0")
+    for key in ("length_spread", "mass_spread"):
+        _require(0 <= r[key] < 1, f"robot.{key} = {r[key]} must be in [0, 1) (a relative half-width)")
+    # The leader's circle must stay inside every arm's annulus |l1 - l2| ≤ ρ ≤ l1 + l2.
+    rho = math.hypot(*lead["center"])
+    s = r["length_spread"]
+    outer = (r["l1"] + r["l2"]) * (1 - s)
+    inner = max(r["l1"] * (1 + s) - r["l2"] * (1 - s), r["l2"] * (1 + s) - r["l1"] * (1 - s), 0.0)
+    _require(rho + lead["radius"] <= outer and rho - lead["radius"] >= inner,
+             f"the leader's circle (|center| = {rho:.3g}, radius {lead['radius']}) leaves the workspace of some arm "
+             f"({inner:.3g} ≤ ρ ≤ {outer:.3g} with robot.length_spread = {s}); move leader.center or shrink the spread")
+
+    ini = cfg["initial"]
+    _require(ini["task_radius"] > 0, f"initial.task_radius = {ini['task_radius']} must be > 0")
+    _require(0 <= ini["min_abs_sin_q2"] < 1, f"initial.min_abs_sin_q2 = {ini['min_abs_sin_q2']} must be in [0, 1)")
+    for key in ("qd_max", "vhat_spread"):
+        _require(ini[key] >= 0, f"initial.{key} = {ini[key]} must be ≥ 0")
+    for key in ("ahat_k_error", "ahat_d_error"):
+        _require(0 <= ini[key] < 1, f"initial.{key} = {ini[key]} must be in [0, 1) (a relative half-width)")
+    _require(ini["max_tries"] >= 1, f"initial.max_tries = {ini['max_tries']} must be ≥ 1")
+
+    gains = {}
+    for k, v in cfg["gains"].items():
+        lo, hi = (v, v) if _is_num(v) else tuple(v)
+        _require(lo >= 0 and hi >= 0, f"gains.{k} = {v} is negative; gains must be ≥ 0")
+        _require(lo <= hi, f"gains.{k} = {v}: low must be ≤ high")
+        gains[k] = (float(lo), float(hi))
+    for key in ("w0", "mu0"):
+        _require(cfg["singularity"][key] > 0, f"singularity.{key} = {cfg['singularity'][key]} must be > 0")
+    _require(cfg["observer"]["sign_eps"] >= 0, f"observer.sign_eps = {cfg['observer']['sign_eps']} must be ≥ 0")
+
+    canon = json.dumps(cfg, sort_keys=True, separators=(",", ":"))
+    return SweepSpec(config=cfg, sizes=tuple(sizes), per_size=cfg["n_scenarios"] // len(sizes), gains=gains,
+                     digest=hashlib.sha256(canon.encode()).hexdigest())

@@ -1,0 +1,169 @@
+"""The compiled sweep program: draws in, per-scenario summaries out.
+
+One program per (team size, horizon, controller): the graph, gains, bodies and
+initial state are array leaves of the :class:`~mrmjax.sweep._sample.Draw`
+batch, so every chunk of every topology reuses it. The batch axis is sharded
+over every device with a one-axis :class:`jax.sharding.Mesh`.
+
+Every device always runs ``device_batch`` scenarios per call, whatever the
+device count: XLA's vectorised arithmetic rounds differently at different
+batch widths, so fixing the per-device width (and a scenario's lane in it) is
+what makes a sweep on four devices bit-identical to one on a single device.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from mrmjax._graph import Graph, lambda_min_h
+from mrmjax._integrate import RK4, segments
+from mrmjax._leader import Circle
+from mrmjax._rollout import rollout
+from mrmjax._system import Gains, Params, evaluate, initial_state, measure
+from mrmjax.robots import PlanarTwoLink
+from mrmjax.sweep._config import SweepSpec
+from mrmjax.sweep._sample import Draw
+
+#: Per-scenario scalar summaries the program returns (besides the draw itself).
+SUMMARY_FIELDS = (
+    "final_error", "mean_final_error", "peak_error", "settling_time", "ise", "effort", "peak_torque",
+    "peak_torque_after_1s", "min_w", "damping_active", "nonfinite", "diverged", "observer_error",
+    "ahat_k_error", "ahat_d_error", "lambda_min_h", "n_leader", "n_edges",
+)
+
+
+def tracking_save(params: Params, state, t: jax.Array) -> dict:
+    """What a sweep records per sample: each agent's tracking error
+    ``‖X_i − X0‖``, ``‖τ_i‖²`` and ``max_j |τ_ij|`` (3 N numbers)."""
+    x, _ = measure(params, state)
+    x0 = params.leader.derivatives(t, 0)[0]
+    _, aux = evaluate(params, state, t)
+    return dict(err=jnp.linalg.norm(x - x0, axis=-1), tau2=jnp.sum(aux.tau**2, -1),
+                tau_max=jnp.max(jnp.abs(aux.tau), -1))
+
+
+def integrator(spec: SweepSpec) -> RK4:
+    it = spec["integrator"]
+    return RK4(dt=it["dt"], schedule=tuple((float(t), float(h)) for t, h in it["schedule"]))
+
+
+def steps_per_scenario(spec: SweepSpec) -> int:
+    """RK4 steps one rollout takes (for agent-steps/s)."""
+    return sum(n_seg * n_sub for n_seg, n_sub, _ in segments(integrator(spec), spec["horizon"], spec["save_every"]))
+
+
+def _trapezoid(y: jax.Array, t: jax.Array) -> jax.Array:
+    return jnp.sum(0.5 * (y[1:] + y[:-1]) * jnp.diff(t))
+
+
+def params_of(spec: SweepSpec, d: Draw) -> Params:
+    """The :class:`mrmjax.Params` of one drawn scenario."""
+    lead, sing = spec["leader"], spec["singularity"]
+    f = lambda x: jnp.asarray(x, jnp.float64)
+    gains = Gains(**{k: f(v) for k, v in d.gains.items()})
+    n = d.a_k.shape[0]
+    return Params(
+        graph=Graph(d.adjacency, d.leader_access), gains=gains,
+        leader=Circle(f(lead["center"]), f(lead["radius"]), f(lead["omega"]), f(lead["phase"])),
+        a_k=d.a_k, a_d=d.a_d, base=jnp.zeros((n, 2)), w0=f(sing["w0"]), mu0=f(sing["mu0"]),
+        robot=PlanarTwoLink(gravity=False), controller=spec["controller"], sign_eps=float(spec["observer"]["sign_eps"]))
+
+
+def summarize_one(spec: SweepSpec, d: Draw) -> dict:
+    """Roll one scenario out and reduce it to :data:`SUMMARY_FIELDS` (pure; vmap it)."""
+    params = params_of(spec, d)
+    state0 = initial_state(params, d.q, d.qd, d.vhat, d.ahat_k, d.ahat_d)
+    sol = rollout(params, state0, spec["horizon"], save_every=spec["save_every"], integrator=integrator(spec),
+                  save=tracking_save)
+    ts, err = sol.ts, sol.ys["err"]
+    worst = jnp.max(err, -1)
+    thr = spec["settle_threshold"]
+    above = worst > thr
+    last_above = jnp.max(jnp.where(above, jnp.arange(ts.shape[0]), -1))
+    settled = ~above[-1]
+    nonfinite = sol.health.nonfinite | ~jnp.all(jnp.isfinite(worst))
+    settle = jnp.where(settled, jnp.where(last_above >= 0, ts[jnp.minimum(last_above + 1, ts.shape[0] - 1)], 0.0),
+                       jnp.inf)
+    tau_max = jnp.max(sol.ys["tau_max"], -1)
+    final = sol.final
+    rel = lambda est, true: jnp.max(jnp.linalg.norm(est - true, axis=-1) / jnp.linalg.norm(true, axis=-1))
+    xd_end = params.leader.derivatives(ts[-1], 1)[1]
+    out = dict(
+        final_error=worst[-1], mean_final_error=jnp.mean(err[-1]), peak_error=jnp.max(worst),
+        settling_time=jnp.where(nonfinite, jnp.nan, settle),
+        ise=_trapezoid(jnp.sum(err**2, -1), ts), effort=_trapezoid(jnp.sum(sol.ys["tau2"], -1), ts),
+        peak_torque=jnp.max(tau_max), peak_torque_after_1s=jnp.max(jnp.where(ts >= 1.0, tau_max, -jnp.inf)),
+        min_w=jnp.min(sol.health.min_w), damping_active=jnp.any(sol.health.damping_active), nonfinite=nonfinite,
+        diverged=~nonfinite & (worst[-1] > spec["diverged_error"]),
+        observer_error=jnp.max(jnp.linalg.norm(final.vhat - xd_end, axis=-1)),
+        ahat_k_error=rel(final.ahat_k, d.a_k), ahat_d_error=rel(final.ahat_d, d.a_d),
+        lambda_min_h=lambda_min_h(params.graph), n_leader=jnp.sum(d.leader_access > 0),
+        n_edges=jnp.sum(d.adjacency > 0) // 2)
+    return out
+
+
+@dataclasses.dataclass
+class Program:
+    """The compiled program of one team size, its sharding, and its timings.
+
+    ``batch`` is the scenarios per call, ``device_batch`` per device;
+    ``compile_seconds`` and ``n_compiles`` count its (single) compilation.
+    """
+
+    spec: SweepSpec
+    n_agents: int
+    mesh: Mesh
+    batch: int
+    fn: object
+    compiled: object = None
+    compile_seconds: float = 0.0
+    n_compiles: int = 0
+
+    @property
+    def sharding(self) -> NamedSharding:
+        return NamedSharding(self.mesh, PartitionSpec("batch"))
+
+    def _to_device(self, d: Draw):
+        put = lambda a: jax.make_array_from_callback(a.shape, self.sharding, lambda idx, a=a: a[idx])
+        return jax.tree.map(put, d)
+
+    def __call__(self, d: Draw) -> dict:
+        """Summaries of a padded batch of draws (NumPy in, NumPy out)."""
+        x = self._to_device(d)
+        if self.compiled is None:
+            t0 = time.perf_counter()
+            self.compiled = self.fn.lower(x).compile()
+            self.compile_seconds = time.perf_counter() - t0
+            self.n_compiles += 1
+        out = self.compiled(x)
+        if jax.process_count() > 1:
+            from jax.experimental import multihost_utils
+            out = multihost_utils.process_allgather(out, tiled=True)
+        return jax.tree.map(np.asarray, out)
+
+
+def program(spec: SweepSpec, n_agents: int, devices: tuple | None = None) -> Program:
+    """The (lazily compiled, cached) program for team size ``n_agents`` over
+    ``devices`` (default: every device of every process)."""
+    return _program(spec, n_agents, tuple(jax.devices()) if devices is None else tuple(devices))
+
+
+@functools.lru_cache(maxsize=None)
+def _program(spec: SweepSpec, n_agents: int, devs: tuple) -> Program:
+    mesh = Mesh(np.asarray(devs), ("batch",))
+    batch = spec.device_batch * len(devs)
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    # shard_map, not a GSPMD-partitioned vmap: each device runs exactly the
+    # one-device program on its device_batch scenarios (the partitioner's
+    # rewrite of the whole batch rounds differently, measured).
+    body = jax.shard_map(jax.vmap(lambda d: summarize_one(spec, d)), mesh=mesh, in_specs=PartitionSpec("batch"),
+                         out_specs=PartitionSpec("batch"), check_vma=False)
+    fn = jax.jit(body, in_shardings=sharding, out_shardings=sharding)
+    return Program(spec=spec, n_agents=n_agents, mesh=mesh, batch=batch, fn=fn)

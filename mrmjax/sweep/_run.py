@@ -1,0 +1,138 @@
+"""Running a sweep: the chunk plan, the loop over chunks, progress and resume."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+
+from mrmjax.sweep import _store
+from mrmjax.sweep._config import SweepError, SweepSpec
+from mrmjax.sweep._program import SUMMARY_FIELDS, program, steps_per_scenario
+from mrmjax.sweep._sample import Draw, draw_scenarios
+from mrmjax.sweep._stats import summary
+
+
+def plan(spec: SweepSpec) -> list[dict]:
+    """The chunks of a sweep, in order: one group of ``per_size`` scenarios per
+    team size, cut into ``chunk_size`` pieces. Scenario indices are global."""
+    out = []
+    for g, n in enumerate(spec.sizes):
+        lo = g * spec.per_size
+        for k, start in enumerate(range(lo, lo + spec.per_size, spec.chunk_size)):
+            stop = min(start + spec.chunk_size, lo + spec.per_size)
+            out.append({"name": f"n{n:02d}_{k:05d}", "n_agents": n, "start": start, "stop": stop})
+    return out
+
+
+def _columns(d: Draw, res: dict, n: int, indices: np.ndarray, keep: int) -> dict:
+    """One chunk's arrays: the summaries, then the scenario's own parameters."""
+    cut = lambda a: np.asarray(a)[:keep]
+    cols = {"index": indices[:keep].astype(np.int64), "n_agents": np.full(keep, n, np.int64)}
+    cols.update({k: cut(res[k]) for k in SUMMARY_FIELDS})
+    for f in ("adjacency", "leader_access", "family", "l1", "l2", "m1", "m2", "a_k", "a_d", "q", "qd", "vhat",
+              "ahat_k", "ahat_d"):
+        cols[f] = cut(getattr(d, f))
+    cols.update({f"gain_{k}": cut(v) for k, v in d.gains.items()})
+    return cols
+
+
+class Progress:
+    """A one-line progress report on stderr: scenarios/s, agent-steps/s, ETA.
+
+    Rates count run time only (compilation is reported apart)."""
+
+    def __init__(self, total: int, done: int, stream=None, enabled: bool = True):
+        self.total, self.done, self.stream, self.enabled = total, done, stream or sys.stderr, enabled
+        self.run_seconds, self.scenarios, self.agent_steps = 0.0, 0, 0
+
+    def update(self, n_scen: int, agent_steps: int, seconds: float, compile_seconds: float = 0.0) -> None:
+        self.done += n_scen
+        self.scenarios += n_scen
+        self.agent_steps += agent_steps
+        self.run_seconds += seconds
+        if not self.enabled:
+            return
+        rate = self.scenarios / max(self.run_seconds, 1e-9)
+        eta = (self.total - self.done) / max(rate, 1e-9)
+        width = 24
+        filled = int(width * self.done / max(self.total, 1))
+        extra = f"  (compiled in {compile_seconds:.1f} s)" if compile_seconds else ""
+        self.stream.write(f"sweep [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total}  "
+                          f"{rate:.1f} scenarios/s  {self.agent_steps / max(self.run_seconds, 1e-9):.3g} agent-steps/s  "
+                          f"ETA {eta:.0f} s{extra}\n")
+        self.stream.flush()
+
+
+def run_sweep(spec: SweepSpec, out: str | pathlib.Path, *, resume: bool = False, devices: tuple | None = None,
+              progress: bool = True, on_chunk: Callable[[dict], None] | None = None) -> dict:
+    """Run (or continue) a sweep into ``out``; returns the ``summary.json`` body.
+
+    Args:
+      spec: a validated :class:`SweepSpec`.
+      out: the result directory (created).
+      resume: continue from the complete chunks a previous run left; without
+        it an existing sweep in ``out`` is an error.
+      devices: the devices to shard over (default: all).
+      progress: write the progress line to stderr.
+      on_chunk: called after each chunk is written with its plan entry.
+    """
+    out = pathlib.Path(out)
+    writer = jax.process_index() == 0
+    steps = plan(spec)
+    manifest = _store.read_manifest(out)
+    if manifest is not None and not resume:
+        raise SweepError(f"{out} already holds a sweep ({_store.MANIFEST}); pass --resume to continue it, "
+                         "or choose another --out")
+    if manifest is not None and manifest["digest"] != spec.digest:
+        raise SweepError(f"{out} holds a sweep of a different file (digest {manifest['digest'][:12]}, this file "
+                         f"{spec.digest[:12]}); --resume needs the same sweep file, or choose another --out")
+    if manifest is None:
+        manifest = _store.new_manifest(spec, steps)
+    if writer:
+        (out / _store.CHUNK_DIR).mkdir(parents=True, exist_ok=True)
+        _store.remove_partials(out)
+        _store.write_manifest(out, manifest)
+
+    todo = [s for s in steps if not _store.chunk_complete(out, manifest, s["name"])]
+    bar = Progress(spec.n_scenarios, spec.n_scenarios - sum(s["stop"] - s["start"] for s in todo), enabled=progress)
+    n_steps = steps_per_scenario(spec)
+    t_start, compile_total, run_total, agent_steps = time.perf_counter(), 0.0, 0.0, 0
+    for s in todo:
+        n = s["n_agents"]
+        prog = program(spec, n, devices)
+        idx = np.arange(s["start"], s["stop"])
+        keep = idx.size
+        # Whole calls of prog.batch scenarios; the last is padded with repeats.
+        padded = np.concatenate([idx, np.full(-keep % prog.batch, idx[-1])])
+        d = draw_scenarios(spec, n, padded)
+        before = prog.compile_seconds
+        t0 = time.perf_counter()
+        parts = [prog(jax.tree.map(lambda a, lo=lo: a[lo:lo + prog.batch], d)) for lo in range(0, padded.size, prog.batch)]
+        res = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        compiled = prog.compile_seconds - before
+        seconds = time.perf_counter() - t0 - compiled
+        compile_total += compiled
+        run_total += seconds
+        agent_steps += keep * n * n_steps
+        if writer:
+            _store.write_chunk(out, manifest, s["name"], _columns(d, res, n, padded, keep),
+                               {"n_agents": n, "start": s["start"], "stop": s["stop"]})
+        bar.update(keep, keep * n * n_steps, seconds, compiled)
+        if on_chunk is not None:
+            on_chunk(s)
+
+    cols = _store.load_columns(out)
+    body = summary(cols, spec.n_scenarios)
+    body["timing"] = {"wall_seconds": time.perf_counter() - t_start, "compile_seconds": compile_total,
+                      "run_seconds": run_total, "scenarios_run": int(sum(s["stop"] - s["start"] for s in todo)),
+                      "agent_steps": int(agent_steps), "agent_steps_per_second": agent_steps / max(run_total, 1e-9),
+                      "rk4_steps_per_scenario": n_steps, "devices": [str(dv) for dv in (devices or jax.devices())]}
+    if writer:
+        _store.atomic_write_bytes(out / "summary.json", json.dumps(body, indent=1).encode())
+    return body

@@ -1,0 +1,209 @@
+"""Scenario distributions: one team's graph, bodies, initial state and gains
+drawn from an explicit ``jax.random`` key.
+
+Scenario ``i`` of a sweep uses ``fold_in(key(seed), i)`` and nothing else, so
+the same seed gives the same scenarios whatever the chunking or device count.
+Rejection sampling (a connected Erdős–Rényi graph, a non-empty leader set, an
+initial posture away from the singularity) runs on ``max_tries`` candidates
+at once and keeps the first that passes; a scenario none passes is flagged and
+:func:`draw_scenarios` raises eagerly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mrmjax._graph import complete, path, ring, star
+from mrmjax.sweep._config import SweepError, SweepSpec
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Draw:
+    """One scenario's own parameters (a batch of them under ``vmap``).
+
+    ``adjacency`` (N, N) and ``leader_access`` (N,) the graph; ``family`` the
+    index into ``graph.families``; ``l1, l2, m1, m2`` (N,) the true bodies,
+    ``a_k`` (N, 2), ``a_d`` (N, 3) their parameters; ``q, qd, vhat`` (N, 2)
+    the initial state; ``ahat_k, ahat_d`` the initial estimates; ``gains`` a
+    dict of scalars; ``ok_graph, ok_leader, ok_q`` whether rejection sampling
+    found an acceptable candidate.
+    """
+
+    adjacency: jax.Array
+    leader_access: jax.Array
+    family: jax.Array
+    l1: jax.Array
+    l2: jax.Array
+    m1: jax.Array
+    m2: jax.Array
+    a_k: jax.Array
+    a_d: jax.Array
+    q: jax.Array
+    qd: jax.Array
+    vhat: jax.Array
+    ahat_k: jax.Array
+    ahat_d: jax.Array
+    gains: dict
+    ok_graph: jax.Array
+    ok_leader: jax.Array
+    ok_q: jax.Array
+
+
+class _Uniforms:
+    """Consecutive slices of one ``U[0, 1)`` vector: a scenario makes a single
+    ``jax.random.uniform`` call (short to compile) and every draw takes its
+    share in a fixed order. With ``u = None`` it only counts (and yields zeros)."""
+
+    def __init__(self, u: jax.Array | None):
+        self.u, self.used = u, 0
+
+    def take(self, shape: tuple = ()) -> jax.Array:
+        size = math.prod(shape)
+        out = jnp.zeros(shape) if self.u is None else self.u[self.used:self.used + size].reshape(shape)
+        self.used += size
+        return out
+
+    def uniform(self, lo, hi, shape: tuple = ()) -> jax.Array:
+        return lo + (hi - lo) * self.take(shape)
+
+    def integer(self, lo: int, hi: int) -> jax.Array:
+        """Uniform on ``lo..hi`` inclusive."""
+        return jnp.clip(lo + jnp.floor(self.take() * (hi - lo + 1)).astype(jnp.int32), lo, hi)
+
+    def permutation(self, n: int) -> jax.Array:
+        return jnp.argsort(self.take((n,)))
+
+
+def _connected(a: jax.Array) -> jax.Array:
+    """Whether the undirected graph ``a`` is connected (reachability by squaring)."""
+    n = a.shape[-1]
+    reach = ((a + jnp.eye(n, dtype=a.dtype)) > 0).astype(a.dtype)
+    for _ in range(max(1, math.ceil(math.log2(n)))):
+        reach = (reach @ reach > 0).astype(a.dtype)
+    return jnp.all(reach[0] > 0)
+
+
+def _first(ok: jax.Array, values: jax.Array):
+    """The first candidate whose ``ok`` holds, and whether there was one."""
+    i = jnp.argmax(ok)
+    return values[i], ok[i]
+
+
+def _graph(spec: SweepSpec, n: int, rand: _Uniforms):
+    g = spec["graph"]
+    tries, families = g["max_tries"], g["families"]
+    # Erdős–Rényi G(n, p) conditioned on connectivity.
+    upper = jnp.triu(rand.take((tries, n, n)) < g["edge_probability"], 1)
+    cands = (upper | jnp.swapaxes(upper, -1, -2)).astype(jnp.float64)
+    er, ok_er = _first(jax.vmap(_connected)(cands), cands)
+    # Fixed families under a random relabelling of the agents.
+    fixed = {"ring": ring, "path": path, "star": star, "complete": complete}
+    perm = rand.permutation(n)
+    stack = jnp.stack([er if fam == "random" else jnp.asarray(fixed[fam](n))[perm][:, perm] for fam in families])
+    family = rand.integer(0, len(families) - 1)
+    is_random = jnp.isin(family, jnp.asarray([i for i, f in enumerate(families) if f == "random"] or [-1]))
+    ok_graph = jnp.where(is_random, ok_er, True)
+    # Leader access: a set of a drawn size, or each agent with a probability, never empty.
+    if "leader_probability" in g:
+        masks = rand.take((tries, n)) < g["leader_probability"]
+        mask, ok_leader = _first(jnp.any(masks, -1), masks)
+    else:
+        lo, hi = g["leader_count"]
+        count = rand.integer(lo, hi)
+        mask, ok_leader = jnp.argsort(rand.permutation(n)) < count, jnp.asarray(True)
+    return stack[family], jnp.where(mask, g["leader_weight"], 0.0), family, ok_graph, ok_leader
+
+
+def _posture(spec: SweepSpec, l1, l2, rand: _Uniforms):
+    """The team's initial joints: each end effector uniform in the disc of
+    ``task_radius`` around the leader's start, elbow up or down at random,
+    ``|sin q2| ≥ min_abs_sin_q2`` (inverse kinematics with the TRUE lengths)."""
+    ini, lead = spec["initial"], spec["leader"]
+    n, tries = l1.shape[0], ini["max_tries"]
+    x0 = jnp.asarray(lead["center"]) + lead["radius"] * jnp.array([jnp.cos(lead["phase"]), jnp.sin(lead["phase"])])
+    rad = ini["task_radius"] * jnp.sqrt(rand.take((n, tries)))
+    th = rand.uniform(0.0, 2 * jnp.pi, (n, tries))
+    sign = jnp.where(rand.take((n, tries)) < 0.5, 1.0, -1.0)
+    x = x0 + rad[..., None] * jnp.stack([jnp.cos(th), jnp.sin(th)], -1)
+    l1, l2 = l1[:, None], l2[:, None]
+    c2 = (jnp.sum(x**2, -1) - l1**2 - l2**2) / (2 * l1 * l2)
+    s2 = sign * jnp.sqrt(jnp.clip(1 - c2**2, 0.0, 1.0))
+    q2 = jnp.arctan2(s2, jnp.clip(c2, -1.0, 1.0))
+    q1 = jnp.arctan2(x[..., 1], x[..., 0]) - jnp.arctan2(l2 * s2, l1 + l2 * c2)
+    ok = (jnp.abs(c2) <= 1) & (jnp.abs(s2) >= ini["min_abs_sin_q2"])
+    return jax.vmap(_first)(ok, jnp.stack([q1, q2], -1))
+
+
+def _draw(spec: SweepSpec, n: int, rand: _Uniforms) -> Draw:
+    r, ini, lead = spec["robot"], spec["initial"], spec["leader"]
+    adjacency, access, family, ok_graph, ok_leader = _graph(spec, n, rand)
+
+    ls, ms = r["length_spread"], r["mass_spread"]
+    l1 = r["l1"] * (1 + rand.uniform(-ls, ls, (n,)))
+    l2 = r["l2"] * (1 + rand.uniform(-ls, ls, (n,)))
+    m1 = r["m1"] * (1 + rand.uniform(-ms, ms, (n,)))
+    m2 = r["m2"] * (1 + rand.uniform(-ms, ms, (n,)))
+    lg1, lg2 = l1 * (r["lg1"] / r["l1"]), l2 * (r["lg2"] / r["l2"])  # centres of mass scale with the links
+    a_k = jnp.stack([l1, l2], -1)
+    a_d = jnp.stack([m1 * lg1**2 + m2 * (l1**2 + lg2**2), m2 * l1 * lg2, m2 * lg2**2], -1)
+
+    q, ok_q = _posture(spec, l1, l2, rand)
+    qd = rand.uniform(-ini["qd_max"], ini["qd_max"], (n, 2))
+    th0 = lead["phase"]
+    xd0 = lead["radius"] * lead["omega"] * jnp.array([-jnp.sin(th0), jnp.cos(th0)])
+    vhat = xd0 + rand.uniform(-ini["vhat_spread"], ini["vhat_spread"], (n, 2))
+    ek, ed = ini["ahat_k_error"], ini["ahat_d_error"]
+    ahat_k = a_k * (1 + rand.uniform(-ek, ek, (n, 2)))
+    ahat_d = a_d * (1 + rand.uniform(-ed, ed, (n, 3)))
+    gains = {name: jnp.asarray(lo, jnp.float64) if lo == hi else rand.uniform(lo, hi)
+             for name, (lo, hi) in sorted(spec.gains.items())}
+    return Draw(adjacency=adjacency, leader_access=access, family=family, l1=l1, l2=l2, m1=m1, m2=m2,
+                a_k=a_k, a_d=a_d, q=q, qd=qd, vhat=vhat, ahat_k=ahat_k, ahat_d=ahat_d, gains=gains,
+                ok_graph=ok_graph, ok_leader=ok_leader, ok_q=jnp.all(ok_q))
+
+
+def n_uniforms(spec: SweepSpec, n: int) -> int:
+    """How many uniforms one scenario of ``n`` agents consumes."""
+    count = _Uniforms(None)
+    jax.eval_shape(lambda: _draw(spec, n, count))
+    return count.used
+
+
+def draw_one(spec: SweepSpec, n: int, key) -> Draw:
+    """One scenario of ``n`` agents from ``key`` (pure; vmap it over keys)."""
+    return _draw(spec, n, _Uniforms(jax.random.uniform(key, (n_uniforms(spec, n),), jnp.float64)))
+
+
+@functools.lru_cache(maxsize=None)
+def _sampler(spec: SweepSpec, n: int):
+    root = jax.random.key(spec["seed"])
+    return jax.jit(lambda i: draw_one(spec, n, jax.random.fold_in(root, i)))
+
+
+def draw_scenarios(spec: SweepSpec, n: int, indices) -> Draw:
+    """The scenarios ``indices`` (global, 0-based) of team size ``n``, as a
+    batched :class:`Draw` of NumPy arrays. Raises :class:`SweepError` when
+    rejection sampling found nothing for some scenario, naming the entry to change."""
+    idx = np.asarray(indices, dtype=np.uint32)
+    # One scenario per call of one compiled program: XLA's vectorised
+    # transcendentals round differently at different batch widths, and a draw
+    # must not depend on which scenarios share its chunk.
+    one = _sampler(spec, n)
+    d = jax.tree.map(lambda *a: np.stack(a), *[jax.tree.map(np.asarray, one(jnp.uint32(i))) for i in idx])
+    checks = (("ok_graph", "graph.edge_probability (raise it) or graph.max_tries",
+               "no connected Erdős–Rényi graph"),
+              ("ok_leader", "graph.leader_probability (raise it) or graph.max_tries", "no non-empty leader set"),
+              ("ok_q", "initial.task_radius, initial.min_abs_sin_q2 or initial.max_tries",
+               "no initial posture within reach and away from the singularity"))
+    for field, fix, what in checks:
+        bad = ~getattr(d, field)
+        if np.any(bad):
+            raise SweepError(f"scenario {int(idx[np.argmax(bad)])} (N = {n}): {what} in the tries allowed; change {fix}")
+    return d
