@@ -61,7 +61,8 @@ class Adaptive:
     only (``while_loop``): use :class:`RK4` for reverse-mode gradients.
 
     Attributes:
-      rtol, atol: error tolerances of the non-observer components.
+      rtol, atol: error tolerances of the non-observer components (raised to
+        50 machine epsilons where the dtype cannot resolve them: float32).
       safety: fraction of the stability limit used.
       h_max: largest step (sets the observer's accuracy).
       h_min: a step below this stalls the trajectory (reported, state NaN).

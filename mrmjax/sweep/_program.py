@@ -5,10 +5,13 @@ initial state are array leaves of the :class:`~mrmjax.sweep._sample.Draw`
 batch, so every chunk of every topology reuses it. The batch axis is sharded
 over every device with a one-axis :class:`jax.sharding.Mesh`.
 
-Every device always runs ``device_batch`` scenarios per call, whatever the
-device count: XLA's vectorised arithmetic rounds differently at different
-batch widths, so fixing the per-device width (and a scenario's lane in it) is
-what makes a sweep on four devices bit-identical to one on a single device.
+Every device runs ``device_batch`` scenarios per call, whatever the chunk size
+or device count (XLA's vectorised arithmetic can round differently at other
+widths). On one device count, results are bit-identical however the sweep is
+chunked, interrupted or resumed. Across device counts they agree to rounding
+only: XLA compiles a multi-device program (GSPMD, ``shard_map`` or ``pmap``
+alike, measured) through other passes than a one-device program, and the
+last bits of a few results differ (``tests/test_sweep.py`` bounds the gap).
 """
 
 from __future__ import annotations
@@ -32,6 +35,19 @@ from mrmjax.sweep._config import SweepSpec
 from mrmjax.sweep._sample import Draw
 
 #: Per-scenario scalar summaries the program returns (besides the draw itself).
+#: ``e_i(t) = ‖X_i − X0‖`` on the save grid, "worst" = max over agents:
+#: ``final_error`` worst at the horizon (``mean_final_error`` the agents' mean);
+#: ``peak_error`` worst over time; ``settling_time`` the first save time after
+#: which the worst error stays ≤ ``settle_threshold`` (inf: not settled by the
+#: horizon; NaN: non-finite run); ``ise`` ∫ Σ_i e_i² dt and ``effort``
+#: ∫ Σ_i ‖τ_i‖² dt (trapezoid on the save grid); ``peak_torque`` max |τ| at any
+#: step start (``Health.peak_torque``), ``peak_torque_after_1s`` on the save grid
+#: after 1 s; ``min_w`` min |det Ĵ| over agents and step starts;
+#: ``damping_active``, ``nonfinite`` health flags; ``diverged`` finite but the
+#: final worst error above ``diverged_error``; ``observer_error`` max_i
+#: ‖v̂_i − Ẋ0‖ at the horizon; ``ahat_k_error``, ``ahat_d_error`` the largest
+#: final relative estimate error; ``lambda_min_h`` λmin(H); ``n_leader``
+#: leader-connected agents; ``n_edges`` follower edges.
 SUMMARY_FIELDS = (
     "final_error", "mean_final_error", "peak_error", "settling_time", "ise", "effort", "peak_torque",
     "peak_torque_after_1s", "min_w", "damping_active", "nonfinite", "diverged", "observer_error",
@@ -99,7 +115,7 @@ def summarize_one(spec: SweepSpec, d: Draw) -> dict:
         final_error=worst[-1], mean_final_error=jnp.mean(err[-1]), peak_error=jnp.max(worst),
         settling_time=jnp.where(nonfinite, jnp.nan, settle),
         ise=_trapezoid(jnp.sum(err**2, -1), ts), effort=_trapezoid(jnp.sum(sol.ys["tau2"], -1), ts),
-        peak_torque=jnp.max(tau_max), peak_torque_after_1s=jnp.max(jnp.where(ts >= 1.0, tau_max, -jnp.inf)),
+        peak_torque=jnp.max(sol.health.peak_torque), peak_torque_after_1s=jnp.max(jnp.where(ts >= 1.0, tau_max, -jnp.inf)),
         min_w=jnp.min(sol.health.min_w), damping_active=jnp.any(sol.health.damping_active), nonfinite=nonfinite,
         diverged=~nonfinite & (worst[-1] > spec["diverged_error"]),
         observer_error=jnp.max(jnp.linalg.norm(final.vhat - xd_end, axis=-1)),
@@ -160,10 +176,5 @@ def _program(spec: SweepSpec, n_agents: int, devs: tuple) -> Program:
     mesh = Mesh(np.asarray(devs), ("batch",))
     batch = spec.device_batch * len(devs)
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    # shard_map, not a GSPMD-partitioned vmap: each device runs exactly the
-    # one-device program on its device_batch scenarios (the partitioner's
-    # rewrite of the whole batch rounds differently, measured).
-    body = jax.shard_map(jax.vmap(lambda d: summarize_one(spec, d)), mesh=mesh, in_specs=PartitionSpec("batch"),
-                         out_specs=PartitionSpec("batch"), check_vma=False)
-    fn = jax.jit(body, in_shardings=sharding, out_shardings=sharding)
+    fn = jax.jit(jax.vmap(lambda d: summarize_one(spec, d)), in_shardings=sharding, out_shardings=sharding)
     return Program(spec=spec, n_agents=n_agents, mesh=mesh, batch=batch, fn=fn)
