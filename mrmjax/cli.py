@@ -140,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in ("sweep", "report"):
         return _delegate("mrmjax.sweep", f"{argv[0]}_main", argv[1:])
+    if argv and argv[0] == "tune":
+        return _delegate("mrmjax.tune", "tune_main", argv[1:])
     ap = argparse.ArgumentParser(prog="mrmjax", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("reproduce", help="run the paper's four scenarios and write figures, metrics.json, .npz")
@@ -158,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     c.set_defaults(fn=cmd_check)
     sub.add_parser("sweep", help="Monte Carlo sweep: mrmjax sweep SWEEP.toml --out DIR [--resume]")
     sub.add_parser("report", help="plots and summary of a sweep: mrmjax report DIR")
+    sub.add_parser("tune", help="gain tuning with optax: mrmjax tune TUNE.toml --out DIR [--resume]")
     args = ap.parse_args(argv)
     from mrmjax._graph import GraphError
     from mrmjax._scenario import ScenarioError

@@ -1,0 +1,390 @@
+"""Differentiable gain tuning with optax (issue 4).
+
+The rollout is differentiated in reverse mode (fixed-step RK4 with per-sample
+checkpointing, smoothed ``sgn``) with respect to the log of every tuned gain,
+so gains stay positive. Each optimiser step draws a fresh mini-batch of
+scenarios around a base scenario; a non-finite loss or gradient backs off the
+learning rate and skips the update; the tuner state is checkpointed to disk
+after every step so a run resumes. Evaluation uses the exact ``sgn`` and the
+adaptive integrator on a held-out set drawn from another seed.
+
+    mrmjax tune TUNE.toml --out DIR [--resume]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import sys
+import time
+import tomllib
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import mrmjax
+from mrmjax._integrate import RK4
+from mrmjax._leader import observer_bounds
+from mrmjax._scenario import Scenario, ScenarioError
+from mrmjax._system import GAIN_NAMES, Gains, initial_state, measure
+from mrmjax.quantity import settle_time
+
+SCHEMA = {
+    "scenario": str, "horizon": (int, float), "save_every": (int, float), "tune": list, "sign_eps": (int, float),
+    "integrator": {"dt": (int, float), "schedule": list},
+    "objective": {"ise": (int, float), "effort": (int, float), "terminal": (int, float), "itse": (int, float),
+                  "peak_torque": (int, float), "lemma3": (int, float)},
+    "distribution": {"q": (int, float), "qd": (int, float), "vhat": (int, float), "ahat_k": (int, float),
+                     "ahat_d": (int, float)},
+    "optimizer": {"steps": int, "batch": int, "learning_rate": (int, float), "clip": (int, float), "seed": int},
+    "evaluation": {"n": int, "seed": int, "horizon": (int, float)},
+}
+DEFAULTS = {
+    "horizon": 3.0, "save_every": 0.01, "sign_eps": 0.05,
+    "integrator": {"dt": 1e-3, "schedule": [[1.0, 2.5e-5]]},
+    "objective": {"ise": 1.0, "effort": 0.0, "terminal": 0.0, "itse": 0.0, "peak_torque": 0.0, "lemma3": 0.0},
+    "distribution": {"q": 0.1, "qd": 0.2, "vhat": 0.5, "ahat_k": 0.1, "ahat_d": 0.3},
+    "optimizer": {"steps": 20, "batch": 4, "learning_rate": 0.05, "clip": 1.0, "seed": 0},
+    "evaluation": {"n": 16, "seed": 12345, "horizon": 20.0},
+}
+
+
+class TuneError(ValueError):
+    """A tuning file that cannot be run as written."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    base: Scenario
+    source: str
+    tune: tuple[str, ...]
+    horizon: float
+    save_every: float
+    sign_eps: float
+    integrator: RK4
+    objective: dict
+    distribution: dict
+    optimizer: dict
+    evaluation: dict
+
+
+def _check(cfg: dict, schema: dict, prefix: str = "") -> None:
+    for k, v in cfg.items():
+        path = prefix + k
+        if k not in schema:
+            raise TuneError(f"unknown key {path!r}; known keys here: {', '.join(sorted(schema))}")
+        kind = schema[k]
+        if isinstance(kind, dict):
+            if not isinstance(v, dict):
+                raise TuneError(f"{path!r} must be a table")
+            _check(v, kind, path + ".")
+        elif not isinstance(v, kind) or isinstance(v, bool):
+            raise TuneError(f"{path!r} has the wrong type: {v!r}")
+        elif isinstance(v, float) and not math.isfinite(v):
+            raise TuneError(f"{path!r} = {v} is not finite")
+        elif isinstance(v, (int, float)) and v < 0:
+            raise TuneError(f"{path!r} = {v} must be ≥ 0")
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = copy.deepcopy(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
+    """Read and validate a tuning file (eagerly, before anything compiles)."""
+    if isinstance(source, dict):
+        raw, where = copy.deepcopy(source), "<dict>"
+    else:
+        where = str(source)
+        try:
+            raw = tomllib.loads(pathlib.Path(source).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as err:
+            raise TuneError(f"{where}: {err}") from None
+    _check(raw, SCHEMA)
+    if "scenario" not in raw:
+        raise TuneError("'scenario' is missing: the base scenario (embedded name or path) to tune around")
+    if "tune" not in raw or not raw["tune"]:
+        raise TuneError(f"'tune' is missing or empty: list the gains to tune, from {', '.join(GAIN_NAMES)}")
+    unknown = [g for g in raw["tune"] if g not in GAIN_NAMES]
+    if unknown:
+        raise TuneError(f"tune: {unknown[0]!r} is not a gain; choose from {', '.join(GAIN_NAMES)}")
+    cfg = _merge(DEFAULTS, raw)
+    scen = cfg["scenario"]
+    if not isinstance(source, dict) and scen not in mrmjax.BUILTIN and not os.path.isabs(scen):
+        cand = pathlib.Path(source).parent / scen
+        scen = str(cand) if cand.exists() else scen
+    try:
+        base = mrmjax.load_scenario(scen, overrides={"observer": {"sign_eps": float(cfg["sign_eps"])}})
+    except ScenarioError as err:
+        raise TuneError(f"scenario: {err}") from None
+    if base.params.controller == "observer":
+        raise TuneError("scenario: tuning needs a controller (c29 or c43), not an observer-only scenario")
+    if cfg["sign_eps"] <= 0:
+        raise TuneError("sign_eps must be > 0: the exact sgn has no useful gradient")
+    for k in ("steps", "batch"):
+        if cfg["optimizer"][k] < 1:
+            raise TuneError(f"optimizer.{k} must be ≥ 1")
+    if cfg["evaluation"]["n"] < 1:
+        raise TuneError("evaluation.n must be ≥ 1")
+    sched = tuple((float(t), float(h)) for t, h in cfg["integrator"]["schedule"])
+    integ = RK4(dt=float(cfg["integrator"]["dt"]), schedule=sched, checkpoint=True)
+    return TuneConfig(base=base, source=str(scen), tune=tuple(raw["tune"]), horizon=float(cfg["horizon"]),
+                      save_every=float(cfg["save_every"]),
+                      sign_eps=float(cfg["sign_eps"]), integrator=integ, objective=cfg["objective"],
+                      distribution=cfg["distribution"], optimizer=cfg["optimizer"], evaluation=cfg["evaluation"])
+
+
+# -- scenarios around the base ---------------------------------------------------------
+def draw_states(cfg: TuneConfig, params, key: jax.Array, n: int):
+    """``n`` initial states around the base scenario's: uniform perturbations of
+    ``q``, ``q̇``, ``v̂`` (absolute) and ``â_k``, ``â_d`` (relative), sizes from
+    ``[distribution]``."""
+    s0, d = cfg.base.state0, cfg.distribution
+
+    def one(k):
+        ks = jax.random.split(k, 5)
+        u = lambda kk, x, w: jax.random.uniform(kk, x.shape, x.dtype, -w, w)
+        q = s0.q + u(ks[0], s0.q, d["q"])
+        qd = s0.qd + u(ks[1], s0.qd, d["qd"])
+        vhat = s0.vhat + u(ks[2], s0.vhat, d["vhat"])
+        ak = s0.ahat_k * (1 + u(ks[3], s0.ahat_k, d["ahat_k"]))
+        ad = s0.ahat_d * (1 + u(ks[4], s0.ahat_d, d["ahat_d"]))
+        return initial_state(params, q, qd, vhat, ak, ad)
+
+    return jax.vmap(one)(jax.random.split(key, n))
+
+
+# -- objective ---------------------------------------------------------------------------
+def _save(params, state, t):
+    x, _ = measure(params, state)
+    x0 = params.leader.derivatives(t, 0)[0]
+    e2 = jnp.mean(jnp.sum((x - x0) ** 2, -1))
+    _, aux = mrmjax.evaluate(params, state, t)
+    return {"e2": e2, "tau2": jnp.mean(jnp.sum(aux.tau**2, -1))}
+
+
+def gains_from(theta: dict, fixed: Gains) -> Gains:
+    return fixed.replace(**{k: jnp.exp(v) for k, v in theta.items()})
+
+
+def lemma3_violation(gains: Gains, lam_min: float, c12: float) -> jax.Array:
+    """Squared violations of Lemma 3's sufficient conditions (0 when they hold)."""
+    return jax.nn.relu(c12 - gains.k3) ** 2 + jax.nn.relu(gains.k1 - 4 * gains.k2 * lam_min) ** 2
+
+
+def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0.01):
+    """``loss(theta, states) -> (loss, terms)`` over a batch of initial states."""
+    params, w = cfg.base.params, cfg.objective
+    lam = float(mrmjax.lambda_min_h(params.graph))
+    c1, c2 = observer_bounds(params.leader, float(params.gains.k1), horizon)
+
+    def loss(theta, states):
+        gains = gains_from(theta, params.gains)
+        p = params.replace(gains=gains)
+        sols = jax.vmap(lambda s: mrmjax.rollout(p, s, horizon, save_every=save_every, integrator=integrator,
+                                                 save=_save))(states)
+        ts = sols.ts[0]
+        trap = lambda y: jnp.sum((y[:, 1:] + y[:, :-1]) * 0.5, -1) * save_every
+        terms = {
+            "ise": trap(sols.ys["e2"]),
+            "effort": trap(sols.ys["tau2"]),
+            "terminal": sols.ys["e2"][:, -1],
+            "itse": trap(sols.ys["e2"] * ts),
+            "peak_torque": jnp.max(sols.health.peak_torque, -1),
+        }
+        terms = {k: jnp.mean(v) for k, v in terms.items()}
+        terms["lemma3"] = lemma3_violation(gains, lam, c1 + c2)
+        total = sum(w[k] * terms[k] for k in terms if w[k] > 0)
+        return total, terms
+
+    return loss
+
+
+# -- the tuner -----------------------------------------------------------------------------
+def _optimizer(cfg: TuneConfig):
+    o = cfg.optimizer
+    return optax.chain(optax.clip_by_global_norm(o["clip"]),
+                       optax.inject_hyperparams(optax.adam)(learning_rate=o["learning_rate"]))
+
+
+def _save_ckpt(path: pathlib.Path, payload: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **payload)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def make_grad(cfg: TuneConfig):
+    """The jitted ``value_and_grad`` of the training loss (one compilation per
+    configuration shape; pass it to :func:`tune` to reuse it across runs)."""
+    return jax.jit(jax.value_and_grad(make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every), has_aux=True))
+
+
+def tune(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False, log=print, grad_fn=None) -> dict:
+    """Run the optimiser; returns ``{"theta", "history"}``. Checkpoints to
+    ``out/tuner_state.npz`` after every step; ``resume`` continues from it."""
+    out.mkdir(parents=True, exist_ok=True)
+    grad_fn = make_grad(cfg) if grad_fn is None else grad_fn
+    theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
+    opt = _optimizer(cfg)
+    opt_state = opt.init(theta)
+    history, start = [], 0
+    ckpt = out / "tuner_state.npz"
+    leaves, tdef = jax.tree.flatten(opt_state)
+    if resume and ckpt.exists():
+        z = np.load(ckpt)
+        theta = {k: jnp.asarray(z[f"theta_{k}"]) for k in cfg.tune}
+        opt_state = jax.tree.unflatten(tdef, [jnp.asarray(z[f"opt_{i}"]) for i in range(len(leaves))])
+        history = json.loads(str(z["history"]))
+        start = int(z["step"])
+        log(f"resumed at step {start}")
+    key = jax.random.PRNGKey(cfg.optimizer["seed"])
+    n_steps, batch = cfg.optimizer["steps"], cfg.optimizer["batch"]
+    t0 = time.perf_counter()
+    for step in range(start, n_steps):
+        states = draw_states(cfg, cfg.base.params, jax.random.fold_in(key, step), batch)
+        (value, terms), grads = grad_fn(theta, states)
+        finite = bool(np.isfinite(float(value))) and all(bool(np.isfinite(float(g))) for g in grads.values())
+        if finite:
+            updates, opt_state = opt.update(grads, opt_state, theta)
+            theta = optax.apply_updates(theta, updates)
+        else:  # back off: halve the learning rate, keep the gains
+            hp = opt_state[1].hyperparams
+            hp["learning_rate"] = hp["learning_rate"] * 0.5
+        rec = {"step": step, "loss": float(value), "finite": finite,
+               "gains": {k: float(jnp.exp(v)) for k, v in theta.items()},
+               "terms": {k: float(v) for k, v in terms.items()},
+               "learning_rate": float(opt_state[1].hyperparams["learning_rate"])}
+        history.append(rec)
+        leaves = jax.tree.leaves(opt_state)
+        _save_ckpt(ckpt, {**{f"theta_{k}": np.asarray(v) for k, v in theta.items()},
+                          **{f"opt_{i}": np.asarray(l) for i, l in enumerate(leaves)},
+                          "history": json.dumps(history), "step": step + 1})
+        el = time.perf_counter() - t0
+        done = step + 1 - start
+        eta = el / done * (n_steps - step - 1)
+        gains_s = " ".join(f"{k}={v:.4g}" for k, v in rec["gains"].items())
+        log(f"[{step + 1}/{n_steps}] loss {value:.5g} {'' if finite else '(non-finite: backed off) '}"
+            f"{gains_s}  {el:.0f}s elapsed, ~{eta:.0f}s left")
+    return {"theta": theta, "history": history}
+
+
+# -- evaluation ------------------------------------------------------------------------------
+def evaluate_gains(cfg: TuneConfig, gains: Gains, states, horizon: float) -> dict:
+    """Held-out figures with the exact ``sgn`` and the adaptive integrator."""
+    params = cfg.base.params.replace(gains=gains, sign_eps=0.0)
+    run = jax.jit(jax.vmap(lambda s: mrmjax.rollout(params, s, horizon, integrator=mrmjax.Adaptive(),
+                                                    save=_save_eval)))
+    sols = run(states)
+    ts = np.asarray(sols.ts[0])
+    e = np.asarray(sols.ys["emax"])
+    e2 = np.asarray(sols.ys["e2"])
+    ise = np.sum((e2[:, 1:] + e2[:, :-1]) * 0.5, -1) * (ts[1] - ts[0])
+    bad = np.asarray(sols.health.nonfinite) | ~np.isfinite(ise)
+    ok = ~bad
+    settle = []
+    for i in np.nonzero(ok)[0]:
+        st = settle_time(ts, e[i], 1e-2)
+        settle.append(np.inf if st is None else st)
+    peak = np.max(np.asarray(sols.health.peak_torque), -1)
+    med = float(np.median(settle)) if settle else None
+    return {
+        "ise_mean": float(np.mean(ise[ok])) if ok.any() else None,
+        "ise_max": float(np.max(ise[ok])) if ok.any() else None,
+        "settle_time_median": med if med is None or np.isfinite(med) else None,
+        "settled_fraction": float(np.mean(np.isfinite(settle))) if settle else 0.0,
+        "peak_torque_max": float(np.max(peak[ok])) if ok.any() else None,
+        "nonfinite_fraction": float(np.mean(bad)),
+        "n": int(len(ise)),
+        "per_scenario_ise": [float(x) for x in ise],
+        "_trace": (ts, e),
+    }
+
+
+def _save_eval(params, state, t):
+    x, _ = measure(params, state)
+    x0 = params.leader.derivatives(t, 0)[0]
+    d2 = jnp.sum((x - x0) ** 2, -1)
+    return {"e2": jnp.mean(d2), "emax": jnp.sqrt(jnp.max(d2))}
+
+
+def _fragment(cfg: TuneConfig, gains: dict) -> str:
+    lines = [f"# Gains tuned by `mrmjax tune` around {cfg.source}.", f'extends = "{cfg.source}"',
+             f'name = "{pathlib.Path(cfg.source).stem}_tuned"', "", "[gains]"]
+    lines += [f"{k} = {v!r}" for k, v in gains.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _plots(out: pathlib.Path, history: list, paper: dict, tuned: dict) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.semilogy([h["step"] for h in history], [h["loss"] for h in history], "o-")
+    ax.set(xlabel="step", ylabel="loss", title="tuning loss (training mini-batches)")
+    fig.tight_layout()
+    fig.savefig(out / "loss.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for label, r in (("paper gains", paper), ("tuned gains", tuned)):
+        ts, e = r["_trace"]
+        ax.semilogy(ts, np.nanmedian(e, 0), label=f"{label} (median)")
+        ax.fill_between(ts, np.nanmin(e, 0), np.nanmax(e, 0), alpha=0.2)
+    ax.axhline(1e-2, color="k", lw=0.5)
+    ax.set(xlabel="t [s]", ylabel="max_i ‖X_i − X0‖ [m]", title="held-out scenarios: before / after")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "before_after.png", dpi=110)
+    plt.close(fig)
+    return ["loss.png", "before_after.png"]
+
+
+def tune_main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="mrmjax tune")
+    ap.add_argument("config")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--resume", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        cfg = load_config(args.config)
+    except TuneError as err:
+        print(f"mrmjax tune: {err}", file=sys.stderr)
+        return 2
+    out = pathlib.Path(args.out)
+    res = tune(cfg, out, resume=args.resume, log=lambda s: print(s, file=sys.stderr, flush=True))
+    tuned_gains = {k: float(jnp.exp(v)) for k, v in res["theta"].items()}
+    ev = cfg.evaluation
+    held = draw_states(cfg, cfg.base.params, jax.random.PRNGKey(ev["seed"]), ev["n"])
+    print(f"evaluating on {ev['n']} held-out scenarios over {ev['horizon']:g} s ...", file=sys.stderr, flush=True)
+    paper = evaluate_gains(cfg, cfg.base.params.gains.replace(), held, float(ev["horizon"]))
+    tuned = evaluate_gains(cfg, gains_from(res["theta"], cfg.base.params.gains), held, float(ev["horizon"]))
+    figs = _plots(out, res["history"], paper, tuned)
+    strip = lambda r: {k: v for k, v in r.items() if not k.startswith("_")}
+    report = {"paper": strip(paper), "tuned": strip(tuned),
+              "paper_gains": {k: float(getattr(cfg.base.params.gains, k)) for k in cfg.tune},
+              "tuned_gains": tuned_gains, "evaluation_horizon": float(ev["horizon"]),
+              "training_horizon": cfg.horizon, "figures": figs}
+    if paper["ise_mean"] and tuned["ise_mean"]:
+        report["ise_mean_ratio"] = tuned["ise_mean"] / paper["ise_mean"]
+    (out / "evaluation.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "tuned.toml").write_text(_fragment(cfg, tuned_gains))
+    print(json.dumps({k: report[k] for k in ("paper_gains", "tuned_gains")}, indent=1))
+    for k in ("ise_mean", "ise_max", "settle_time_median", "peak_torque_max", "nonfinite_fraction"):
+        print(f"{k:>20}: paper {paper[k]}  tuned {tuned[k]}")
+    print(f"wrote {out}/evaluation.json, tuned.toml, {', '.join(figs)}")
+    return 0

@@ -1,0 +1,93 @@
+"""Gain tuning: gradients against central finite differences per gain (float64),
+forward against reverse mode, the tuner's back-off and resume, bad files."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrmjax
+from mrmjax import tune
+
+USED = {"c29": ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"],
+        "c43": ["k1", "k2", "k3", "k5", "k6", "alpha", "gamma1", "gamma3", "gamma4", "lambda1"]}
+
+
+def _cfg(scenario="sim2", **kw):
+    raw = {"scenario": scenario, "tune": USED["c29" if scenario == "sim2" else "c43"], "horizon": 0.002, "save_every": 0.001,
+           "integrator": {"dt": 2e-5, "schedule": []},
+           "objective": {"ise": 1.0, "effort": 1e-9, "terminal": 1.0, "itse": 1.0, "lemma3": 1.0},
+           "optimizer": {"steps": 2, "batch": 2}}
+    return tune.load_config(tune._merge(raw, kw))
+
+
+@pytest.mark.parametrize("scenario", ["sim2", "sim3"])
+def test_gradient_matches_finite_differences_per_gain(scenario):
+    cfg = _cfg(scenario)
+    loss = tune.make_loss(cfg, cfg.horizon, cfg.integrator, save_every=0.001)
+    f = jax.jit(lambda th, s: loss(th, s)[0])
+    states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 2)
+    theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
+    grad = jax.jit(jax.grad(f))(theta, states)
+    fwd = jax.jit(jax.jacfwd(f))(theta, states) if scenario == "sim3" else grad
+    scale = max(abs(float(g)) for g in grad.values())
+    for k in cfg.tune:
+        d = 1e-5
+        fd = (f({**theta, k: theta[k] + d}, states) - f({**theta, k: theta[k] - d}, states)) / (2 * d)
+        g = float(grad[k])
+        assert g == pytest.approx(float(fwd[k]), rel=1e-9, abs=1e-12 * scale), k
+        if abs(g) > 1e-3 * scale:  # below that, FD roundoff (eps·|f|/d) dominates
+            assert abs(g - float(fd)) <= 1e-4 * abs(g), (k, g, float(fd))
+
+
+def test_lemma3_penalty():
+    g = mrmjax.load_scenario("sim2").params.gains
+    assert float(tune.lemma3_violation(g, 0.382, 3.162)) == 0.0
+    assert float(tune.lemma3_violation(g.replace(k3=jnp.asarray(3.0)), 0.382, 3.162)) == pytest.approx(0.162**2)
+
+
+def test_resume_matches_uninterrupted(tmp_path):
+    """Forward against reverse mode is checked on sim3 above; here a run stopped
+    after 2 of 3 steps and resumed from its checkpoint ends bit-identical."""
+    cfg3 = _cfg(optimizer={"steps": 3, "batch": 2})
+    g = tune.make_grad(cfg3)
+    full = tune.tune(cfg3, tmp_path / "full", log=lambda s: None, grad_fn=g)
+    cfg2 = _cfg(optimizer={"steps": 2, "batch": 2})
+    tune.tune(cfg2, tmp_path / "part", log=lambda s: None, grad_fn=g)
+    resumed = tune.tune(cfg3, tmp_path / "part", resume=True, log=lambda s: None, grad_fn=g)
+    assert len(resumed["history"]) == 3 and all(h["finite"] for h in resumed["history"])
+    for k in cfg3.tune:
+        assert float(resumed["theta"][k]) == float(full["theta"][k])
+    base = {k: float(getattr(cfg3.base.params.gains, k)) for k in cfg3.tune}
+    assert any(resumed["history"][-1]["gains"][k] != base[k] for k in cfg3.tune)
+
+
+def test_back_off_on_non_finite(tmp_path):
+    """An integrator step the stiff start cannot take gives a non-finite loss:
+    the tuner halves its learning rate and keeps the gains."""
+    cfg = _cfg(integrator={"dt": 1e-3, "schedule": []}, horizon=0.05, save_every=0.01)
+    res = tune.tune(cfg, tmp_path, log=lambda s: None)
+    h = res["history"]
+    assert not h[0]["finite"] and h[1]["learning_rate"] == pytest.approx(h[0]["learning_rate"] / 2)
+    assert h[0]["gains"]["k4"] == pytest.approx(5.0)
+
+
+@pytest.mark.parametrize("raw, match", [
+    ({"scenario": "sim2", "tune": ["k4"], "colour": 1}, "unknown key 'colour'"),
+    ({"scenario": "sim2", "tune": ["kp"]}, "'kp' is not a gain"),
+    ({"scenario": "sim2", "tune": []}, "'tune' is missing or empty"),
+    ({"tune": ["k4"]}, "'scenario' is missing"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"learning_rate": -1.0}}, "must be ≥ 0"),
+    ({"scenario": "sim1a", "tune": ["k1"]}, "needs a controller"),
+    ({"scenario": "sim2", "tune": ["k4"], "sign_eps": 0.0}, "sign_eps must be > 0"),
+])
+def test_bad_tune_files(raw, match):
+    with pytest.raises(tune.TuneError, match=match):
+        tune.load_config(raw)
+
+
+def test_example_file_loads():
+    cfg = tune.load_config("experiments/tune/small.toml")
+    assert cfg.tune == ("k4", "alpha", "gamma1", "gamma2") and cfg.integrator.checkpoint
