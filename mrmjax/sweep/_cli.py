@@ -38,6 +38,8 @@ def sweep_main(argv: list[str]) -> int:
     except SweepError as err:
         print(f"mrmjax sweep: error: {err}", file=sys.stderr)
         return 2
+    if "n_complete" not in body:  # not process 0 of a multi-host run
+        return 0
     t = body["timing"]
     fe, st = body["final_error"], body["settling_time"]
     fmt = lambda v: "n/a" if v is None else f"{v:.4g}"
@@ -48,14 +50,14 @@ def sweep_main(argv: list[str]) -> int:
     return 0
 
 
-def _binned(x, y, ok, bins):
-    """Mean of ``y`` over ``ok`` entries in each bin of ``x``: (centres, means, counts)."""
+def _binned(x, y, ok, bins, stat=np.mean):
+    """``stat`` of ``y`` over ``ok`` entries in each bin of ``x``: (centres, values, counts)."""
     centres, means, counts = [], [], []
     for lo, hi in zip(bins[:-1], bins[1:]):
         sel = ok & (x >= lo) & (x < hi) if hi != bins[-1] else ok & (x >= lo) & (x <= hi)
         if sel.any():
-            centres.append(0.5 * (lo + hi))
-            means.append(float(np.mean(y[sel])))
+            centres.append(float(np.mean(x[sel])))
+            means.append(float(stat(y[sel])))
             counts.append(int(sel.sum()))
     return np.asarray(centres), np.asarray(means), np.asarray(counts)
 
@@ -76,8 +78,10 @@ def table(body: dict) -> str:
 
 
 def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) -> list[pathlib.Path]:
-    """Distributions of settling time and final error; success rate and
-    settling time against λmin(H), the number of leader-connected agents and N."""
+    """Distributions of settling time and final error; success rate (settled
+    below the threshold), settling time and final error against λmin(H), the
+    number of leader-connected agents and N; success rate per graph family.
+    Non-finite and diverged scenarios are left out of every panel."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -109,7 +113,7 @@ def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) 
                 np.arange(cols["n_leader"].min(), cols["n_leader"].max() + 2) - 0.5),
                ("n_agents", "team size N", cols["n_agents"].astype(float),
                 np.arange(cols["n_agents"].min(), cols["n_agents"].max() + 2) - 0.5)]
-    fig, axes = plt.subplots(2, 3, figsize=(13, 6.5))
+    fig, axes = plt.subplots(3, 3, figsize=(13, 9.5))
     for j, (key, label, x, bins) in enumerate(against):
         bins = np.unique(np.asarray(bins, float))
         if bins.size < 2:
@@ -121,6 +125,10 @@ def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) 
         axes[1, j].plot(c, st, "o-")
         axes[1, j].set(xlabel=label, ylabel="mean settling time of settled (s)")
         axes[1, j].scatter(x[settled], cols["settling_time"][settled], s=3, alpha=0.25, color="gray")
+        c, fe, cnt = _binned(x, cols["final_error"], ok, bins, stat=np.median)
+        axes[2, j].scatter(x[ok], cols["final_error"][ok], s=3, alpha=0.25, color="gray")
+        axes[2, j].plot(c, fe, "o-")
+        axes[2, j].set(xlabel=label, ylabel="final tracking error (m), median", yscale="log")
     fig.tight_layout()
     written.append(out / "against_graph.png")
     fig.savefig(written[-1], dpi=120)
@@ -166,7 +174,7 @@ def report_main(argv: list[str]) -> int:
         if "timing" in prev:
             body["timing"] = prev["timing"]
     _store.atomic_write_bytes(old, json.dumps(body, indent=1).encode())
-    text = f"# Sweep {manifest['config']['name']}: {body['n_complete']}/{body['n_scenarios']} scenarios\n\n" + (
+    text = f"# Sweep `{manifest['config']['name']}`: {body['n_complete']}/{body['n_scenarios']} scenarios\n\n" + (
         table(body) if cols else "no complete chunk yet") + "\n"
     _store.atomic_write_bytes(out / "summary.md", text.encode())
     print(text)

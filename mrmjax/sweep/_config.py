@@ -19,7 +19,7 @@ from typing import Any
 
 from mrmjax._system import CONTROLLERS, GAIN_NAMES
 
-FAMILIES = ("random", "ring", "path", "star", "complete")
+FAMILIES = ("random", "geometric", "ring", "path", "star", "complete")
 
 _NUM, _INT, _STR, _BOOL, _LIST, _RANGE, _INTS = "number", "integer", "string", "boolean", "array", "range", "ints"
 
@@ -28,7 +28,7 @@ SCHEMA: dict[str, Any] = {
     "n_agents": _INTS, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
     "settle_threshold": _NUM, "diverged_error": _NUM, "distributed": _BOOL,
     "integrator": {"dt": _NUM, "schedule": _LIST},
-    "graph": {"families": _LIST, "edge_probability": _NUM, "leader_count": _INTS, "leader_probability": _NUM,
+    "graph": {"families": _LIST, "edge_probability": _NUM, "geometric_radius": _NUM, "leader_count": _INTS, "leader_probability": _NUM,
               "leader_weight": _NUM, "max_tries": _INT},
     "leader": {"center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
     "robot": {"l1": _NUM, "l2": _NUM, "m1": _NUM, "m2": _NUM, "lg1": _NUM, "lg2": _NUM,
@@ -38,6 +38,7 @@ SCHEMA: dict[str, Any] = {
     "gains": {k: _RANGE for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
+    "trajectories": {"indices": _LIST, "every": _NUM},
 }
 
 #: What a sweep file may omit: the paper's arm, leader and gains (spec section 8).
@@ -45,7 +46,7 @@ DEFAULTS: dict[str, Any] = {
     "name": "sweep", "description": "", "seed": 0, "chunk_size": 128, "device_batch": 32, "controller": "c29",
     "horizon": 20.0, "save_every": 0.01, "settle_threshold": 1e-2, "diverged_error": 10.0, "distributed": False,
     "integrator": {"dt": 1e-3, "schedule": []},
-    "graph": {"families": ["random"], "edge_probability": 0.5, "leader_count": [1, 1], "leader_weight": 1.0,
+    "graph": {"families": ["random"], "edge_probability": 0.5, "geometric_radius": 0.5, "leader_count": [1, 1], "leader_weight": 1.0,
               "max_tries": 64},
     "leader": {"center": [1.0, 1.0], "radius": 0.5, "omega": 1.0, "phase": 0.0},
     "robot": {"l1": 1.0, "l2": 1.2, "m1": 1.0, "m2": 1.0, "lg1": 0.5, "lg2": 0.6,
@@ -56,6 +57,7 @@ DEFAULTS: dict[str, Any] = {
               "gamma1": 3.0, "gamma2": 0.05, "gamma3": 1.0, "gamma4": 1.0, "lambda1": 10.0},
     "singularity": {"w0": 0.5, "mu0": 0.3},
     "observer": {"sign_eps": 0.0},
+    "trajectories": {"indices": [], "every": 0.1},
 }
 
 
@@ -215,6 +217,8 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     for fam in g["families"]:
         _require(fam in FAMILIES, f"graph.families entry {fam!r} is unknown; choose from {', '.join(FAMILIES)}")
     _require(0 < g["edge_probability"] <= 1, f"graph.edge_probability = {g['edge_probability']} must be in (0, 1]")
+    _require(0 < g["geometric_radius"] <= math.sqrt(2),
+             f"graph.geometric_radius = {g['geometric_radius']} must be in (0, √2] (agents live in the unit square)")
     _require(g["leader_weight"] > 0, f"graph.leader_weight = {g['leader_weight']} must be > 0")
     _require(g["max_tries"] >= 1, f"graph.max_tries = {g['max_tries']} must be ≥ 1")
     if "leader_probability" in raw.get("graph", {}):
@@ -269,6 +273,15 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     for key in ("w0", "mu0"):
         _require(cfg["singularity"][key] > 0, f"singularity.{key} = {cfg['singularity'][key]} must be > 0")
     _require(cfg["observer"]["sign_eps"] >= 0, f"observer.sign_eps = {cfg['observer']['sign_eps']} must be ≥ 0")
+
+    tr = cfg["trajectories"]
+    for i in tr["indices"]:
+        _require(_is_int(i) and 0 <= i < cfg["n_scenarios"],
+                 f"trajectories.indices entry {i!r} must be a scenario index in 0..{cfg['n_scenarios'] - 1}")
+    k = round(tr["every"] / cfg["save_every"])
+    _require(k >= 1 and abs(k * cfg["save_every"] - tr["every"]) <= 1e-9 * tr["every"],
+             f"trajectories.every = {tr['every']} must be a whole multiple of save_every = {cfg['save_every']}")
+    tr["indices"] = sorted(set(tr["indices"]))
 
     canon = json.dumps(cfg, sort_keys=True, separators=(",", ":"))
     return SweepSpec(config=cfg, sizes=tuple(sizes), per_size=cfg["n_scenarios"] // len(sizes), gains=gains,

@@ -28,7 +28,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mrmjax._graph import Graph, lambda_min_h
 from mrmjax._integrate import RK4, segments
 from mrmjax._leader import Circle
-from mrmjax._rollout import rollout
+from mrmjax._rollout import default_save, rollout
 from mrmjax._system import Gains, Params, evaluate, initial_state, measure
 from mrmjax.robots import PlanarTwoLink
 from mrmjax.sweep._config import SweepSpec
@@ -123,6 +123,27 @@ def summarize_one(spec: SweepSpec, d: Draw) -> dict:
         lambda_min_h=lambda_min_h(params.graph), n_leader=jnp.sum(d.leader_access > 0),
         n_edges=jnp.sum(d.adjacency > 0) // 2)
     return out
+
+
+def trajectory_one(spec: SweepSpec, d: Draw) -> dict:
+    """One scenario's decimated trajectory: ``t`` and the fields of
+    :func:`mrmjax.default_save` (``X0, Xd0, X, q, qd, tau, vhat, ahat_d,
+    ahat_k``) every ``trajectories.every`` seconds, integrated exactly as the
+    summaries were (same save grid, same steps)."""
+    params = params_of(spec, d)
+    state0 = initial_state(params, d.q, d.qd, d.vhat, d.ahat_k, d.ahat_d)
+    sol = rollout(params, state0, spec["horizon"], save_every=spec["save_every"], integrator=integrator(spec),
+                  save=default_save)
+    k = round(spec["trajectories"]["every"] / spec["save_every"])
+    return {"t": sol.ts[::k], **{f: v[::k] for f, v in sol.ys.items()}}
+
+
+@functools.lru_cache(maxsize=None)
+def trajectory_program(spec: SweepSpec, n_agents: int):
+    """The jitted one-scenario :func:`trajectory_one` (compiled once per team
+    size, on the default device; only for sweeps that ask for trajectories)."""
+    del n_agents  # part of the cache key: the shapes differ per team size
+    return jax.jit(lambda d: trajectory_one(spec, d))
 
 
 @dataclasses.dataclass

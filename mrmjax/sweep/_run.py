@@ -13,7 +13,7 @@ import numpy as np
 
 from mrmjax.sweep import _store
 from mrmjax.sweep._config import SweepError, SweepSpec
-from mrmjax.sweep._program import SUMMARY_FIELDS, program, steps_per_scenario
+from mrmjax.sweep._program import SUMMARY_FIELDS, program, steps_per_scenario, trajectory_program
 from mrmjax.sweep._sample import Draw, draw_scenarios
 from mrmjax.sweep._stats import summary
 
@@ -40,6 +40,20 @@ def _columns(d: Draw, res: dict, n: int, indices: np.ndarray, keep: int) -> dict
         cols[f] = cut(getattr(d, f))
     cols.update({f"gain_{k}": cut(v) for k, v in d.gains.items()})
     return cols
+
+
+def _trajectories(spec: SweepSpec, d: Draw, n: int, indices: np.ndarray, keep: int) -> dict:
+    """``traj_index`` and ``traj_<field>`` for the chunk's scenarios listed in
+    ``trajectories.indices`` (empty when there are none)."""
+    wanted = set(spec["trajectories"]["indices"])
+    rows = [j for j in range(keep) if int(indices[j]) in wanted]
+    if not rows:
+        return {}
+    fn = trajectory_program(spec, n)
+    runs = [jax.tree.map(np.asarray, fn(jax.tree.map(lambda a, j=j: a[j], d))) for j in rows]
+    out = {"traj_index": indices[rows].astype(np.int64)}
+    out.update({f"traj_{k}": np.stack([r[k] for r in runs]) for k in runs[0]})
+    return out
 
 
 class Progress:
@@ -121,18 +135,19 @@ def run_sweep(spec: SweepSpec, out: str | pathlib.Path, *, resume: bool = False,
         run_total += seconds
         agent_steps += keep * n * n_steps
         if writer:
-            _store.write_chunk(out, manifest, s["name"], _columns(d, res, n, padded, keep),
-                               {"n_agents": n, "start": s["start"], "stop": s["stop"]})
+            arrays = _columns(d, res, n, padded, keep) | _trajectories(spec, d, n, padded, keep)
+            _store.write_chunk(out, manifest, s["name"], arrays, {"n_agents": n, "start": s["start"], "stop": s["stop"]})
         bar.update(keep, keep * n * n_steps, seconds, compiled)
         if on_chunk is not None:
             on_chunk(s)
 
-    cols = _store.load_columns(out)
-    body = summary(cols, spec.n_scenarios)
-    body["timing"] = {"wall_seconds": time.perf_counter() - t_start, "compile_seconds": compile_total,
-                      "run_seconds": run_total, "scenarios_run": int(sum(s["stop"] - s["start"] for s in todo)),
-                      "agent_steps": int(agent_steps), "agent_steps_per_second": agent_steps / max(run_total, 1e-9),
-                      "rk4_steps_per_scenario": n_steps, "devices": [str(dv) for dv in (devices or jax.devices())]}
-    if writer:
-        _store.atomic_write_bytes(out / "summary.json", json.dumps(body, indent=1).encode())
+    timing = {"wall_seconds": time.perf_counter() - t_start, "compile_seconds": compile_total,
+              "run_seconds": run_total, "scenarios_run": int(sum(s["stop"] - s["start"] for s in todo)),
+              "agent_steps": int(agent_steps), "agent_steps_per_second": agent_steps / max(run_total, 1e-9),
+              "rk4_steps_per_scenario": n_steps, "devices": [str(dv) for dv in (devices or jax.devices())]}
+    if not writer:  # other processes of a multi-host run: process 0 holds the results
+        return {"timing": timing}
+    body = summary(_store.load_columns(out), spec.n_scenarios)
+    body["timing"] = timing
+    _store.atomic_write_bytes(out / "summary.json", json.dumps(body, indent=1).encode())
     return body

@@ -1,12 +1,14 @@
 """Scenario distributions: one team's graph, bodies, initial state and gains
 drawn from an explicit ``jax.random`` key.
 
-Scenario ``i`` of a sweep uses ``fold_in(key(seed), i)`` and nothing else, so
-the same seed gives the same scenarios whatever the chunking or device count.
-Rejection sampling (a connected Erdős–Rényi graph, a non-empty leader set, an
-initial posture away from the singularity) runs on ``max_tries`` candidates
-at once and keeps the first that passes; a scenario none passes is flagged and
-:func:`draw_scenarios` raises eagerly.
+Scenario ``i`` of a sweep uses ``fold_in(key(seed), i)`` and nothing else, and
+is drawn by one compiled one-scenario program, so the same seed gives
+bit-identical scenarios whatever the chunking or device count. Rejection
+sampling (a connected Erdős–Rényi or random geometric graph, a non-empty
+leader set, an initial posture within reach and away from the singularity)
+runs on ``max_tries`` candidates at once and keeps the first that passes; a
+scenario none passes is flagged and :func:`draw_scenarios` raises eagerly,
+naming the entry to change.
 """
 
 from __future__ import annotations
@@ -103,13 +105,22 @@ def _graph(spec: SweepSpec, n: int, rand: _Uniforms):
     upper = jnp.triu(rand.take((tries, n, n)) < g["edge_probability"], 1)
     cands = (upper | jnp.swapaxes(upper, -1, -2)).astype(jnp.float64)
     er, ok_er = _first(jax.vmap(_connected)(cands), cands)
+    geo, ok_geo = er, ok_er
+    if "geometric" in families:
+        # Random geometric graph: points uniform in the unit square, an edge
+        # between any two closer than geometric_radius; conditioned on connectivity.
+        pts = rand.take((tries, n, 2))
+        dist = jnp.linalg.norm(pts[:, :, None] - pts[:, None, :], axis=-1)
+        cands = ((dist < g["geometric_radius"]) & ~jnp.eye(n, dtype=bool)).astype(jnp.float64)
+        geo, ok_geo = _first(jax.vmap(_connected)(cands), cands)
     # Fixed families under a random relabelling of the agents.
     fixed = {"ring": ring, "path": path, "star": star, "complete": complete}
     perm = rand.permutation(n)
-    stack = jnp.stack([er if fam == "random" else jnp.asarray(fixed[fam](n))[perm][:, perm] for fam in families])
+    drawn = {"random": er, "geometric": geo}
+    stack = jnp.stack([drawn[fam] if fam in drawn else jnp.asarray(fixed[fam](n))[perm][:, perm] for fam in families])
     family = rand.integer(0, len(families) - 1)
-    is_random = jnp.isin(family, jnp.asarray([i for i, f in enumerate(families) if f == "random"] or [-1]))
-    ok_graph = jnp.where(is_random, ok_er, True)
+    oks = jnp.stack([{"random": ok_er, "geometric": ok_geo}.get(fam, jnp.asarray(True)) for fam in families])
+    ok_graph = oks[family]
     # Leader access: a set of a drawn size, or each agent with a probability, never empty.
     if "leader_probability" in g:
         masks = rand.take((tries, n)) < g["leader_probability"]
@@ -197,8 +208,8 @@ def draw_scenarios(spec: SweepSpec, n: int, indices) -> Draw:
     # must not depend on which scenarios share its chunk.
     one = _sampler(spec, n)
     d = jax.tree.map(lambda *a: np.stack(a), *[jax.tree.map(np.asarray, one(jnp.uint32(i))) for i in idx])
-    checks = (("ok_graph", "graph.edge_probability (raise it) or graph.max_tries",
-               "no connected Erdős–Rényi graph"),
+    checks = (("ok_graph", "graph.edge_probability or graph.geometric_radius (raise it) or graph.max_tries",
+               "no connected random graph"),
               ("ok_leader", "graph.leader_probability (raise it) or graph.max_tries", "no non-empty leader set"),
               ("ok_q", "initial.task_radius, initial.min_abs_sin_q2 or initial.max_tries",
                "no initial posture within reach and away from the singularity"))

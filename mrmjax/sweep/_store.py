@@ -122,5 +122,18 @@ def load_columns(out: pathlib.Path) -> dict[str, np.ndarray]:
     chunks = load_chunks(out)
     if not chunks:
         return {}
-    keys = [k for k, v in chunks[0][1].items() if v.ndim == 1]
-    return {k: np.concatenate([c[k] for _, c in chunks if k in c]) for k in keys}
+    keys = [k for k, v in chunks[0][1].items() if v.ndim == 1 and not k.startswith("traj_")]
+    return {k: np.concatenate([c[k] for _, c in chunks]) for k in keys}
+
+
+def load_trajectories(out: pathlib.Path) -> dict[int, dict[str, np.ndarray]]:
+    """The decimated trajectories a sweep recorded (``trajectories.indices``):
+    ``{scenario index: {"t": ..., "X": ..., "X0": ..., "tau": ..., ...}}``."""
+    found = {}
+    for _, c in load_chunks(out):
+        if "traj_index" not in c:
+            continue
+        fields = [k for k in c if k.startswith("traj_") and k != "traj_index"]
+        for row, i in enumerate(c["traj_index"]):
+            found[int(i)] = {k[len("traj_"):]: c[k][row] for k in fields}
+    return found

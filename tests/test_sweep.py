@@ -1,0 +1,457 @@
+import mrmjax  # noqa: F401  (first: enables float64)
+
+import copy
+import dataclasses
+import io
+import json
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from mrmjax import sweep
+from mrmjax.sweep import _store
+from mrmjax.sweep._config import SweepError, parse_sweep
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+#: A tiny sweep: 12 three-agent teams of every graph family, 0.2 s, 3 chunks.
+BASE = {
+    "name": "tiny", "seed": 3, "n_scenarios": 12, "n_agents": 3, "chunk_size": 4, "device_batch": 2,
+    "controller": "c29",
+    "horizon": 0.2, "save_every": 0.05, "settle_threshold": 0.25,
+    "integrator": {"dt": 5e-4},
+    "graph": {"families": ["random", "geometric", "ring", "path", "star", "complete"], "leader_count": [1, 2]},
+    "robot": {"length_spread": 0.1, "mass_spread": 0.2},
+    "initial": {"qd_max": 0.5, "vhat_spread": 1.0, "ahat_k_error": 0.2, "ahat_d_error": 0.5},
+    "gains": {"alpha": [10.0, 50.0], "k4": 5.0},
+    "trajectories": {"indices": [1, 6], "every": 0.05},
+}
+
+
+def _toml(cfg: dict) -> str:
+    """A TOML rendering of a two-level dict of numbers, strings and lists."""
+    val = lambda v: json.dumps(v) if not isinstance(v, bool) else str(v).lower()
+    top = [f"{k} = {val(v)}" for k, v in cfg.items() if not isinstance(v, dict)]
+    tables = [f"[{k}]\n" + "\n".join(f"{kk} = {val(vv)}" for kk, vv in v.items()) for k, v in cfg.items()
+              if isinstance(v, dict)]
+    return "\n".join(top) + "\n\n" + "\n\n".join(tables) + "\n"
+
+
+def _with(path: str, value) -> dict:
+    cfg = copy.deepcopy(BASE)
+    *heads, last = path.split(".")
+    d = cfg
+    for h in heads:
+        d = d.setdefault(h, {})
+    d[last] = value
+    return cfg
+
+
+class _Compiles:
+    """Counts XLA backend compilations while active."""
+
+    def __init__(self):
+        self.count = 0
+
+    def _listener(self, event, duration, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            self.count += 1
+
+    def __enter__(self):
+        jax.monitoring.register_event_duration_secs_listener(self._listener)
+        return self
+
+    def __exit__(self, *exc):
+        jax.monitoring.unregister_event_duration_listener(self._listener)
+
+
+def _chunks_equal(a: pathlib.Path, b: pathlib.Path) -> None:
+    ca, cb = _store.load_chunks(a), _store.load_chunks(b)
+    assert [e["file"] for e, _ in ca] == [e["file"] for e, _ in cb]
+    for (_, x), (_, y) in zip(ca, cb):
+        assert sorted(x) == sorted(y)
+        for k in x:
+            assert x[k].dtype == y[k].dtype and x[k].shape == y[k].shape, k
+            assert x[k].tobytes() == y[k].tobytes(), f"column {k} differs"
+
+
+def _summary_without_timing(path: pathlib.Path) -> dict:
+    body = json.loads((path / "summary.json").read_text())
+    body.pop("timing", None)
+    return body
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted run of BASE, with compilations counted chunk by chunk."""
+    root = tmp_path_factory.mktemp("sweep")
+    (root / "tiny.toml").write_text(_toml(BASE))
+    spec = parse_sweep(root / "tiny.toml")
+    counts = []
+    with _Compiles() as c:
+        body = sweep.run_sweep(spec, root / "ref", progress=False, on_chunk=lambda s: counts.append(c.count))
+    return dict(root=root, spec=spec, out=root / "ref", body=body, counts=counts)
+
+
+# -- validation -----------------------------------------------------------------------
+@pytest.mark.parametrize("path, value, names", [
+    ("graph.leader_count", 0, "graph.leader_count"),
+    ("graph.leader_count", [0, 2], "graph.leader_count"),
+    ("gains.k4", -1.0, "gains.k4"),
+    ("gains.alpha", [-5.0, 5.0], "gains.alpha"),
+    ("graph.edge_prob", 0.5, "graph.edge_prob"),
+    ("colour", "red", "colour"),
+    ("n_agents", 1, "n_agents"),
+    ("n_agents", [1, 4], "n_agents"),
+    ("graph.families", ["ring", "hypercube"], "hypercube"),
+    ("initial.min_abs_sin_q2", 1.5, "initial.min_abs_sin_q2"),
+    ("initial.task_radius", -0.1, "initial.task_radius"),
+    ("robot.length_spread", 0.5, "leader"),
+    ("horizon", 0.23, "save_every"),
+    ("controller", "observer", "controller"),
+    ("device_batch", 3, "device_batch"),
+    ("trajectories.indices", [3, 12], "trajectories.indices"),
+    ("trajectories.every", 0.07, "trajectories.every"),
+])
+def test_bad_entry_is_rejected_naming_it_before_compiling(path, value, names):
+    with _Compiles() as c:
+        with pytest.raises(SweepError, match=names.replace(".", r"\.")):
+            parse_sweep(_with(path, value))
+    assert c.count == 0
+
+
+def test_leader_probability_zero_and_both_leader_keys_are_rejected():
+    cfg = _with("graph.leader_probability", 0.0)
+    del cfg["graph"]["leader_count"]
+    with pytest.raises(SweepError, match=r"graph\.leader_probability.*empty"):
+        parse_sweep(cfg)
+    with pytest.raises(SweepError, match="not both"):
+        parse_sweep(_with("graph.leader_probability", 0.5))
+
+
+def test_sweep_main_reports_bad_file_without_compiling(tmp_path, capsys):
+    f = tmp_path / "bad.toml"
+    f.write_text(_toml(_with("gains.k2", -8.0)))
+    with _Compiles() as c:
+        rc = sweep.sweep_main([str(f), "--out", str(tmp_path / "out")])
+    assert rc == 2 and c.count == 0
+    assert "gains.k2" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_small_example_file_is_valid():
+    spec = parse_sweep(REPO / "experiments" / "sweeps" / "small.toml")
+    assert spec.n_scenarios == 512 and spec.sizes == (4,) and spec["controller"] == "c29"
+    assert spec["horizon"] == 20.0 and len(sweep.plan(spec)) >= 4
+
+
+def test_large_example_and_its_pilot_are_valid():
+    spec = parse_sweep(REPO / "experiments" / "sweeps" / "large.toml")
+    assert spec.n_scenarios >= 10_000 and spec.sizes == (4, 5, 6, 7, 8) and spec["controller"] == "c29"
+    pilot = parse_sweep(REPO / "experiments" / "sweeps" / "pilot.toml")
+    differ = {k for k in spec.config if spec.config[k] != pilot.config[k]}
+    assert differ == {"name", "description", "n_scenarios", "chunk_size", "device_batch"}
+
+
+# -- scenario distributions ----------------------------------------------------------------
+def test_draws_respect_the_distribution_and_depend_only_on_seed_and_index():
+    cfg = _with("n_agents", 5)
+    cfg["initial"]["min_abs_sin_q2"] = 0.4
+    spec = parse_sweep(cfg)
+    d = sweep.draw_scenarios(spec, 5, np.arange(64))
+    a, b = d.adjacency, d.leader_access
+    assert np.all(a == np.swapaxes(a, 1, 2)) and np.all(np.diagonal(a, axis1=1, axis2=2) == 0)
+    for ai, bi in zip(a, b):
+        mrmjax.validate(ai, bi)  # connected, leader set non-empty
+    assert set(np.unique((b > 0).sum(-1))) == {1, 2}
+    assert set(np.unique(d.family)) == set(range(6))
+    fams = BASE["graph"]["families"]
+    degrees = {f: a[d.family == i].sum(-1) for i, f in enumerate(fams)}
+    assert np.all(degrees["ring"] == 2) and np.all(degrees["complete"] == 4)
+    assert np.all(np.sort(degrees["star"], -1) == [1, 1, 1, 1, 4]) and np.all(np.sort(degrees["path"], -1) == [1, 1, 2, 2, 2])
+    assert np.all(np.abs(np.sin(d.q[..., 1])) >= 0.4)
+    x = np.stack([d.l1 * np.cos(d.q[..., 0]) + d.l2 * np.cos(d.q.sum(-1)),
+                  d.l1 * np.sin(d.q[..., 0]) + d.l2 * np.sin(d.q.sum(-1))], -1)
+    assert np.all(np.linalg.norm(x - np.array([1.5, 1.0]), axis=-1) <= 0.3 + 1e-12)  # within task_radius of X0(0)
+    assert np.all(np.abs(d.l1 / 1.0 - 1) <= 0.1) and np.all(np.abs(d.m2 - 1) <= 0.2)
+    assert np.all(np.abs(d.ahat_k / d.a_k - 1) <= 0.2) and np.all(np.abs(d.ahat_d / d.a_d - 1) <= 0.5)
+    assert np.all(np.abs(d.qd) <= 0.5) and np.all(np.abs(d.vhat - [0.0, 0.5]) <= 1.0)
+    assert np.all((d.gains["alpha"] >= 10) & (d.gains["alpha"] <= 50)) and np.all(d.gains["k4"] == 5.0)
+    # Same seed and index, same scenario, whatever else is drawn with it.
+    again = sweep.draw_scenarios(spec, 5, np.arange(40, 48))
+    for f in ("adjacency", "leader_access", "q", "ahat_d"):
+        assert np.array_equal(getattr(again, f), getattr(d, f)[40:48])
+    other = sweep.draw_scenarios(parse_sweep(dict(cfg, seed=4)), 5, np.arange(40, 48))
+    assert not np.array_equal(other.q, again.q)
+
+
+def test_leader_probability_sets_are_never_empty():
+    cfg = _with("graph.leader_probability", 0.05)
+    del cfg["graph"]["leader_count"]
+    d = sweep.draw_scenarios(parse_sweep(cfg), 3, np.arange(64))
+    assert np.all((d.leader_access > 0).sum(-1) >= 1)
+
+
+def test_impossible_rejection_sampling_names_the_entry():
+    cfg = _with("graph.edge_probability", 0.01)
+    cfg["graph"].update(families=["random"], max_tries=2)
+    with pytest.raises(SweepError, match=r"graph\.edge_probability"):
+        sweep.draw_scenarios(parse_sweep(cfg), 6, np.arange(8))
+    cfg = _with("graph.geometric_radius", 0.01)
+    cfg["graph"].update(families=["geometric"], max_tries=2)
+    with pytest.raises(SweepError, match=r"graph\.geometric_radius"):
+        sweep.draw_scenarios(parse_sweep(cfg), 6, np.arange(8))
+    cfg = _with("initial.min_abs_sin_q2", 0.99)
+    cfg["initial"].update(task_radius=0.01, max_tries=2)
+    cfg["robot"]["length_spread"] = 0.0  # then |sin q2| ≈ 0.94 near X0(0): never 0.99
+    with pytest.raises(SweepError, match=r"initial\.min_abs_sin_q2"):
+        sweep.draw_scenarios(parse_sweep(cfg), 3, np.arange(8))
+
+
+# -- one compile, results on disk, resume ------------------------------------------------------
+def test_one_compilation_serves_every_chunk_and_topology(reference):
+    counts, out = reference["counts"], reference["out"]
+    assert len(counts) == 3
+    assert counts[1] == counts[0] and counts[2] == counts[0], f"compilations after the first chunk: {counts}"
+    assert sweep.program(reference["spec"], 3).n_compiles == 1
+    cols = sweep.load_columns(out)
+    assert len(np.unique(cols["family"])) >= 3 and len(np.unique(cols["n_edges"])) >= 2
+
+
+def test_summaries_and_store(reference):
+    out, body = reference["out"], reference["body"]
+    m = _store.read_manifest(out)
+    assert sorted(m["chunks"]) == ["n03_00000", "n03_00001", "n03_00002"]
+    cols = sweep.load_columns(out)
+    assert np.array_equal(cols["index"], np.arange(12))
+    for k in sweep.SUMMARY_FIELDS:
+        assert cols[k].shape == (12,), k
+    assert not cols["nonfinite"].any()
+    assert np.all(cols["peak_error"] >= cols["final_error"]) and np.all(cols["final_error"] > 0)
+    assert np.all(cols["lambda_min_h"] > 0) and np.all(cols["min_w"] > 0)
+    lam = [np.linalg.eigvalsh(np.diag(a.sum(-1)) - a + np.diag(b))[0]
+           for _, c in _store.load_chunks(out) for a, b in zip(c["adjacency"], c["leader_access"])]
+    assert np.allclose(lam, cols["lambda_min_h"], rtol=1e-12)
+    st = cols["settling_time"]
+    settled = np.isfinite(st)
+    assert settled.any() and np.all(cols["final_error"][settled] <= 0.25) and np.all(cols["final_error"][~settled] > 0.25)
+    saved = json.loads((out / "summary.json").read_text())
+    for key in ("n_scenarios", "n_complete", "n_nonfinite"):
+        assert saved[key] == body[key]
+    assert saved["n_scenarios"] == 12 and saved["n_complete"] == 12
+    for key in ("final_error", "settling_time"):
+        assert set(saved[key]) >= {"mean", "median", "p95"}
+    assert saved["final_error"]["median"] == pytest.approx(np.median(cols["final_error"]))
+    assert saved["timing"]["agent_steps"] == 12 * 3 * 400
+
+
+def test_summaries_match_the_recorded_trajectories(reference):
+    """The trajectories recorded for scenarios 1 and 6 (mrmjax.rollout with
+    mrmjax.default_save, a separate program) reproduce their summaries."""
+    cols = sweep.load_columns(reference["out"])
+    trajs = sweep.load_trajectories(reference["out"])
+    assert sorted(trajs) == [1, 6]
+    for i, tr in trajs.items():
+        assert np.allclose(tr["t"], np.arange(5) * 0.05) and tr["X"].shape == (5, 3, 2) and tr["tau"].shape == (5, 3, 2)
+        worst = np.linalg.norm(tr["X"] - tr["X0"][:, None], axis=-1).max(-1)
+        assert cols["final_error"][i] == pytest.approx(worst[-1], rel=1e-10)
+        assert cols["peak_error"][i] == pytest.approx(worst.max(), rel=1e-10)
+        above = np.nonzero(worst > 0.25)[0]
+        want = np.inf if worst[-1] > 0.25 else (0.0 if above.size == 0 else 0.05 * (above[-1] + 1))
+        assert cols["settling_time"][i] == pytest.approx(want)
+        assert cols["peak_torque"][i] >= np.abs(tr["tau"]).max() * (1 - 1e-12)
+        tau2 = np.sum(tr["tau"] ** 2, axis=(1, 2))
+        assert cols["effort"][i] == pytest.approx(np.sum(0.5 * (tau2[1:] + tau2[:-1]) * 0.05), rel=1e-10)
+        ahat_k = tr["ahat_k"][-1]
+        _, c = _store.load_chunks(reference["out"])[i // 4]
+        a_k = c["a_k"][i % 4]
+        rel = np.max(np.linalg.norm(ahat_k - a_k, axis=-1) / np.linalg.norm(a_k, axis=-1))
+        assert cols["ahat_k_error"][i] == pytest.approx(rel, rel=1e-10)
+
+
+def test_existing_results_need_resume_and_the_same_file(reference, tmp_path):
+    with pytest.raises(SweepError, match="--resume"):
+        sweep.run_sweep(reference["spec"], reference["out"], progress=False)
+    with pytest.raises(SweepError, match="different file"):
+        sweep.run_sweep(parse_sweep(_with("seed", 99)), reference["out"], resume=True, progress=False)
+
+
+class _Killed(Exception):
+    pass
+
+
+def test_interrupted_then_resumed_is_bit_identical(reference, tmp_path):
+    spec, out = reference["spec"], tmp_path / "run"
+
+    def die_after_first(step):
+        raise _Killed
+
+    with pytest.raises(_Killed):
+        sweep.run_sweep(spec, out, progress=False, on_chunk=die_after_first)
+    m = _store.read_manifest(out)
+    assert sorted(m["chunks"]) == ["n03_00000"]
+    # What a kill in the middle of the second chunk leaves: the chunk renamed into
+    # place but not yet in the manifest (here with wrong bytes), and a temporary file.
+    (out / "chunks" / "n03_00001.npz").write_bytes(b"half a chunk")
+    (out / "chunks" / ".tmp-n03_00002.npz.123").write_bytes(b"partial")
+    assert len(_store.load_chunks(out)) == 1  # neither is read as complete
+    sweep.run_sweep(spec, out, resume=True, progress=False)
+    assert not list((out / "chunks").glob(".tmp-*"))
+    _chunks_equal(reference["out"], out)
+    assert _summary_without_timing(out) == _summary_without_timing(reference["out"])
+
+
+def test_a_corrupted_listed_chunk_is_recomputed(reference, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(reference["out"], out)
+    (out / "chunks" / "n03_00002.npz").write_bytes(b"bit rot")
+    body = sweep.run_sweep(reference["spec"], out, resume=True, progress=False)
+    assert body["timing"]["scenarios_run"] == 4
+    _chunks_equal(reference["out"], out)
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_is_bit_identical(reference, tmp_path):
+    """A real ``kill -9`` of ``mrmjax sweep`` after its first chunk, then ``--resume``."""
+    toml, out = reference["root"] / "tiny.toml", tmp_path / "run"
+    code = "import sys, mrmjax.sweep as s; sys.exit(s.sweep_main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", code, str(toml), "--out", str(out), "--quiet"], cwd=REPO,
+                            env=dict(os.environ, PYTHONPATH=str(REPO)))
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        m = _store.read_manifest(out) if (out / "manifest.json").exists() else None
+        if m and m["chunks"]:
+            break
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    m = _store.read_manifest(out)
+    assert 1 <= len(m["chunks"]) < 3, "the run finished before it could be killed"
+    assert sweep.sweep_main([str(toml), "--out", str(out), "--resume", "--quiet"]) == 0
+    _chunks_equal(reference["out"], out)
+    assert _summary_without_timing(out) == _summary_without_timing(reference["out"])
+
+
+# -- health in statistics -------------------------------------------------------------------------
+def test_nonfinite_trajectory_is_flagged_and_excluded(reference):
+    spec = reference["spec"]
+    prog = sweep.program(spec, 3)
+    assert prog.batch == 2
+    d = sweep.draw_scenarios(spec, 3, np.arange(4))
+    q = d.q.copy()
+    q[2, 0, 0] = np.nan
+    bad = dataclasses.replace(d, q=q)
+    parts = [prog(jax.tree.map(lambda a, lo=lo: a[lo:lo + 2], bad)) for lo in (0, 2)]
+    assert prog.n_compiles == 1
+    cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    assert cols["nonfinite"].tolist() == [False, False, True, False]
+    assert np.isnan(cols["settling_time"][2]) and np.all(np.isfinite(cols["settling_time"][[0, 1, 3]]) | np.isinf(cols["settling_time"][[0, 1, 3]]))
+    cols.update(index=np.arange(4), n_agents=np.full(4, 3))
+    body = sweep.summary(cols, 4)
+    assert body["n_nonfinite"] == 1 and body["final_error"]["n"] == 3
+    assert body["final_error"]["mean"] == pytest.approx(np.mean(cols["final_error"][[0, 1, 3]]))
+    assert np.isfinite(body["final_error"]["p95"]) and np.isfinite(body["peak_torque"]["mean"])
+
+
+def test_statistics_count_and_exclude_unhealthy_scenarios():
+    cols = dict(index=np.arange(6), n_agents=np.array([4, 4, 4, 5, 5, 5]),
+                nonfinite=np.array([0, 1, 0, 0, 0, 0], bool), diverged=np.array([0, 0, 0, 0, 1, 0], bool),
+                final_error=np.array([0.1, np.nan, 0.3, 0.2, 3.0, 0.4]),
+                settling_time=np.array([1.0, np.nan, np.inf, 2.0, np.inf, 4.0]),
+                peak_torque=np.ones(6), min_w=np.ones(6))
+    body = sweep.summary(cols, 8)
+    assert (body["n_scenarios"], body["n_complete"], body["n_nonfinite"], body["n_diverged"], body["n_settled"]) == (8, 6, 1, 1, 3)
+    assert body["final_error"]["mean"] == pytest.approx(0.25) and body["final_error"]["n"] == 4
+    assert body["settling_time"]["median"] == pytest.approx(2.0)
+    assert body["by_n_agents"]["5"]["final_error"]["n"] == 2 and body["by_n_agents"]["4"]["n_nonfinite"] == 1
+
+
+# -- sharding ----------------------------------------------------------------------------------
+def _chunks_close(a: pathlib.Path, b: pathlib.Path, rtol: float) -> float:
+    """Discrete columns and the draws equal, floats within ``rtol``; returns the largest gap."""
+    worst = 0.0
+    for (_, x), (_, y) in zip(_store.load_chunks(a), _store.load_chunks(b), strict=True):
+        assert sorted(x) == sorted(y)
+        for k in x:
+            exact = x[k].dtype.kind != "f" or k in ("adjacency", "leader_access", "l1", "l2", "m1", "m2", "a_k",
+                                                    "a_d", "q", "qd", "vhat", "ahat_k", "ahat_d") or k.startswith("gain_")
+            if exact:
+                assert x[k].tobytes() == y[k].tobytes(), f"column {k} differs"
+            else:
+                np.testing.assert_allclose(y[k], x[k], rtol=rtol, atol=0, err_msg=k)
+                fin = np.isfinite(x[k]) & (x[k] != 0)
+                worst = max(worst, float(np.max(np.abs(y[k][fin] / x[k][fin] - 1), initial=0.0)))
+    return worst
+
+
+def test_four_devices_give_the_one_device_results(reference, tmp_path):
+    """The batch sharded over 4 (forced host) devices: the same scenarios, the
+    same flags and counts, floats equal to rounding (XLA compiles multi-device
+    programs through other passes; measured gap ≈ 1e-14), and bit-identical
+    between two 4-device runs."""
+    toml = reference["root"] / "tiny.toml"
+    code = ("import sys, jax, mrmjax.sweep as s\n"
+            "assert jax.device_count() == 4, jax.devices()\n"
+            "assert s.program(s.parse_sweep(sys.argv[1]), 3).mesh.devices.size == 4\n"
+            "for out in sys.argv[2:]:\n"
+            "    assert s.sweep_main([sys.argv[1], '--out', out, '--quiet']) == 0\n")
+    env = dict(os.environ, PYTHONPATH=str(REPO), XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    r = subprocess.run([sys.executable, "-c", code, str(toml), str(tmp_path / "a"), str(tmp_path / "b")], cwd=REPO,
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((tmp_path / "a" / "summary.json").read_text())["timing"]["devices"]) == 4
+    _chunks_equal(tmp_path / "a", tmp_path / "b")
+    assert _chunks_close(reference["out"], tmp_path / "a", rtol=1e-12) < 1e-12
+    one, four = _summary_without_timing(reference["out"]), _summary_without_timing(tmp_path / "a")
+    for key in ("n_scenarios", "n_complete", "n_nonfinite", "n_diverged", "n_settled"):
+        assert one[key] == four[key]
+
+
+# -- progress and report -------------------------------------------------------------------------
+def test_progress_line_has_rates_and_eta():
+    buf = io.StringIO()
+    p = sweep.Progress(total=100, done=20, stream=buf)
+    p.update(30, 30 * 4 * 1000, seconds=2.0, compile_seconds=5.0)
+    line = buf.getvalue()
+    assert "50/100" in line and "15.0 scenarios/s" in line and "6e+04 agent-steps/s" in line
+    assert "ETA 3 s" in line and "compiled in 5.0 s" in line
+
+
+def test_sweep_main_resume_of_a_finished_run_and_report(reference, tmp_path, capsys):
+    out = tmp_path / "done"
+    shutil.copytree(reference["out"], out)
+    assert sweep.sweep_main([str(reference["root"] / "tiny.toml"), "--out", str(out), "--resume", "--quiet"]) == 0
+    assert "12/12 scenarios" in capsys.readouterr().out
+    assert sweep.report_main([str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| all | 12 |" in text
+    for name in ("distributions.png", "against_graph.png", "by_family.png"):
+        assert (out / "plots" / name).stat().st_size > 1000
+    assert json.loads((out / "summary.json").read_text())["n_complete"] == 12
+    assert sweep.report_main([str(tmp_path / "nothing")]) == 2
+
+
+def test_importing_sweep_does_not_import_matplotlib():
+    code = "import sys, mrmjax.sweep; assert 'matplotlib' not in sys.modules"
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.slow
+def test_small_example_runs_under_three_minutes(tmp_path):
+    t0 = time.perf_counter()
+    rc = sweep.sweep_main([str(REPO / "experiments" / "sweeps" / "small.toml"), "--out", str(tmp_path / "small")])
+    wall = time.perf_counter() - t0
+    assert rc == 0
+    body = json.loads((tmp_path / "small" / "summary.json").read_text())
+    assert body["n_complete"] == 512 and body["n_nonfinite"] == 0
+    assert wall < 180, f"small sweep took {wall:.0f} s"
