@@ -29,8 +29,9 @@ class RK4:
       schedule: ``((t_end, dt), ...)``: step ``dt`` until ``t_end``, in order.
         Segment ends snap to the save grid; each step is shrunk (never grown)
         to divide the save interval.
-      checkpoint: rematerialise each save interval in the backward pass, so a
-        gradient stores one state per saved sample, not per step.
+      checkpoint: rematerialise in the backward pass, in two levels (blocks of
+        ~√n save intervals, then each interval), so a gradient stores
+        O(√n_samples + n_substeps) states rather than one per step.
     """
 
     dt: float = 1e-3

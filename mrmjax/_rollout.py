@@ -68,6 +68,12 @@ def default_save(params: Params, state: State, t: jax.Array) -> dict:
                 vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
 
 
+def _divisor_near_sqrt(n: int) -> int:
+    """The divisor of ``n`` closest to ``√n`` (1 for a prime)."""
+    divs = [d for d in range(1, int(n**0.5) + 1) if n % d == 0]
+    return max(divs)
+
+
 def _peak(aux):
     return jnp.max(jnp.abs(aux.tau), axis=-1)
 
@@ -116,10 +122,18 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
                 carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_sub, dtype=dtype))
                 return carry, save(params, carry[0], t_k + jnp.asarray(save_every, dtype))
 
-            if integrator.checkpoint:
-                interval = jax.checkpoint(interval)
             ks = jnp.arange(offset, offset + n_seg, dtype=dtype)
-            (y, min_w, peak), out = jax.lax.scan(interval, (y, min_w, peak), ks)
+            if integrator.checkpoint:
+                # Two levels: blocks of ~√n intervals, each rematerialised, and
+                # each interval inside a block rematerialised again, so the
+                # backward pass stores O(√n + n_sub) states, not O(n · n_sub).
+                interval = jax.checkpoint(interval)
+                block = _divisor_near_sqrt(n_seg)
+                blocked = jax.checkpoint(lambda c, kb: jax.lax.scan(interval, c, kb))
+                (y, min_w, peak), out = jax.lax.scan(blocked, (y, min_w, peak), ks.reshape(n_seg // block, block))
+                out = jax.tree.map(lambda a: a.reshape((n_seg,) + a.shape[2:]), out)
+            else:
+                (y, min_w, peak), out = jax.lax.scan(interval, (y, min_w, peak), ks)
             chunks.append(out)
             offset += n_seg
             steps += n_seg * n_sub
