@@ -95,7 +95,7 @@ def validate(adjacency, leader_access, *, allow_indefinite: bool = False, where:
         raise GraphError(f"{where}: a team needs at least 2 agents, got N = {n}")
     if b.shape != (n,):
         raise GraphError(f"{where}.leader_access must have one entry per agent, shape ({n},), got {b.shape}: "
-                         "list the agents that see the leader (1-based) or give a 0/1 vector of length N")
+                         "give one weight b_i ≥ 0 per agent")
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         raise GraphError(f"{where}: adjacency and leader_access must be finite (found NaN or inf)")
     if np.any(a < 0):

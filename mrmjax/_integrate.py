@@ -1,5 +1,6 @@
-"""Integrators: fixed-step RK4 with a step schedule, and RK4 whose step follows
-the vector field's own spectral radius (spec section 7).
+"""Integrators: fixed-step RK4 with a step schedule, and Dormand–Prince 5(4)
+whose step follows the vector field's own spectral radius and an error test
+that leaves the observer out (spec section 7).
 
 Both advance ``y`` over one save interval at a time and share :func:`rk4_step`.
 The vector field is ``f(y, t) -> (dy/dt, aux)`` with ``aux.w`` the per-agent
@@ -30,7 +31,7 @@ class RK4:
         Segment ends snap to the save grid; each step is shrunk (never grown)
         to divide the save interval.
       checkpoint: rematerialise in the backward pass, in two levels (blocks of
-        ~√n save intervals, then each interval), so a gradient stores
+        ⌊√n⌋ save intervals, then each interval), so a gradient stores
         O(√n_samples + n_substeps) states rather than one per step.
     """
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any, Callable
 
 import jax
@@ -68,12 +69,6 @@ def default_save(params: Params, state: State, t: jax.Array) -> dict:
                 vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
 
 
-def _divisor_near_sqrt(n: int) -> int:
-    """The divisor of ``n`` closest to ``√n`` (1 for a prime)."""
-    divs = [d for d in range(1, int(n**0.5) + 1) if n % d == 0]
-    return max(divs)
-
-
 def _peak(aux):
     return jnp.max(jnp.abs(aux.tau), axis=-1)
 
@@ -128,10 +123,15 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
                 # each interval inside a block rematerialised again, so the
                 # backward pass stores O(√n + n_sub) states, not O(n · n_sub).
                 interval = jax.checkpoint(interval)
-                block = _divisor_near_sqrt(n_seg)
+                block = max(1, math.isqrt(n_seg))
+                n_main = n_seg - n_seg % block
                 blocked = jax.checkpoint(lambda c, kb: jax.lax.scan(interval, c, kb))
-                (y, min_w, peak), out = jax.lax.scan(blocked, (y, min_w, peak), ks.reshape(n_seg // block, block))
-                out = jax.tree.map(lambda a: a.reshape((n_seg,) + a.shape[2:]), out)
+                carry, out = jax.lax.scan(blocked, (y, min_w, peak), ks[:n_main].reshape(n_main // block, block))
+                out = jax.tree.map(lambda a: a.reshape((n_main,) + a.shape[2:]), out)
+                if n_main < n_seg:  # the remainder (< √n intervals), one level
+                    carry, rest = jax.lax.scan(interval, carry, ks[n_main:])
+                    out = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), out, rest)
+                y, min_w, peak = carry
             else:
                 (y, min_w, peak), out = jax.lax.scan(interval, (y, min_w, peak), ks)
             chunks.append(out)
@@ -198,16 +198,18 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
             finite = tree_finite(y1) & jnp.isfinite(rho1) & jnp.isfinite(err)
             accept = finite & (rho1 * h <= c) & (err <= 1.0)
             fac = jnp.clip(0.9 * jnp.where(err > 0, err, 1e-10) ** -0.2, 0.2, 5.0)
-            h_err = jnp.where(finite, h * fac, h * 0.25)
+            # A snapped (shortened) step says nothing about the step to come.
+            h_err = jnp.where(finite, jnp.where(snap & accept, jnp.maximum(h_err, h * fac), h * fac), h * 0.25)
             t1 = jnp.where(snap, t_end, t + h)
+            no_progress = accept & (t1 <= t)  # h below the resolution of t
             y = jax.tree.map(lambda a, b: jnp.where(accept, a, b), y1, y)
             v = jax.tree.map(lambda a, b: jnp.where(finite, a, b), v1, v)
             rho = jnp.where(accept | ~finite, jnp.where(finite, rho1, 4 * rho), jnp.maximum(rho1, rho))
             mw = jnp.fmin(mw, aux.w)
             pt = jnp.fmax(pt, _peak(aux))
-            min_h = jnp.where(accept, jnp.minimum(min_h, h), min_h)
+            min_h = jnp.where(accept & ~snap, jnp.minimum(min_h, h), min_h)
             count = count + 1
-            stop = (h_free < opts.h_min) | (count >= opts.max_steps)
+            stop = (h_free < opts.h_min) | (count >= opts.max_steps) | no_progress
             return (y, jnp.where(accept, t1, t), v, rho, h_err, mw, pt, acc + accept, rej + (~accept), min_h, count, stop)
 
         s = (y, t_start, v, rho, h_err, mw, pt, acc, rej, min_h, jnp.asarray(0), stalled)

@@ -107,6 +107,9 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
             raise ScenarioError(f"{where}: not valid TOML: {err}") from None
     _check_keys(cfg, SCHEMA, "")
     parent = cfg.pop("extends", None)
+    if parent is not None and parent not in BUILTIN and not isinstance(source, dict):
+        sibling = pathlib.Path(where).parent / parent  # a relative path is relative to the extending file
+        parent = str(sibling) if sibling.is_file() else parent
     if parent is not None:
         base = read_config(parent, _depth + 1)
         base.pop("name", None)
@@ -145,7 +148,15 @@ def _check_keys(cfg: dict, schema: dict, prefix: str) -> None:
             raise ScenarioError(f"{path!r} = {value} is not finite; give a finite number")
 
 
+def _numbers_only(value) -> bool:
+    if isinstance(value, list):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _array(value, shape: tuple, path: str, *, broadcast_from: tuple | None = None) -> np.ndarray:
+    if not isinstance(value, np.ndarray) and not _numbers_only(value):
+        raise ScenarioError(f"{path!r} must be numbers of shape {shape}, got {value!r}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -260,6 +271,12 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat")
     a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
     a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    if controller != "observer":
+        for key in ("ahat_k", "ahat_d"):
+            if key not in init:
+                raise ScenarioError(f"initial.{key} is missing: the controller's initial estimate (one vector shared "
+                                    f"by every agent, or one row per agent); the paper's are ahat_k = [1.1, 0.9], "
+                                    f"ahat_d = [4.0, 0.5, 0.5]")
     ahat_k = _array(init.get("ahat_k", a_k), (n, robot.n_k), "initial.ahat_k", broadcast_from=(robot.n_k,))
     ahat_d = _array(init.get("ahat_d", a_d), (n, robot.n_d), "initial.ahat_d", broadcast_from=(robot.n_d,))
 
@@ -297,6 +314,10 @@ def _integrator(c: dict) -> RK4 | Adaptive:
     for k in ("n_power", "n_power_init", "max_steps"):
         if k in kw and kw[k] < 1:
             raise ScenarioError(f"integrator.{k} = {kw[k]} must be ≥ 1")
+    if kw.get("safety", 0.5) > 1.0:
+        raise ScenarioError(f"integrator.safety = {kw['safety']} must be ≤ 1 (a fraction of the stability limit)")
+    if method == "adaptive" and kw.get("h_min", 1e-11) >= kw.get("h_max", 5e-4):
+        raise ScenarioError("integrator.h_min must be below integrator.h_max")
     if "schedule" in kw:
         sched = kw["schedule"]
         try:

@@ -48,6 +48,9 @@ class Gains:
     lambda1: jax.Array
 
     def replace(self, **kw) -> "Gains":
+        """New gains; values take the dtype of the ones they replace (a Python
+        float would otherwise be weakly typed and recompile a jitted rollout)."""
+        kw = {k: jnp.asarray(v, dtype=jnp.result_type(getattr(self, k))) for k, v in kw.items()}
         return dataclasses.replace(self, **kw)
 
 

@@ -18,7 +18,7 @@ PAPER_FIGURES = {"sim1a": ("observer", 3, "a"), "sim1b": ("observer", 5, "b"), "
 
 def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", horizon: float | None = None,
                  figures: bool = True, quiet: bool = False) -> dict:
-    """Simulate one scenario; write ``NAME.npz``, its figures; return its metrics."""
+    """Simulate one scenario; write ``NAME.npz``, its figures; return ``(NAME, metrics)``."""
     import jax
     import jax.numpy as jnp
 
@@ -50,9 +50,10 @@ def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", hori
     if not quiet:
         e = m["tracking_error"]["end"] if sc.params.controller != "observer" else m["observer_error"]["end"]
         what = "tracking" if sc.params.controller != "observer" else "observer"
+        shown = "nan" if e is None else f"{e:.3g}"
         print(f"{sc.name:>6}: {sc.horizon:g} s in {wall:.1f} s (compile included), {m['accepted_steps']} steps, "
-              f"{what} error at end {e:.3g}, non-finite {m['nonfinite']}, damping active {m['damping_active']}")
-    return m
+              f"{what} error at end {shown}, non-finite {m['nonfinite']}, damping active {m['damping_active']}")
+    return sc.name, m
 
 
 def _write_metrics(out: pathlib.Path, metrics: dict) -> None:
@@ -64,7 +65,7 @@ def cmd_reproduce(args) -> int:
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = {name: run_scenario(name, out, dtype_name=args.dtype) for name in mrmjax.BUILTIN}
+    metrics = dict(run_scenario(name, out, dtype_name=args.dtype) for name in mrmjax.BUILTIN)
     _write_metrics(out, metrics)
     print(f"wrote {out}/metrics.json, {len(mrmjax.BUILTIN)} .npz files and "
           f"{sum(len(m.get('figures', [])) for m in metrics.values())} figures")
@@ -74,19 +75,17 @@ def cmd_reproduce(args) -> int:
 def cmd_simulate(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    m = run_scenario(args.scenario, out, dtype_name=args.dtype, horizon=args.horizon, figures=not args.no_figures)
-    name = pathlib.Path(args.scenario).stem
+    name, m = run_scenario(args.scenario, out, dtype_name=args.dtype, horizon=args.horizon, figures=not args.no_figures)
     _write_metrics(out, {name: m})
     return 0
 
 
 def check_report(source) -> tuple[list[str], bool]:
     """Lemma 2 and Lemma 3's conditions with their numbers; ``(lines, all_ok)``."""
-    import jax.numpy as jnp
-
     import mrmjax
 
-    sc = mrmjax.load_scenario(source)
+    # Load even an indefinite H, so that Lemma 2's failure is reported with its number.
+    sc = mrmjax.load_scenario(source, overrides={"graph": {"allow_indefinite_h": True}})
     p, g = sc.params, sc.params.gains
     h = np.asarray(mrmjax.h_matrix(p.graph))
     eig = np.linalg.eigvalsh(h)
@@ -115,7 +114,6 @@ def check_report(source) -> tuple[list[str], bool]:
         lines.append(f"       mend: lower gains.k1 below {bound:.4g}, or raise gains.k2 above {need:.4g}, "
                      "or add edges / leader links to raise λmin(H)")
     lines.append("These are sufficient conditions: a scenario that fails them may still converge.")
-    del jnp
     return lines, ok
 
 

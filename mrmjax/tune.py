@@ -32,7 +32,6 @@ import optax
 
 import mrmjax
 from mrmjax._integrate import RK4
-from mrmjax._leader import observer_bounds
 from mrmjax._scenario import Scenario, ScenarioError
 from mrmjax._system import GAIN_NAMES, Gains, initial_state, measure
 from mrmjax.quantity import settle_time
@@ -178,16 +177,26 @@ def gains_from(theta: dict, fixed: Gains) -> Gains:
     return fixed.replace(**{k: jnp.exp(v) for k, v in theta.items()})
 
 
-def lemma3_violation(gains: Gains, lam_min: float, c12: float) -> jax.Array:
-    """Squared violations of Lemma 3's sufficient conditions (0 when they hold)."""
+def lemma3_violation(gains: Gains, lam_min, c12) -> jax.Array:
+    """Squared violations of Lemma 3's sufficient conditions (0 when they hold):
+    ``k3 > c1 + c2`` and ``k1 < 4 k2 λmin(H)``."""
     return jax.nn.relu(c12 - gains.k3) ** 2 + jax.nn.relu(gains.k1 - 4 * gains.k2 * lam_min) ** 2
+
+
+def observer_bound_sum(leader, k1, horizon: float, n_grid: int = 2001) -> jax.Array:
+    """``c1 + c2`` of Eq. (16) as a differentiable function of ``k1`` (they grow
+    with it): sup over a grid of ``‖X0⃛ + (k1+1) Ẍ0‖`` and ``‖X0⁗ + (k1+1) X0⃛‖``."""
+    ts = jnp.linspace(0.0, horizon, n_grid)
+    d = jax.vmap(lambda t: leader.derivatives(t, 4))(ts)
+    c1 = jnp.max(jnp.linalg.norm(d[:, 3] + (k1 + 1) * d[:, 2], axis=-1))
+    c2 = jnp.max(jnp.linalg.norm(d[:, 4] + (k1 + 1) * d[:, 3], axis=-1))
+    return c1 + c2
 
 
 def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0.01):
     """``loss(theta, states) -> (loss, terms)`` over a batch of initial states."""
     params, w = cfg.base.params, cfg.objective
     lam = float(mrmjax.lambda_min_h(params.graph))
-    c1, c2 = observer_bounds(params.leader, float(params.gains.k1), horizon)
 
     def loss(theta, states):
         gains = gains_from(theta, params.gains)
@@ -204,7 +213,7 @@ def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0
             "peak_torque": jnp.max(sols.health.peak_torque, -1),
         }
         terms = {k: jnp.mean(v) for k, v in terms.items()}
-        terms["lemma3"] = lemma3_violation(gains, lam, c1 + c2)
+        terms["lemma3"] = lemma3_violation(gains, lam, observer_bound_sum(params.leader, gains.k1, horizon))
         total = sum(w[k] * terms[k] for k in terms if w[k] > 0)
         return total, terms
 

@@ -46,3 +46,20 @@ def test_simulate_writes_formats(tmp_path):
     for k in ("settle_time_1e-2", "peak_torque", "min_det_jhat", "damping_active", "nonfinite", "horizon"):
         assert k in m
     assert m["damping_active"] is True and m["min_det_jhat"] < 1e-12 and m["peak_torque"] > 1e4
+
+
+def test_nonfinite_run_is_reported_not_raised(tmp_path, capsys):
+    """A run that blows up (RK4 at 1e-3 through the stiff start) still writes its
+    files, with nonfinite: true."""
+    f = tmp_path / "blowup.toml"
+    f.write_text('extends = "sim2"\nname = "blowup"\nhorizon = 0.05\n[integrator]\nmethod = "rk4"\ndt = 1e-3\n')
+    assert cli.main(["simulate", str(f), "--out", str(tmp_path), "--no-figures"]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())["blowup"]
+    assert m["nonfinite"] is True and "error at end nan" in capsys.readouterr().out
+
+
+def test_check_reports_lemma2_failure(tmp_path, capsys):
+    f = tmp_path / "noleader.toml"
+    f.write_text('extends = "sim2"\n[graph]\nleader_access = []\n')
+    assert cli.main(["check", str(f)]) == 1
+    assert "[FAIL] Lemma 2" in capsys.readouterr().out

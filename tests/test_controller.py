@@ -43,23 +43,75 @@ def test_qdd_r_by_ad_equals_eq27_away_from_singularity(smooth_sim2):
         np.testing.assert_allclose(_qdd_r(smooth_sim2, i, False), _qdd_r(smooth_sim2, i, True), rtol=1e-10, atol=1e-10)
 
 
-def test_agent4_inside_damped_zone(sim2):
+def test_agent4_inside_damped_zone_spec_numbers():
     """Spec section 4: at t = 0 agent 4 is singular and (27) with the damped
-    inverse is NOT the derivative. (27) gives ≈ (−16.3, −7.4) as the spec
-    measured; the exact derivative, checked here by central finite differences
-    along every signal, is (−25.25, 23.97) (the spec quotes (−131, 259), which
-    this model does not reproduce: see the README)."""
+    inverse is NOT the derivative: ≈ (−16.3, −7.4) against the exact
+    (−131, 259), at the damping the spec measured with (w0 = 1e-2, μ0 = 0.1)."""
+    sc = mrmjax.load_scenario("sim2", overrides={"singularity": {"w0": 1e-2, "mu0": 0.1}})
+    np.testing.assert_allclose(_qdd_r(sc, 3, True), [-16.3, -7.4], atol=0.06)
+    np.testing.assert_allclose(_qdd_r(sc, 3, False), [-131.0, 259.0], atol=0.5)
+
+
+def test_agent4_exact_derivative_is_finite_difference(sim2):
+    """At the default damping the exact derivative, by forward-mode AD, against a
+    central difference of q̇_r along every measured signal."""
     closed, exact = _qdd_r(sim2, 3, True), _qdd_r(sim2, 3, False)
-    np.testing.assert_allclose(closed, [-16.3, -7.4], atol=0.3)
     p, s, d, e, de, xdot = _signals(sim2)
     g, robot, i = p.gains, p.robot, 3
-    dak = d.ahat_k[i]
-    ref = lambda u: mrmjax.reference_velocity(robot, s.q[i] + u * s.qd[i], s.ahat_k[i] + u * dak, s.vhat[i] + u * d.vhat[i],
-                                              e[i] + u * de[i], g.k4, p.w0, p.mu0)[0]
-    fd = (ref(1e-6) - ref(-1e-6)) / 2e-6
-    np.testing.assert_allclose(exact, fd, rtol=1e-6)
+    ref = lambda u: mrmjax.reference_velocity(robot, s.q[i] + u * s.qd[i], s.ahat_k[i] + u * d.ahat_k[i],
+                                              s.vhat[i] + u * d.vhat[i], e[i] + u * de[i], g.k4, p.w0, p.mu0)[0]
+    np.testing.assert_allclose(exact, (ref(1e-6) - ref(-1e-6)) / 2e-6, rtol=1e-6)
     np.testing.assert_allclose(exact, [-25.25, 23.97], atol=0.01)
     assert np.linalg.norm(exact - closed) > 10
+
+
+def test_observer_field_by_hand(sim2):
+    """Eqs. (8)-(9) written out per agent against the vector field."""
+    p, s = sim2.params, sim2.state0
+    t = 0.4
+    d, _ = mrmjax.evaluate(p, s, jnp.asarray(t))
+    a, b = np.asarray(p.graph.adjacency), np.asarray(p.graph.leader_access)
+    xd0 = np.array([-0.5 * np.sin(t), 0.5 * np.cos(t)])
+    v, xi = np.asarray(s.vhat), np.asarray(s.xi) + 0.3
+    d, _ = mrmjax.evaluate(p, s.replace(xi=jnp.asarray(xi)), jnp.asarray(t))
+    for i in range(4):
+        vbar = sum(a[i, j] * (v[i] - v[j]) for j in range(4)) + b[i] * (v[i] - xd0)
+        np.testing.assert_allclose(d.vhat[i], -(2.0 + 1) * v[i] - xi[i], atol=1e-13)
+        np.testing.assert_allclose(d.xi[i], 8.0 * vbar + 5.0 * np.sign(vbar), atol=1e-12)
+
+
+def test_filtered_controller_equations(sim3):
+    """Controller (43): the filters (40)-(41), the adaptation (44) and the
+    modified reference (42) against the vector field, away from the singularity."""
+    q = [[-0.785398, 0.785398], [0.0, 1.570796], [0.785398, -0.785398], [0.785398, 1.2]]
+    sc = mrmjax.load_scenario("sim3", overrides={"initial": {"q": q}})
+    p, s0 = sc.params, sc.state0
+    rng = np.random.default_rng(3)
+    s = s0.replace(W=jnp.asarray(rng.normal(size=(4, 2, 2))), z=s0.z + 0.05, qd_mr=s0.qd_mr + 0.1)
+    t = jnp.asarray(0.2)
+    d, _ = mrmjax.evaluate(p, s, t)
+    g, robot = p.gains, p.robot
+    x, _ = mrmjax.measure(p, s)
+    lead = p.leader.derivatives(t, 1)
+    e = mrmjax.consensus_error(p.graph, x, lead[0])
+    jh = jax.vmap(robot.jacobian)(s.q, s.ahat_k)
+    ehd = mrmjax.consensus_error(p.graph, jnp.einsum("nij,nj->ni", jh, s.qd), lead[1])
+    for i in range(4):
+        y = 10.0 * (x[i] - s.z[i])
+        np.testing.assert_allclose(d.z[i], y, atol=1e-12)
+        np.testing.assert_allclose(d.W[i], 10.0 * (robot.kinematic_regressor(s.q[i], s.qd[i]) - s.W[i]), atol=1e-12)
+        np.testing.assert_allclose(d.ahat_k[i], -s.W[i].T @ (s.W[i] @ s.ahat_k[i] - y), atol=1e-12)
+        _, djh = jax.jvp(robot.jacobian, (s.q[i], s.ahat_k[i]), (s.qd[i], d.ahat_k[i]))
+        # (42) multiplied through by Ĵ: Ĵ (q̈_mr + k6 q̇_mr) = dv̂ + k6 v̂ − k5 ė̂ − dĴ q̇_mr − k5 k6 e
+        lhs = jh[i] @ (d.qd_mr[i] + 10.0 * s.qd_mr[i])
+        rhs = d.vhat[i] + 10.0 * s.vhat[i] - 10.0 * ehd[i] - djh @ s.qd_mr[i] - 100.0 * e[i]
+        np.testing.assert_allclose(lhs, rhs, rtol=1e-10, atol=1e-10)
+        r = s.qd[i] - s.qd_mr[i]
+        yd = robot.dynamic_regressor(s.q[i], s.qd[i], s.qd_mr[i], d.qd_mr[i])
+        np.testing.assert_allclose(d.ahat_d[i], -3.0 * yd.T @ r, atol=1e-10)
+        tau = yd @ s.ahat_d[i] - 20.0 * r
+        qdd = np.linalg.solve(robot.inertia(s.q[i], p.a_d[i]), tau - robot.coriolis(s.q[i], s.qd[i], p.a_d[i]) @ s.qd[i])
+        np.testing.assert_allclose(d.qd[i], qdd, rtol=1e-10, atol=1e-10)
 
 
 def test_sr_inverse_zones():

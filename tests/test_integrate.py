@@ -41,7 +41,7 @@ def test_rk4_order_with_controller(smooth_sim2):
     assert 3.6 < slope < 4.8, (errs, slope)
 
 
-@pytest.mark.parametrize("name", ["sim2", "sim3"])
+@pytest.mark.parametrize("name", ["sim1a", "sim2", "sim3"])
 def test_adaptive_agrees_with_fixed_schedule(name):
     """The adaptive integrator and a hand-set RK4 schedule (spec section 7) agree
     through the stiff, singular start."""
@@ -51,9 +51,10 @@ def test_adaptive_agrees_with_fixed_schedule(name):
     a = mrmjax.simulate(sc.params, sc.state0, horizon, integrator=sc.integrator)
     b = mrmjax.simulate(sc.params, sc.state0, horizon, integrator=fixed)
     assert not bool(a.health.nonfinite) and not bool(b.health.nonfinite)
-    assert int(a.health.rejected_steps) >= 0 and int(a.health.accepted_steps) < int(b.health.accepted_steps)
-    np.testing.assert_allclose(a.ys["X"], b.ys["X"], atol=2e-3)
-    np.testing.assert_allclose(a.ys["X"][-1], b.ys["X"][-1], atol=5e-4)
+    assert int(a.health.accepted_steps) < int(b.health.accepted_steps)
+    key = "vhat" if name == "sim1a" else "X"
+    np.testing.assert_allclose(a.ys[key], b.ys[key], atol=2e-3)
+    np.testing.assert_allclose(a.ys[key][-1], b.ys[key][-1], atol=5e-4)
 
 
 def test_fixed_rk4_at_1e3_diverges_and_is_reported(sim2):
@@ -64,12 +65,26 @@ def test_fixed_rk4_at_1e3_diverges_and_is_reported(sim2):
     assert bool(sol.health.damping_active[3]) and float(sol.health.min_w[3]) < 1e-12
 
 
-def test_adaptive_stall_is_reported(sim2):
-    """A step floor the stiff start cannot meet stalls the trajectory: NaN and a flag."""
-    opts = mrmjax.Adaptive(h_min=1e-3)
-    sol = mrmjax.simulate(sim2.params, sim2.state0, 0.05, integrator=opts)
+def test_adaptive_stall_is_reported(sim3):
+    """A step floor the stiff start of Simulation 3 cannot meet (its smallest
+    steps are ~1.6e-6 s) stalls the trajectory: NaN and a flag."""
+    opts = mrmjax.Adaptive(h_min=2e-5)
+    sol = mrmjax.simulate(sim3.params, sim3.state0, 0.05, integrator=opts)
     assert bool(sol.health.stalled) and bool(sol.health.nonfinite)
     assert np.all(np.isnan(np.asarray(sol.final.q)))
+    ok = mrmjax.simulate(sim3.params, sim3.state0, 0.05, integrator=mrmjax.Adaptive())
+    assert not bool(ok.health.stalled) and float(ok.health.min_step) < 2e-5
+
+
+def test_adaptive_float32(sim2):
+    """float32 through the stiff start with the default integrator: finite, and
+    about as many steps as float64 (the tolerance floor keeps it from collapsing)."""
+    sc32 = mrmjax.load_scenario("sim2", dtype=jnp.float32)
+    a = mrmjax.simulate(sim2.params, sim2.state0, 0.3, integrator=sim2.integrator)
+    b = mrmjax.simulate(sc32.params, sc32.state0, 0.3, integrator=sc32.integrator)
+    assert not bool(b.health.nonfinite) and not bool(b.health.stalled)
+    assert int(b.health.accepted_steps) < 2 * int(a.health.accepted_steps)
+    assert np.abs(np.asarray(a.ys["X"]) - np.asarray(b.ys["X"], np.float64)).max() < 1e-2
 
 
 def test_segments_plan():

@@ -36,12 +36,17 @@ def test_vmap_matches_loop(sim2):
 
 
 def test_one_compile_serves_two_graphs(sim2):
-    """Graphs are array leaves: a ring and a complete graph of 4 share one program."""
-    run = jax.jit(lambda p, s: mrmjax.rollout(p, s, 0.001, save_every=0.001, integrator=FIXED).final.q)
+    """Graphs and gains are array leaves: a ring and a complete graph of 4 share
+    one compiled program of the public ``simulate``."""
     a = sim2.params
-    b = a.replace(graph=mrmjax.Graph(jnp.asarray(mrmjax.complete(4)), jnp.asarray([1.0, 0.0, 0.0, 0.0])))
-    qa, qb = run(a, sim2.state0), run(b, sim2.state0)
-    assert run._cache_size() == 1
+    b = a.replace(graph=mrmjax.Graph(jnp.asarray(mrmjax.complete(4)), jnp.asarray([1.0, 0.0, 0.0, 0.0])),
+                  gains=a.gains.replace(k4=jnp.asarray(7.0)))
+    run = lambda p: mrmjax.simulate(p, sim2.state0, 0.001, save_every=0.001, integrator=mrmjax.RK4(dt=1.25e-4))
+    before = mrmjax.simulate._cache_size()
+    qa = run(a).final.q
+    assert mrmjax.simulate._cache_size() == before + 1
+    qb = run(b).final.q
+    assert mrmjax.simulate._cache_size() == before + 1
     assert not np.allclose(qa, qb)
 
 

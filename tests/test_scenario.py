@@ -63,6 +63,12 @@ def test_file_with_extends(tmp_path):
     ({"integrator": {"method": "rk4", "safety": 0.5}}, r"integrator.safety does not apply"),
     ({"integrator": {"method": "euler"}}, r"integrator.method"),
     ({"integrator": {"method": "rk4", "schedule": [[1.0, -1e-5]]}}, r"schedule"),
+    ({"integrator": {"safety": 3.0}}, r"integrator.safety.*≤ 1"),
+    ({"integrator": {"h_min": 1e-3}}, r"h_min must be below"),
+    ({"robot": {"l1": True}}, r"robot.l1.*numbers"),
+    ({"robot": {"l1": "1.0"}}, r"robot.l1.*numbers"),
+    ({"initial": {"vhat": [["1", "2"]] * 4}}, r"initial.vhat.*numbers"),
+    ({"initial": {"q": [[True, False]] * 4}}, r"initial.q.*numbers"),
 ])
 def test_bad_inputs_rejected(override, match):
     with pytest.raises(ScenarioError, match=match):
@@ -88,6 +94,21 @@ def test_nan_in_toml_file(tmp_path):
 def test_indefinite_h_on_request():
     sc = mrmjax.load_scenario("sim2", overrides={"graph": {"leader_access": [], "allow_indefinite_h": True}})
     assert float(np.asarray(sc.params.graph.leader_access).sum()) == 0.0
+
+
+def test_estimates_required_for_controllers():
+    cfg = mrmjax.read_config("sim2")
+    del cfg["initial"]["ahat_d"]
+    with pytest.raises(ScenarioError, match="initial.ahat_d is missing"):
+        mrmjax.load_scenario(cfg)
+
+
+def test_relative_extends(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "base.toml").write_text('extends = "sim2"\nhorizon = 2.0\n')
+    (tmp_path / "sub" / "child.toml").write_text('extends = "base.toml"\nname = "child"\n')
+    sc = mrmjax.load_scenario(str(tmp_path / "sub" / "child.toml"))
+    assert sc.horizon == 2.0 and sc.name == "child"
 
 
 def test_missing_file():

@@ -43,9 +43,14 @@ def test_gradient_matches_finite_differences_per_gain(scenario):
 
 
 def test_lemma3_penalty():
-    g = mrmjax.load_scenario("sim2").params.gains
-    assert float(tune.lemma3_violation(g, 0.382, 3.162)) == 0.0
-    assert float(tune.lemma3_violation(g.replace(k3=jnp.asarray(3.0)), 0.382, 3.162)) == pytest.approx(0.162**2)
+    p = mrmjax.load_scenario("sim2").params
+    c12 = tune.observer_bound_sum(p.leader, p.gains.k1, 20.0)
+    assert float(c12) == pytest.approx(np.sqrt(10), rel=1e-6)  # c1 = c2 = 0.5 √10 at k1 = 2
+    assert sum(mrmjax.observer_bounds(p.leader, 5.0, 20.0)) == pytest.approx(float(tune.observer_bound_sum(p.leader, 5.0, 20.0)), rel=1e-6)
+    g = p.gains
+    assert float(tune.lemma3_violation(g, 0.382, c12)) == 0.0
+    assert float(tune.lemma3_violation(g.replace(k3=jnp.asarray(3.0)), 0.382, c12)) == pytest.approx((np.sqrt(10) - 3) ** 2, rel=1e-5)
+    assert float(tune.lemma3_violation(g.replace(k1=jnp.asarray(13.0)), 0.382, c12)) == pytest.approx((13 - 4 * 8 * 0.382) ** 2)
 
 
 def test_resume_matches_uninterrupted(tmp_path):
@@ -90,4 +95,4 @@ def test_bad_tune_files(raw, match):
 
 def test_example_file_loads():
     cfg = tune.load_config("experiments/tune/small.toml")
-    assert cfg.tune == ("k4", "alpha", "gamma1", "gamma2") and cfg.integrator.checkpoint
+    assert cfg.tune == ("k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2") and cfg.integrator.checkpoint
