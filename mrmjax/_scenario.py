@@ -42,14 +42,16 @@ DEFAULTS: dict[str, Any] = {
     "integrator": {"method": "adaptive"},
 }
 
-_NUM, _INT, _STR, _BOOL, _LIST = "number", "integer", "string", "boolean", "array"
+from mrmjax._config import ANY, BOOL as _BOOL, INT as _INT, LIST as _LIST, NUM as _NUM, STR as _STR
+from mrmjax._config import check_keys, merge as _merge
+
 SCHEMA: dict[str, Any] = {
     "extends": _STR, "name": _STR, "description": _STR, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
     "graph": {"n_agents": _INT, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST,
               "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "note": _STR},
     "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
-    "robot": {"model": _STR, "gravity": _BOOL, "g": _NUM, "l1": None, "l2": None, "m1": None, "m2": None,
-              "lg1": None, "lg2": None, "base": _LIST},
+    "robot": {"model": _STR, "gravity": _BOOL, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
+              "lg1": ANY, "lg2": ANY, "base": _LIST},
     "gains": {k: _NUM for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
@@ -117,35 +119,8 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
     return cfg
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 def _check_keys(cfg: dict, schema: dict, prefix: str) -> None:
-    for key, value in cfg.items():
-        path = f"{prefix}{key}"
-        if key not in schema:
-            known = ", ".join(sorted(schema))
-            raise ScenarioError(f"unknown key {path!r}; known keys here: {known}")
-        kind = schema[key]
-        if isinstance(kind, dict):
-            if not isinstance(value, dict):
-                raise ScenarioError(f"{path!r} must be a table ([{path}]), got {type(value).__name__}")
-            _check_keys(value, kind, path + ".")
-            continue
-        ok = {
-            _NUM: isinstance(value, (int, float)) and not isinstance(value, bool),
-            _INT: isinstance(value, int) and not isinstance(value, bool),
-            _STR: isinstance(value, str), _BOOL: isinstance(value, bool), _LIST: isinstance(value, list),
-            None: True,
-        }[kind]
-        if not ok:
-            raise ScenarioError(f"{path!r} must be a {kind}, got {value!r}")
-        if kind == _NUM and not math.isfinite(value):
-            raise ScenarioError(f"{path!r} = {value} is not finite; give a finite number")
+    check_keys(cfg, schema, ScenarioError, prefix)
 
 
 def _numbers_only(value) -> bool:

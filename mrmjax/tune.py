@@ -17,13 +17,11 @@ import argparse
 import copy
 import dataclasses
 import json
-import math
 import os
 import pathlib
 import sys
 import time
 import tomllib
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -31,20 +29,20 @@ import numpy as np
 import optax
 
 import mrmjax
+from mrmjax._config import INT, LIST, NUM, STR, check_keys, is_number, merge as _merge
 from mrmjax._integrate import RK4
 from mrmjax._scenario import Scenario, ScenarioError
 from mrmjax._system import GAIN_NAMES, Gains, initial_state, measure
 from mrmjax.quantity import settle_time
 
+_N = NUM
 SCHEMA = {
-    "scenario": str, "horizon": (int, float), "save_every": (int, float), "tune": list, "sign_eps": (int, float),
-    "integrator": {"dt": (int, float), "schedule": list},
-    "objective": {"ise": (int, float), "effort": (int, float), "terminal": (int, float), "itse": (int, float),
-                  "peak_torque": (int, float), "lemma3": (int, float)},
-    "distribution": {"q": (int, float), "qd": (int, float), "vhat": (int, float), "ahat_k": (int, float),
-                     "ahat_d": (int, float)},
-    "optimizer": {"steps": int, "batch": int, "learning_rate": (int, float), "clip": (int, float), "seed": int},
-    "evaluation": {"n": int, "seed": int, "horizon": (int, float)},
+    "scenario": STR, "horizon": _N, "save_every": _N, "tune": LIST, "sign_eps": _N,
+    "integrator": {"dt": _N, "schedule": LIST},
+    "objective": {"ise": _N, "effort": _N, "terminal": _N, "itse": _N, "peak_torque": _N, "lemma3": _N},
+    "distribution": {"q": _N, "qd": _N, "vhat": _N, "ahat_k": _N, "ahat_d": _N},
+    "optimizer": {"steps": INT, "batch": INT, "learning_rate": _N, "clip": _N, "seed": INT},
+    "evaluation": {"n": INT, "seed": INT, "horizon": _N},
 }
 DEFAULTS = {
     "horizon": 3.0, "save_every": 0.01, "sign_eps": 0.05,
@@ -76,28 +74,13 @@ class TuneConfig:
 
 
 def _check(cfg: dict, schema: dict, prefix: str = "") -> None:
+    """Keys and kinds (shared with scenario files), then no negative number."""
+    check_keys(cfg, schema, TuneError, prefix)
     for k, v in cfg.items():
-        path = prefix + k
-        if k not in schema:
-            raise TuneError(f"unknown key {path!r}; known keys here: {', '.join(sorted(schema))}")
-        kind = schema[k]
-        if isinstance(kind, dict):
-            if not isinstance(v, dict):
-                raise TuneError(f"{path!r} must be a table")
-            _check(v, kind, path + ".")
-        elif not isinstance(v, kind) or isinstance(v, bool):
-            raise TuneError(f"{path!r} has the wrong type: {v!r}")
-        elif isinstance(v, float) and not math.isfinite(v):
-            raise TuneError(f"{path!r} = {v} is not finite")
-        elif isinstance(v, (int, float)) and v < 0:
-            raise TuneError(f"{path!r} = {v} must be ≥ 0")
-
-
-def _merge(a: dict, b: dict) -> dict:
-    out = copy.deepcopy(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
+        if isinstance(v, dict):
+            _check(v, schema[k], prefix + k + ".")
+        elif is_number(v) and v < 0:
+            raise TuneError(f"{prefix + k!r} = {v} must be ≥ 0")
 
 
 def load_config(source: str | pathlib.Path | dict) -> TuneConfig:

@@ -49,7 +49,7 @@ def test_file_with_extends(tmp_path):
     ({"gains": {"k1": "two"}}, r"'gains.k1' must be a number"),
     ({"gains": {"k3": math.nan}}, r"gains.k3.*not finite"),
     ({"initial": {"q": [[0.0, 1.0]] * 3}}, r"initial.q.*shape \(4, 2\)"),
-    ({"initial": {"vhat": [[0.0, math.nan]] * 4}}, r"initial.vhat.*NaN"),
+    ({"initial": {"vhat": [[0.0, math.nan]] * 4}}, r"initial.vhat.*not finite"),
     ({"initial": {"ahat_d": [1.0, 2.0]}}, r"initial.ahat_d.*shape"),
     ({"graph": {"leader_access": []}}, r"no agent has leader access"),
     ({"graph": {"leader_access": [7]}}, r"outside 1..4"),

@@ -17,11 +17,11 @@ import pathlib
 import tomllib
 from typing import Any
 
+from mrmjax._config import BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGE as _RANGE, STR as _STR
+from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge
 from mrmjax._system import CONTROLLERS, GAIN_NAMES
 
 FAMILIES = ("random", "geometric", "ring", "path", "star", "complete")
-
-_NUM, _INT, _STR, _BOOL, _LIST, _RANGE, _INTS = "number", "integer", "string", "boolean", "array", "range", "ints"
 
 SCHEMA: dict[str, Any] = {
     "name": _STR, "description": _STR, "seed": _INT, "n_scenarios": _INT, "chunk_size": _INT, "device_batch": _INT,
@@ -106,47 +106,8 @@ class SweepSpec:
         return isinstance(other, SweepSpec) and other.digest == self.digest
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
 def _check_keys(cfg: dict, schema: dict, prefix: str) -> None:
-    for key, value in cfg.items():
-        path = f"{prefix}{key}"
-        if key not in schema:
-            raise SweepError(f"unknown key {path!r}; known keys here: {', '.join(sorted(schema))}")
-        kind = schema[key]
-        if isinstance(kind, dict):
-            if not isinstance(value, dict):
-                raise SweepError(f"{path!r} must be a table ([{path}]), got {type(value).__name__}")
-            _check_keys(value, kind, path + ".")
-            continue
-        if kind == _RANGE:
-            ok = _is_num(value) or (isinstance(value, list) and len(value) == 2 and all(map(_is_num, value)))
-            want = "a number (fixed) or [low, high] (drawn uniformly)"
-        elif kind == _INTS:
-            ok = _is_int(value) or (isinstance(value, list) and len(value) > 0 and all(map(_is_int, value)))
-            want = "an integer or a list of integers"
-        else:
-            ok = {_NUM: _is_num(value), _INT: _is_int(value), _STR: isinstance(value, str),
-                  _BOOL: isinstance(value, bool), _LIST: isinstance(value, list)}[kind]
-            want = f"a {kind}"
-        if not ok:
-            raise SweepError(f"{path!r} must be {want}, got {value!r}")
-        for v in (value if isinstance(value, list) else [value]):
-            if _is_num(v) and not math.isfinite(v):
-                raise SweepError(f"{path!r} = {value} is not finite; give finite numbers")
+    check_keys(cfg, schema, SweepError, prefix)
 
 
 def _require(cond: bool, msg: str) -> None:
