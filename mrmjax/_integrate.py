@@ -30,9 +30,9 @@ class RK4:
       schedule: ``((t_end, dt), ...)``: step ``dt`` until ``t_end``, in order.
         Segment ends snap to the save grid; each step is shrunk (never grown)
         to divide the save interval.
-      checkpoint: rematerialise in the backward pass, in two levels (blocks of
-        ⌊√n⌋ save intervals, then each interval), so a gradient stores
-        O(√n_samples + n_substeps) states rather than one per step.
+      checkpoint: rematerialise in the backward pass, in three levels (blocks
+        of ⌊√n⌋ save intervals, each interval, each step), so a gradient
+        stores O(√n_samples + n_substeps) states and no stage intermediates.
     """
 
     dt: float = 1e-3

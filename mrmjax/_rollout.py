@@ -101,6 +101,11 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     first = save(params, state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
+        # With checkpointing, each RK4 step is rematerialised too: the backward
+        # pass keeps one state per step of the interval it is in, not every
+        # stage's intermediates.
+        step = jax.checkpoint(lambda y, t, h: rk4_step(f, y, t, h)) if integrator.checkpoint else \
+            (lambda y, t, h: rk4_step(f, y, t, h))
         y, min_w, peak, steps, min_h, chunks = state0, jnp.full((n,), inf), jnp.zeros((n,), dtype), 0, inf, []
         offset = 0
         for n_seg, n_sub, h in segments(integrator, horizon, save_every):
@@ -111,7 +116,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
 
                 def sub(c, j):
                     y, mw, pt = c
-                    y, aux = rk4_step(f, y, t_k + j * h_arr, h_arr)
+                    y, aux = step(y, t_k + j * h_arr, h_arr)
                     return (y, jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux))), None
 
                 carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_sub, dtype=dtype))
