@@ -178,8 +178,7 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
         ratios = jax.tree.map(scale, skip(y), skip(y1), skip(e))
         return jnp.max(jnp.stack(jax.tree.leaves(ratios)))
 
-    # A remainder below this is rounding, not a step (float32 at t ≈ 20 s: ~4e-5).
-    sliver = 1e-6 * save_every + 16 * float(jnp.finfo(dtype).eps) * n_int * save_every
+    eps = float(jnp.finfo(dtype).eps)
 
     def interval(carry, k):
         y, v, rho, h_err, mw, pt, acc, rej, min_h, stalled = carry
@@ -195,6 +194,9 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
             h_free = jnp.minimum(jnp.minimum(opts.h_max, opts.safety * c / rho), h_err)
             h_free = jnp.where(jnp.isfinite(h_free), h_free, 0.0)
             # Land exactly on the save time; never leave a sliver behind.
+            # A remainder below `sliver` is rounding, not a step (float32 at
+            # t ≈ 20 s: ~4e-5); never stretch a step by more than a tenth for it.
+            sliver = jnp.minimum(1e-6 * save_every + 16 * eps * t_end, 0.1 * h_free)
             snap = h_free >= remaining - sliver
             h = jnp.where(snap, remaining, h_free)
             y1, e, aux = dp5_step(f, y, t, h)
