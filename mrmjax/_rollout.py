@@ -169,16 +169,14 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
     rho0, v0 = spectral_radius(f, state0, jnp.asarray(0.0, dtype), v0, opts.n_power_init)
     # Error control on everything but the observer (spec section 7), never
     # tighter than the dtype resolves (float32: 50 eps ≈ 6e-6).
-    floor = 50 * float(jnp.finfo(dtype).eps)
-    atol, rtol = max(opts.atol, floor), max(opts.rtol, floor)
+    eps = float(jnp.finfo(dtype).eps)
+    atol, rtol = max(opts.atol, 50 * eps), max(opts.rtol, 50 * eps)
 
     def err_norm(y, y1, e):
         skip = lambda s: s.replace(vhat=None, xi=None)
         scale = lambda a, b, d: jnp.max(jnp.abs(d) / (atol + rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))), initial=0.0)
         ratios = jax.tree.map(scale, skip(y), skip(y1), skip(e))
         return jnp.max(jnp.stack(jax.tree.leaves(ratios)))
-
-    eps = float(jnp.finfo(dtype).eps)
 
     def interval(carry, k):
         y, v, rho, h_err, mw, pt, acc, rej, min_h, stalled = carry
