@@ -7,7 +7,6 @@ over the team with ``vmap``. The robot model is static.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
 from mrmjax._linalg import solve, sr_inverse
 

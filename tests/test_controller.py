@@ -69,7 +69,6 @@ def test_observer_field_by_hand(sim2):
     """Eqs. (8)-(9) written out per agent against the vector field."""
     p, s = sim2.params, sim2.state0
     t = 0.4
-    d, _ = mrmjax.evaluate(p, s, jnp.asarray(t))
     a, b = np.asarray(p.graph.adjacency), np.asarray(p.graph.leader_access)
     xd0 = np.array([-0.5 * np.sin(t), 0.5 * np.cos(t)])
     v, xi = np.asarray(s.vhat), np.asarray(s.xi) + 0.3
@@ -90,7 +89,7 @@ def test_filtered_controller_equations(sim3):
     s = s0.replace(W=jnp.asarray(rng.normal(size=(4, 2, 2))), z=s0.z + 0.05, qd_mr=s0.qd_mr + 0.1)
     t = jnp.asarray(0.2)
     d, _ = mrmjax.evaluate(p, s, t)
-    g, robot = p.gains, p.robot
+    robot = p.robot
     x, _ = mrmjax.measure(p, s)
     lead = p.leader.derivatives(t, 1)
     e = mrmjax.consensus_error(p.graph, x, lead[0])

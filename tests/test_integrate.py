@@ -1,6 +1,5 @@
 """Integrators: RK4 order, adaptive vs fixed on the paper scenarios, health."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

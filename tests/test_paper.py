@@ -1,6 +1,5 @@
 """The paper's scenarios end to end at the spec's defaults (slow: full 20 s)."""
 
-import numpy as np
 import pytest
 
 import mrmjax

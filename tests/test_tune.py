@@ -1,8 +1,6 @@
 """Gain tuning: gradients against central finite differences per gain (float64),
 forward against reverse mode, the tuner's back-off and resume, bad files."""
 
-import json
-
 import jax
 import jax.numpy as jnp
 import numpy as np
