@@ -375,44 +375,23 @@ def test_statistics_count_and_exclude_unhealthy_scenarios():
 
 
 # -- sharding ----------------------------------------------------------------------------------
-def _chunks_close(a: pathlib.Path, b: pathlib.Path, rtol: float) -> float:
-    """Discrete columns and the draws equal, floats within ``rtol``; returns the largest gap."""
-    worst = 0.0
-    for (_, x), (_, y) in zip(_store.load_chunks(a), _store.load_chunks(b), strict=True):
-        assert sorted(x) == sorted(y)
-        for k in x:
-            exact = x[k].dtype.kind != "f" or k in ("adjacency", "leader_access", "l1", "l2", "m1", "m2", "a_k",
-                                                    "a_d", "q", "qd", "vhat", "ahat_k", "ahat_d") or k.startswith("gain_")
-            if exact:
-                assert x[k].tobytes() == y[k].tobytes(), f"column {k} differs"
-            else:
-                np.testing.assert_allclose(y[k], x[k], rtol=rtol, atol=0, err_msg=k)
-                fin = np.isfinite(x[k]) & (x[k] != 0)
-                worst = max(worst, float(np.max(np.abs(y[k][fin] / x[k][fin] - 1), initial=0.0)))
-    return worst
-
-
 def test_four_devices_give_the_one_device_results(reference, tmp_path):
-    """The batch sharded over 4 (forced host) devices: the same scenarios, the
-    same flags and counts, floats equal to rounding (XLA compiles multi-device
-    programs through other passes; measured gap ≈ 1e-14), and bit-identical
-    between two 4-device runs."""
+    """The batch sharded over 4 (forced host) devices gives chunks bit-identical
+    to the one-device run: every device runs the same one-device executable."""
     toml = reference["root"] / "tiny.toml"
     code = ("import sys, jax, mrmjax.sweep as s\n"
             "assert jax.device_count() == 4, jax.devices()\n"
-            "assert s.program(s.parse_sweep(sys.argv[1]), 3).mesh.devices.size == 4\n"
-            "for out in sys.argv[2:]:\n"
-            "    assert s.sweep_main([sys.argv[1], '--out', out, '--quiet']) == 0\n")
+            "p = s.program(s.parse_sweep(sys.argv[1]), 3)\n"
+            "assert p.mesh.devices.size == 4 and p.batch == 4 * p.spec.device_batch\n"
+            "assert s.sweep_main([sys.argv[1], '--out', sys.argv[2], '--quiet']) == 0\n"
+            "assert p.n_compiles == 1 and len(p.compiled) == 4\n")
     env = dict(os.environ, PYTHONPATH=str(REPO), XLA_FLAGS="--xla_force_host_platform_device_count=4")
-    r = subprocess.run([sys.executable, "-c", code, str(toml), str(tmp_path / "a"), str(tmp_path / "b")], cwd=REPO,
+    r = subprocess.run([sys.executable, "-c", code, str(toml), str(tmp_path / "a")], cwd=REPO,
                        env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert len(json.loads((tmp_path / "a" / "summary.json").read_text())["timing"]["devices"]) == 4
-    _chunks_equal(tmp_path / "a", tmp_path / "b")
-    assert _chunks_close(reference["out"], tmp_path / "a", rtol=1e-12) < 1e-12
-    one, four = _summary_without_timing(reference["out"]), _summary_without_timing(tmp_path / "a")
-    for key in ("n_scenarios", "n_complete", "n_nonfinite", "n_diverged", "n_settled"):
-        assert one[key] == four[key]
+    _chunks_equal(reference["out"], tmp_path / "a")
+    assert _summary_without_timing(reference["out"]) == _summary_without_timing(tmp_path / "a")
 
 
 # -- progress and report -------------------------------------------------------------------------

@@ -6,16 +6,20 @@ batch, so every chunk of every topology reuses it. The batch axis is sharded
 over every device with a one-axis :class:`jax.sharding.Mesh`.
 
 Every device runs ``device_batch`` scenarios per call, whatever the chunk size
-or device count (XLA's vectorised arithmetic can round differently at other
-widths). On one device count, results are bit-identical however the sweep is
-chunked, interrupted or resumed. Across device counts they agree to rounding
-only: XLA compiles a multi-device program (GSPMD, ``shard_map`` or ``pmap``
-alike, measured) through other passes than a one-device program, and the
-last bits of a few results differ (``tests/test_sweep.py`` bounds the gap).
+or device count, through the SAME one-device executable: the program is traced
+and lowered once, compiled for each device (XLA binds an executable to its
+device; the HLO is identical), and each device's shard of the batch, placed by a
+:class:`~jax.sharding.NamedSharding`, is dispatched to its own device
+asynchronously, so the devices run at once. Results are therefore
+bit-identical on any device count, chunking, interruption or resume. (A single
+SPMD program over the mesh, by GSPMD, ``shard_map`` or ``pmap``, is compiled
+through other XLA passes than a one-device program and differs in the last
+bits of a few results: measured, up to 2e-12 relative.)
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import time
@@ -23,7 +27,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 
 from mrmjax._graph import Graph, lambda_min_h
 from mrmjax._integrate import RK4, segments
@@ -148,10 +152,12 @@ def trajectory_program(spec: SweepSpec, n_agents: int):
 
 @dataclasses.dataclass
 class Program:
-    """The compiled program of one team size, its sharding, and its timings.
+    """The program of one team size, its sharding, and its timings.
 
     ``batch`` is the scenarios per call, ``device_batch`` per device;
-    ``compile_seconds`` and ``n_compiles`` count its (single) compilation.
+    ``compile_seconds`` is the wall time of the (one) lowering and the
+    per-device compilations, run in parallel; ``n_compiles`` counts lowerings
+    (one per program, whatever the device count).
     """
 
     spec: SweepSpec
@@ -159,7 +165,7 @@ class Program:
     mesh: Mesh
     batch: int
     fn: object
-    compiled: object = None
+    compiled: dict | None = None
     compile_seconds: float = 0.0
     n_compiles: int = 0
 
@@ -167,19 +173,37 @@ class Program:
     def sharding(self) -> NamedSharding:
         return NamedSharding(self.mesh, PartitionSpec("batch"))
 
+    @property
+    def local_devices(self) -> list:
+        return [dv for dv in self.mesh.devices.flat if dv.process_index == jax.process_index()]
+
     def _to_device(self, d: Draw):
         put = lambda a: jax.make_array_from_callback(a.shape, self.sharding, lambda idx, a=a: a[idx])
         return jax.tree.map(put, d)
+
+    def _compile(self, x) -> None:
+        t0 = time.perf_counter()
+        per = self.spec.device_batch
+        shapes = lambda dv: jax.tree.map(
+            lambda a: jax.ShapeDtypeStruct((per,) + a.shape[1:], a.dtype, sharding=SingleDeviceSharding(dv)), x)
+        devs = self.local_devices
+        with concurrent.futures.ThreadPoolExecutor(len(devs)) as pool:
+            done = pool.map(lambda dv: self.fn.lower(shapes(dv)).compile(), devs)
+            self.compiled = dict(zip(devs, done))
+        self.compile_seconds = time.perf_counter() - t0
+        self.n_compiles += 1
 
     def __call__(self, d: Draw) -> dict:
         """Summaries of a padded batch of draws (NumPy in, NumPy out)."""
         x = self._to_device(d)
         if self.compiled is None:
-            t0 = time.perf_counter()
-            self.compiled = self.fn.lower(x).compile()
-            self.compile_seconds = time.perf_counter() - t0
-            self.n_compiles += 1
-        out = self.compiled(x)
+            self._compile(x)
+        leaves, tree = jax.tree.flatten(x)
+        shards = [{s.device: s.data for s in leaf.addressable_shards} for leaf in leaves]
+        outs = {dv: fn(jax.tree.unflatten(tree, [s[dv] for s in shards])) for dv, fn in self.compiled.items()}
+        glue = lambda *parts: jax.make_array_from_single_device_arrays(
+            (self.batch,) + parts[0].shape[1:], self.sharding, list(parts))
+        out = jax.tree.map(glue, *outs.values())
         if jax.process_count() > 1:
             from jax.experimental import multihost_utils
             out = multihost_utils.process_allgather(out, tiled=True)
@@ -196,6 +220,5 @@ def program(spec: SweepSpec, n_agents: int, devices: tuple | None = None) -> Pro
 def _program(spec: SweepSpec, n_agents: int, devs: tuple) -> Program:
     mesh = Mesh(np.asarray(devs), ("batch",))
     batch = spec.device_batch * len(devs)
-    sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    fn = jax.jit(jax.vmap(lambda d: summarize_one(spec, d)), in_shardings=sharding, out_shardings=sharding)
+    fn = jax.jit(jax.vmap(lambda d: summarize_one(spec, d)))
     return Program(spec=spec, n_agents=n_agents, mesh=mesh, batch=batch, fn=fn)
