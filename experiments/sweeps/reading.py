@@ -1,0 +1,95 @@
+"""The figures behind the written reading of a sweep (README_sweeps.md).
+
+    python experiments/sweeps/reading.py runs/large [--json out.json]
+
+Reads the chunks of a finished (or partial) sweep directory and prints, over
+the runs that stayed finite and did not diverge: per team size, graph family
+and leader count the settled fraction and final errors; how the final error
+goes with λmin(H) and α; the median final relative error of â_k; the median
+peak torque per family. NumPy only; seconds for 10,000 scenarios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from mrmjax.sweep import FAMILIES, load_columns
+
+
+def _group(mask: np.ndarray, c: dict) -> dict:
+    fe, st = c["final_error"][mask], c["settling_time"][mask]
+    return {"n": int(mask.sum()), "settled_fraction": float(np.mean(np.isfinite(st))) if mask.any() else None,
+            "final_error_median": float(np.median(fe)) if mask.any() else None,
+            "final_error_p95": float(np.quantile(fe, 0.95)) if mask.any() else None,
+            "mean_final_error_median": float(np.median(c["mean_final_error"][mask])) if mask.any() else None,
+            "lambda_min_h_median": float(np.median(c["lambda_min_h"][mask])) if mask.any() else None,
+            "peak_torque_median": float(np.median(c["peak_torque"][mask])) if mask.any() else None}
+
+
+def reading(c: dict) -> dict:
+    ok = ~c["nonfinite"].astype(bool) & ~c["diverged"].astype(bool)
+    out = {"n_scenarios": int(c["index"].size), "n_ok": int(ok.sum()),
+           "n_nonfinite": int(c["nonfinite"].sum()), "n_diverged": int(c["diverged"].sum())}
+    out["all"] = _group(ok, c)
+    out["by_n_agents"] = {int(n): _group(ok & (c["n_agents"] == n), c) for n in np.unique(c["n_agents"])}
+    out["by_family"] = {FAMILIES[int(f)]: _group(ok & (c["family"] == f), c) for f in np.unique(c["family"])}
+    out["by_n_leader"] = {int(b): _group(ok & (c["n_leader"] == b), c) for b in np.unique(c["n_leader"])}
+    lam, logfe = c["lambda_min_h"][ok], np.log(c["final_error"][ok])
+    out["corr_log_final_error_lambda_min_h"] = float(np.corrcoef(lam, logfe)[0, 1])
+    edges = np.quantile(lam, np.linspace(0, 1, 6))
+    out["by_lambda_min_h_quintile"] = [
+        {"lambda_min_h": [float(lo), float(hi)], **_group(ok & (c["lambda_min_h"] >= lo) & (c["lambda_min_h"] <= hi), c)}
+        for lo, hi in zip(edges[:-1], edges[1:])]
+    if "gain_alpha" in c and np.ptp(c["gain_alpha"]) > 0:
+        a = c["gain_alpha"]
+        q = np.quantile(a[ok], [0.25, 0.75])
+        out["alpha_lowest_quarter"] = _group(ok & (a <= q[0]), c)
+        out["alpha_highest_quarter"] = _group(ok & (a >= q[1]), c)
+        out["corr_log_final_error_alpha"] = float(np.corrcoef(a[ok], logfe)[0, 1])
+    out["ahat_k_error_median"] = float(np.median(c["ahat_k_error"][ok]))
+    out["min_w_min"] = float(np.min(c["min_w"][ok]))
+    out["damping_active_fraction"] = float(np.mean(c["damping_active"][ok]))
+    return out
+
+
+def _print(r: dict) -> None:
+    print(f"{r['n_scenarios']} scenarios: {r['n_ok']} finite and not diverged, {r['n_nonfinite']} non-finite, "
+          f"{r['n_diverged']} diverged")
+    row = lambda name, g: print(f"  {name:<22} n {g['n']:>5}  settled {g['settled_fraction']:.3f}  final median "
+                                f"{g['final_error_median']:.4f} p95 {g['final_error_p95']:.4f}  agents' mean "
+                                f"{g['mean_final_error_median']:.4f}  λmin(H) {g['lambda_min_h_median']:.3f}  "
+                                f"peak τ {g['peak_torque_median']:.3g}")
+    row("all", r["all"])
+    for key, label in (("by_n_agents", "N = "), ("by_family", ""), ("by_n_leader", "leaders = ")):
+        for k, g in r[key].items():
+            row(f"{label}{k}", g)
+    for g in r["by_lambda_min_h_quintile"]:
+        row("λmin(H) {:.2f}-{:.2f}".format(*g["lambda_min_h"]), g)
+    print(f"  corr(log final error, λmin(H)) {r['corr_log_final_error_lambda_min_h']:.3f}")
+    if "alpha_lowest_quarter" in r:
+        row("α lowest quarter", r["alpha_lowest_quarter"])
+        row("α highest quarter", r["alpha_highest_quarter"])
+        print(f"  corr(log final error, α) {r['corr_log_final_error_alpha']:.3f}")
+    print(f"  median final relative error of â_k {r['ahat_k_error_median']:.3f}; min |det Ĵ| {r['min_w_min']:.3f}; "
+          f"damping ever active in {r['damping_active_fraction']:.3%}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("dir")
+    ap.add_argument("--json", help="also write the figures here")
+    args = ap.parse_args(argv)
+    r = reading(load_columns(args.dir))
+    _print(r)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(r, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
