@@ -39,7 +39,8 @@ _N = NUM
 SCHEMA = {
     "scenario": STR, "horizon": _N, "save_every": _N, "tune": LIST, "sign_eps": _N,
     "integrator": {"dt": _N, "schedule": LIST},
-    "objective": {"ise": _N, "effort": _N, "terminal": _N, "itse": _N, "peak_torque": _N, "lemma3": _N},
+    "objective": {"ise": _N, "effort": _N, "terminal": _N, "itse": _N, "peak_torque": _N, "torque_excess": _N,
+                  "torque_limit": _N, "lemma3": _N},
     "distribution": {"q": _N, "qd": _N, "vhat": _N, "ahat_k": _N, "ahat_d": _N},
     "optimizer": {"steps": INT, "batch": INT, "learning_rate": _N, "clip": _N, "seed": INT},
     "evaluation": {"n": INT, "seed": INT, "horizon": _N},
@@ -47,7 +48,8 @@ SCHEMA = {
 DEFAULTS = {
     "horizon": 3.0, "save_every": 0.01, "sign_eps": 0.05,
     "integrator": {"dt": 1e-3, "schedule": [[1.0, 2.5e-5]]},
-    "objective": {"ise": 1.0, "effort": 0.0, "terminal": 0.0, "itse": 0.0, "peak_torque": 0.0, "lemma3": 0.0},
+    "objective": {"ise": 1.0, "effort": 0.0, "terminal": 0.0, "itse": 0.0, "peak_torque": 0.0, "torque_excess": 0.0,
+                  "torque_limit": 0.0, "lemma3": 0.0},
     "distribution": {"q": 0.1, "qd": 0.2, "vhat": 0.5, "ahat_k": 0.1, "ahat_d": 0.3},
     "optimizer": {"steps": 20, "batch": 4, "learning_rate": 0.05, "clip": 1.0, "seed": 0},
     "evaluation": {"n": 16, "seed": 12345, "horizon": 20.0},
@@ -117,6 +119,8 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
     for k in ("steps", "batch"):
         if cfg["optimizer"][k] < 1:
             raise TuneError(f"optimizer.{k} must be ≥ 1")
+    if cfg["objective"]["torque_excess"] > 0 and cfg["objective"]["torque_limit"] <= 0:
+        raise TuneError("objective.torque_excess needs objective.torque_limit > 0 (N·m): the peak |τ| it penalises above")
     if cfg["evaluation"]["n"] < 1:
         raise TuneError("evaluation.n must be ≥ 1")
     sched = tuple((float(t), float(h)) for t, h in cfg["integrator"]["schedule"])
@@ -187,14 +191,17 @@ def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0
         sols = jax.vmap(lambda s: mrmjax.rollout(p, s, horizon, save_every=save_every, integrator=integrator,
                                                  save=_save))(states)
         ts = sols.ts[0]
+        peak = jnp.max(sols.health.peak_torque, -1)
         trap = lambda y: jnp.sum((y[:, 1:] + y[:, :-1]) * 0.5, -1) * save_every
         terms = {
             "ise": trap(sols.ys["e2"]),
             "effort": trap(sols.ys["tau2"]),
             "terminal": sols.ys["e2"][:, -1],
             "itse": trap(sols.ys["e2"] * ts),
-            "peak_torque": jnp.max(sols.health.peak_torque, -1),
+            "peak_torque": peak,
         }
+        if w["torque_limit"] > 0:
+            terms["torque_excess"] = jax.nn.relu(peak / w["torque_limit"] - 1.0) ** 2
         terms = {k: jnp.mean(v) for k, v in terms.items()}
         terms["lemma3"] = lemma3_violation(gains, lam, observer_bound_sum(params.leader, gains.k1, horizon))
         total = sum(w[k] * terms[k] for k in terms if w[k] > 0)

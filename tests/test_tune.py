@@ -77,6 +77,23 @@ def test_back_off_on_non_finite(tmp_path):
     assert h[0]["gains"]["k4"] == pytest.approx(5.0)
 
 
+def test_torque_excess_is_the_hinge_on_peak_torque():
+    """``torque_excess`` = (peak / limit − 1)² above the limit, 0 below it."""
+    for limit in (1.0, 1e12):
+        cfg = _cfg(objective={"torque_excess": 1.0, "torque_limit": limit, "ise": 0.0, "terminal": 0.0, "itse": 0.0,
+                              "effort": 0.0, "lemma3": 0.0})
+        loss = tune.make_loss(cfg, cfg.horizon, cfg.integrator, save_every=0.001)
+        states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 2)
+        theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
+        total, terms = jax.jit(loss)(theta, states)
+        assert float(total) == pytest.approx(float(terms["torque_excess"]))
+        assert float(terms["peak_torque"]) > 1.0
+        if limit == 1.0:
+            assert float(total) > 0.0
+        else:
+            assert float(total) == 0.0
+
+
 @pytest.mark.parametrize("raw, match", [
     ({"scenario": "sim2", "tune": ["k4"], "colour": 1}, "unknown key 'colour'"),
     ({"scenario": "sim2", "tune": ["kp"]}, "'kp' is not a gain"),
@@ -85,6 +102,7 @@ def test_back_off_on_non_finite(tmp_path):
     ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"learning_rate": -1.0}}, "must be ≥ 0"),
     ({"scenario": "sim1a", "tune": ["k1"]}, "needs a controller"),
     ({"scenario": "sim2", "tune": ["k4"], "sign_eps": 0.0}, "sign_eps must be > 0"),
+    ({"scenario": "sim2", "tune": ["k4"], "objective": {"torque_excess": 1.0}}, "needs objective.torque_limit"),
 ])
 def test_bad_tune_files(raw, match):
     with pytest.raises(tune.TuneError, match=match):
