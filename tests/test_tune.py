@@ -78,20 +78,19 @@ def test_back_off_on_non_finite(tmp_path):
 
 
 def test_torque_excess_is_the_hinge_on_peak_torque():
-    """``torque_excess`` = (peak / limit − 1)² above the limit, 0 below it."""
+    """``torque_excess`` = (peak / limit − 1)² above the limit, 0 below it (one
+    scenario, so the batch mean is that scenario's value)."""
     for limit in (1.0, 1e12):
         cfg = _cfg(objective={"torque_excess": 1.0, "torque_limit": limit, "ise": 0.0, "terminal": 0.0, "itse": 0.0,
                               "effort": 0.0, "lemma3": 0.0})
         loss = tune.make_loss(cfg, cfg.horizon, cfg.integrator, save_every=0.001)
-        states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 2)
+        states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 1)
         theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
         total, terms = jax.jit(loss)(theta, states)
-        assert float(total) == pytest.approx(float(terms["torque_excess"]))
-        assert float(terms["peak_torque"]) > 1.0
-        if limit == 1.0:
-            assert float(total) > 0.0
-        else:
-            assert float(total) == 0.0
+        peak = float(terms["peak_torque"])
+        assert peak > 1.0
+        assert float(total) == pytest.approx(max(peak / limit - 1.0, 0.0) ** 2, rel=1e-12)
+        assert float(total) == float(terms["torque_excess"])
 
 
 @pytest.mark.parametrize("raw, match", [

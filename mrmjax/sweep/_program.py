@@ -6,15 +6,15 @@ batch, so every chunk of every topology reuses it. The batch axis is sharded
 over every device with a one-axis :class:`jax.sharding.Mesh`.
 
 Every device runs ``device_batch`` scenarios per call, whatever the chunk size
-or device count, through the SAME one-device executable: the program is traced
-and lowered once, compiled for each device (XLA binds an executable to its
-device; the HLO is identical), and each device's shard of the batch, placed by a
-:class:`~jax.sharding.NamedSharding`, is dispatched to its own device
-asynchronously, so the devices run at once. Results are therefore
+or device count, through the SAME one-device program: it is lowered for each
+device (the HLO is identical; only the device assignment differs) and compiled
+for each in parallel threads (XLA binds an executable to its device), and each
+device's shard of the batch, placed by a :class:`~jax.sharding.NamedSharding`,
+is dispatched to its own executable asynchronously, so the devices run at once. Results are therefore
 bit-identical on any device count, chunking, interruption or resume. (A single
 SPMD program over the mesh, by GSPMD, ``shard_map`` or ``pmap``, is compiled
 through other XLA passes than a one-device program and differs in the last
-bits of a few results: measured, up to 2e-12 relative.)
+bits of a few results: measured, up to 2.3e-12 absolute in ``effort``.)
 """
 
 from __future__ import annotations
@@ -154,10 +154,11 @@ def trajectory_program(spec: SweepSpec, n_agents: int):
 class Program:
     """The program of one team size, its sharding, and its timings.
 
-    ``batch`` is the scenarios per call, ``device_batch`` per device;
-    ``compile_seconds`` is the wall time of the (one) lowering and the
-    per-device compilations, run in parallel; ``n_compiles`` counts lowerings
-    (one per program, whatever the device count).
+    ``batch`` is the scenarios per call (``spec.device_batch`` per device);
+    ``compile_seconds`` is the wall time of the per-device lowerings and
+    compilations; ``n_compiles`` counts compilation rounds (one per program,
+    whatever the device count; each round compiles one executable per local
+    device).
     """
 
     spec: SweepSpec
@@ -187,15 +188,20 @@ class Program:
         shapes = lambda dv: jax.tree.map(
             lambda a: jax.ShapeDtypeStruct((per,) + a.shape[1:], a.dtype, sharding=SingleDeviceSharding(dv)), x)
         devs = self.local_devices
+        if not devs:
+            raise ValueError(f"none of the sweep's devices belongs to process {jax.process_index()}; "
+                             "pass devices that include this process's (jax.local_devices())")
+        # Lowering (tracing) here, in the caller's thread and configuration;
+        # only the XLA compilations run in threads.
+        lowered = [self.fn.lower(shapes(dv)) for dv in devs]
         with concurrent.futures.ThreadPoolExecutor(len(devs)) as pool:
-            done = pool.map(lambda dv: self.fn.lower(shapes(dv)).compile(), devs)
-            self.compiled = dict(zip(devs, done))
+            self.compiled = dict(zip(devs, pool.map(lambda low: low.compile(), lowered)))
         self.compile_seconds = time.perf_counter() - t0
         self.n_compiles += 1
 
     def __call__(self, d: Draw) -> dict:
         """Summaries of a padded batch of draws (NumPy in, NumPy out)."""
-        x = self._to_device(d)
+        x = self._to_device(d)  # the NamedSharding places each device's shard
         if self.compiled is None:
             self._compile(x)
         leaves, tree = jax.tree.flatten(x)
@@ -204,7 +210,7 @@ class Program:
         glue = lambda *parts: jax.make_array_from_single_device_arrays(
             (self.batch,) + parts[0].shape[1:], self.sharding, list(parts))
         out = jax.tree.map(glue, *outs.values())
-        if jax.process_count() > 1:
+        if len({dv.process_index for dv in self.mesh.devices.flat}) > 1:
             from jax.experimental import multihost_utils
             out = multihost_utils.process_allgather(out, tiled=True)
         return jax.tree.map(np.asarray, out)
