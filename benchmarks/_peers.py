@@ -65,7 +65,7 @@ def numpy_rk4(p: dict, y0: tuple, horizon: float, dt: float, save_every: float) 
     n_int = int(round(horizon / save_every))
     n_sub = max(1, round(save_every / dt))
     h = save_every / n_sub
-    y, xs, t = y0, [], 0.0
+    y, xs = y0, []
     for k in range(n_int):
         for j in range(n_sub):
             y, _ = cf.rk4_step(np, p, y, k * save_every + j * h, h)
