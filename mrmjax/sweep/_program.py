@@ -10,8 +10,9 @@ or device count, through the SAME one-device program: it is lowered for each
 device (the HLO is identical; only the device assignment differs) and compiled
 for each in parallel threads (XLA binds an executable to its device), and each
 device's shard of the batch, placed by a :class:`~jax.sharding.NamedSharding`,
-is dispatched to its own executable asynchronously, so the devices run at once. Results are therefore
-bit-identical on any device count, chunking, interruption or resume. (A single
+is dispatched to its own executable asynchronously, so the devices run at
+once. Results are therefore bit-identical on any device count, chunking,
+interruption or resume. (A single
 SPMD program over the mesh, by GSPMD, ``shard_map`` or ``pmap``, is compiled
 through other XLA passes than a one-device program and differs in the last
 bits of a few results: measured, up to 2.3e-12 absolute in ``effort``.)
