@@ -23,15 +23,14 @@ from mrmjax.sweep import FAMILIES, load_columns
 
 
 def _group(mask: np.ndarray, c: dict) -> dict:
-    fe, st = c["final_error"][mask], c["settling_time"][mask]
     if not mask.any():
         return {"n": 0}
-    return {"n": int(mask.sum()), "settled_fraction": float(np.mean(np.isfinite(st))) if mask.any() else None,
-            "final_error_median": float(np.median(fe)) if mask.any() else None,
-            "final_error_p95": float(np.quantile(fe, 0.95)) if mask.any() else None,
-            "mean_final_error_median": float(np.median(c["mean_final_error"][mask])) if mask.any() else None,
-            "lambda_min_h_median": float(np.median(c["lambda_min_h"][mask])) if mask.any() else None,
-            "peak_torque_median": float(np.median(c["peak_torque"][mask])) if mask.any() else None}
+    med = lambda k: float(np.median(c[k][mask]))
+    return {"n": int(mask.sum()), "settled_fraction": float(np.mean(np.isfinite(c["settling_time"][mask]))),
+            "final_error_median": med("final_error"),
+            "final_error_p95": float(np.quantile(c["final_error"][mask], 0.95)),
+            "mean_final_error_median": med("mean_final_error"), "lambda_min_h_median": med("lambda_min_h"),
+            "peak_torque_median": med("peak_torque")}
 
 
 def reading(c: dict) -> dict:
@@ -76,10 +75,15 @@ def reading(c: dict) -> dict:
 def _print(r: dict) -> None:
     print(f"{r['n_scenarios']} scenarios: {r['n_ok']} finite and not diverged, {r['n_nonfinite']} non-finite, "
           f"{r['n_diverged']} diverged")
-    row = lambda name, g: print(f"  {name:<22} n 0") if not g["n"] else print(f"  {name:<22} n {g['n']:>5}  settled {g['settled_fraction']:.3f}  final median "
-                                f"{g['final_error_median']:.4f} p95 {g['final_error_p95']:.4f}  agents' mean "
-                                f"{g['mean_final_error_median']:.4f}  λmin(H) {g['lambda_min_h_median']:.3f}  "
-                                f"peak τ {g['peak_torque_median']:.3g}")
+    def row(name: str, g: dict) -> None:
+        if not g["n"]:
+            print(f"  {name:<22} n 0")
+            return
+        print(f"  {name:<22} n {g['n']:>5}  settled {g['settled_fraction']:.3f}  final median "
+              f"{g['final_error_median']:.4f} p95 {g['final_error_p95']:.4f}  agents' mean "
+              f"{g['mean_final_error_median']:.4f}  λmin(H) {g['lambda_min_h_median']:.3f}  "
+              f"peak τ {g['peak_torque_median']:.3g}")
+
     row("all", r["all"])
     for key, label in (("by_n_agents", "N = "), ("by_family", ""), ("by_n_leader", "leaders = ")):
         for k, g in r[key].items():
