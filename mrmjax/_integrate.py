@@ -122,11 +122,19 @@ def _axpy(a, x, y):
     return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
 
 
-def rk4_step(f, y, t, h):
-    """One classical RK4 step; returns ``(y(t + h), aux at (y, t))``."""
+def rk4_step(f, y, t, h, barrier=None):
+    """One classical RK4 step; returns ``(y(t + h), aux at (y, t))``.
+
+    ``barrier(t, k)``, if given, is applied to each stage derivative but the
+    last (see :func:`mrmjax._closed_form.fusion_barrier`).
+    """
+    bar = (lambda k: barrier(t, k)) if barrier else (lambda k: k)
     k1, aux = f(y, t)
+    k1 = bar(k1)
     k2, _ = f(_axpy(h / 2, k1, y), t + h / 2)
+    k2 = bar(k2)
     k3, _ = f(_axpy(h / 2, k2, y), t + h / 2)
+    k3 = bar(k3)
     k4, _ = f(_axpy(h, k3, y), t + h)
     incr = jax.tree.map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, k1, k2, k3, k4)
     return _axpy(h, incr, y), aux

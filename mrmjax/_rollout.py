@@ -15,6 +15,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from mrmjax import _closed_form as closed_form
 from mrmjax._integrate import RK4, STABILITY_LIMIT, Adaptive, dp5_step, rk4_step, segments, spectral_radius, tree_finite, tree_norm
 from mrmjax._system import Params, State, evaluate, measure
 
@@ -101,12 +102,20 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     first = save(params, state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
+        # The closed-form hot path integrates the state as separate columns
+        # (structure of arrays); `save` and the result still see a State.
+        if closed_form.applies(params):
+            f = lambda y, t: closed_form.c29_rates(params, y, t)
+            as_state = lambda y: closed_form.pack(y, state0)
+            y0 = closed_form.unpack(state0)
+        else:
+            as_state, y0 = (lambda y: y), state0
         # With checkpointing, each RK4 step is rematerialised too: the backward
         # pass keeps one state per step of the interval it is in, not every
         # stage's intermediates.
-        step = jax.checkpoint(lambda y, t, h: rk4_step(f, y, t, h)) if integrator.checkpoint else \
-            (lambda y, t, h: rk4_step(f, y, t, h))
-        y, min_w, peak, steps, min_h, chunks = state0, jnp.full((n,), inf), jnp.zeros((n,), dtype), 0, inf, []
+        step = jax.checkpoint(lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)) if integrator.checkpoint else \
+            (lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier))
+        y, min_w, peak, steps, min_h, chunks = y0, jnp.full((n,), inf), jnp.zeros((n,), dtype), 0, inf, []
         offset = 0
         for n_seg, n_sub, h in segments(integrator, horizon, save_every):
             h_arr = jnp.asarray(h, dtype)
@@ -120,7 +129,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
                     return (y, jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux))), None
 
                 carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_sub, dtype=dtype))
-                return carry, save(params, carry[0], t_k + jnp.asarray(save_every, dtype))
+                return carry, save(params, as_state(carry[0]), t_k + jnp.asarray(save_every, dtype))
 
             ks = jnp.arange(offset, offset + n_seg, dtype=dtype)
             if integrator.checkpoint:
@@ -144,6 +153,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
             steps += n_seg * n_sub
             min_h = jnp.minimum(min_h, h_arr)
         saved = jax.tree.map(lambda a, *bs: jnp.concatenate([a[None], *bs]), first, *chunks)
+        y = as_state(y)
         counts = (jnp.asarray(steps), jnp.asarray(0), min_h, jnp.asarray(False))
     elif isinstance(integrator, Adaptive):
         y, min_w, peak, saved, counts = _spectral(f, params, state0, n_int, save_every, integrator, save, first, dtype)

@@ -15,6 +15,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from mrmjax import _closed_form as closed_form
 from mrmjax._controller import filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity
 from mrmjax._graph import Graph, consensus_error
 from mrmjax._linalg import sr_inverse
@@ -136,7 +137,20 @@ def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
 
 
 def evaluate(params: Params, state: State, t: jax.Array) -> tuple[State, Aux]:
-    """The vector field and what it computes on the way: ``(dstate/dt, aux)``."""
+    """The vector field and what it computes on the way: ``(dstate/dt, aux)``.
+
+    Controller (29) on planar two-link arms takes the closed-form hot path
+    (:mod:`mrmjax._closed_form`, the same field to round-off); everything else
+    the generic pipeline :func:`evaluate_generic`.
+    """
+    if closed_form.applies(params):
+        return closed_form.c29_field(params, state, t)
+    return evaluate_generic(params, state, t)
+
+
+def evaluate_generic(params: Params, state: State, t: jax.Array) -> tuple[State, Aux]:
+    """:func:`evaluate` through the robot interface, for any robot and controller:
+    measurement, observer, the per-agent laws ``vmap``ped, plant."""
     robot, g, graph = params.robot, params.gains, params.graph
     lead = params.leader.derivatives(t, 1)
     x0, xd0 = lead[0], lead[1]

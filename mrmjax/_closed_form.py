@@ -1,0 +1,200 @@
+"""The network vector field of controller (29) for planar two-link arms, in
+closed form on structure-of-arrays components (the hot path).
+
+:func:`mrmjax._system.evaluate` uses this instead of the generic pipeline when
+the robot is :class:`~mrmjax.robots.PlanarTwoLink` and the controller is
+``"c29"``. It is the same vector field, term for term (tests compare the two
+to round-off, and their gradients): every 2×2 product, the singularity-robust
+inverse, its exact time derivative (what ``jax.jvp`` gives the generic path)
+by the product and quotient rules, and the plant's solve by Cramer's rule.
+
+Why it is faster (``benchmarks/RESULTS.md``, "Hot path"): every scalar
+component is its own ``(N,)`` array (``(B, N)`` under a batch ``vmap``)
+instead of ``(N, 2, 2)`` arrays whose minor dimensions of 2 defeat
+vectorisation, and :func:`fusion_barrier` marks the intermediates that XLA's
+CPU fusion would otherwise recompute inside every consumer (sin and cos most
+of all).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mrmjax._observer import sign
+
+
+def _identity_or_nan(pred, xs):
+    return jax.lax.cond(pred, lambda x: x, lambda x: jax.tree.map(lambda a: a * jnp.nan, x), xs)
+
+
+def fusion_barrier(t: jax.Array, xs):
+    """``xs`` unchanged, through a ``lax.cond`` on ``t == t``.
+
+    XLA cannot fold the predicate, so it materialises ``xs`` once instead of
+    fusing (and recomputing) their producers into each consumer; if ``t`` is
+    NaN the result is NaN, as everything would be then.
+    ``jax.lax.optimization_barrier`` does not stop this fusion on the CPU
+    (measured: no change). Under a ``vmap`` that batches ``t`` the ``cond``
+    becomes a ``select``: still correct, no barrier. Differentiable.
+    """
+    return _identity_or_nan(t == t, xs)
+
+
+def applies(params) -> bool:
+    """Whether :func:`c29_rates` covers ``params`` (controller (29), planar arms)."""
+    from mrmjax.robots.planar2 import PlanarTwoLink
+
+    return params.controller == "c29" and isinstance(params.robot, PlanarTwoLink)
+
+
+#: The state leaves controller (29) integrates (``z, W, qd_mr`` are constant under it).
+_INTEGRATED = ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k")
+
+
+def unpack(state) -> dict:
+    """``{(leaf, i): (N,) array}``: every column of the integrated leaves of a
+    :class:`~mrmjax.State`, its own contiguous array."""
+    return {(k, i): getattr(state, k)[..., i] for k in _INTEGRATED for i in range(getattr(state, k).shape[-1])}
+
+
+def pack(y: dict, like):
+    """The :class:`~mrmjax.State` whose integrated leaves are the columns ``y``;
+    the other leaves are ``like``'s."""
+    cols = {}
+    for (k, i), v in y.items():
+        cols.setdefault(k, {})[i] = v
+    return like.replace(**{k: jnp.stack([c[i] for i in range(len(c))], -1) for k, c in cols.items()})
+
+
+def c29_field(params, state, t):
+    """``(dstate/dt, aux)`` of controller (29)/(30) with observer (8)-(9), on a
+    :class:`~mrmjax.State` (what :func:`mrmjax._system.evaluate` returns)."""
+    dy, aux = c29_rates(params, unpack(state), t)
+    return pack(dy, jax.tree.map(jnp.zeros_like, state)), aux
+
+
+def c29_rates(params, y: dict, t):
+    """``(dy/dt, aux)`` on components ``y`` (:func:`unpack`).
+
+    ``params.robot`` is a :class:`~mrmjax.robots.PlanarTwoLink`, with or
+    without gravity.
+    """
+    from mrmjax._system import Aux
+
+    g, graph = params.gains, params.graph
+    a, b = graph.adjacency, graph.leader_access
+    deg = jnp.sum(a, -1)
+    gravity = params.robot.gravity
+    bar = lambda *xs: fusion_barrier(t, xs)
+
+    def cons(z, z0):  # (H z - b z0)_i, Eq. (9)/(10), on one component
+        return deg * z - a @ z + b * (z - z0)
+
+    col = lambda m, i: m[..., i]
+    q1, q2, qd1, qd2 = y["q", 0], y["q", 1], y["qd", 0], y["qd", 1]
+    v1, v2, xi1, xi2 = y["vhat", 0], y["vhat", 1], y["xi", 0], y["xi", 1]
+    ak1, ak2 = y["ahat_k", 0], y["ahat_k", 1]
+    ad = [y["ahat_d", i] for i in range(params.a_d.shape[-1])]
+    l1, l2 = col(params.a_k, 0), col(params.a_k, 1)
+    th = [col(params.a_d, i) for i in range(params.a_d.shape[-1])]
+    bx, by = col(params.base, 0), col(params.base, 1)
+
+    lead = params.leader.derivatives(t, 1)
+    x0, y0, xd0, yd0 = lead[0, 0], lead[0, 1], lead[1, 0], lead[1, 1]
+
+    # Observer (8)-(9).
+    vb1, vb2 = cons(v1, xd0), cons(v2, yd0)
+    dv1, dv2 = -(g.k1 + 1.0) * v1 - xi1, -(g.k1 + 1.0) * v2 - xi2
+    dxi1 = g.k2 * vb1 + g.k3 * sign(vb1, params.sign_eps)
+    dxi2 = g.k2 * vb2 + g.k3 * sign(vb2, params.sign_eps)
+
+    # Measurement with the true kinematics (4)-(5).
+    s1, c1, s2, c2 = jnp.sin(q1), jnp.cos(q1), jnp.sin(q2), jnp.cos(q2)
+    s12, c12 = jnp.sin(q1 + q2), jnp.cos(q1 + q2)
+    s1, c1, s2, c2, s12, c12 = bar(s1, c1, s2, c2, s12, c12)
+    w12 = qd1 + qd2
+    x = l1 * c1 + l2 * c12 + bx
+    y = l1 * s1 + l2 * s12 + by
+    xdot = -l1 * s1 * qd1 - l2 * s12 * w12
+    ydot = l1 * c1 * qd1 + l2 * c12 * w12
+    e1, e2 = cons(x, x0), cons(y, y0)
+    de1, de2 = cons(xdot, xd0), cons(ydot, yd0)
+    e1, e2, de1, de2, xdot, ydot = bar(e1, e2, de1, de2, xdot, ydot)
+
+    # Kinematic adaptation (30): dâk/dt = -Γ2 Y_kᵀ (Y_k âk - Ẋ), Y_k of Eq. (6).
+    y11, y12, y21, y22 = -s1 * qd1, -s12 * w12, c1 * qd1, c12 * w12
+    r1 = y11 * ak1 + y12 * ak2 - xdot
+    r2 = y21 * ak1 + y22 * ak2 - ydot
+    dak1 = -g.gamma2 * (y11 * r1 + y21 * r2)
+    dak2 = -g.gamma2 * (y12 * r1 + y22 * r2)
+
+    # Estimated Jacobian Ĵ = J(q; âk) and its derivative along (q̇, dâk/dt).
+    j11, j12 = -ak1 * s1 - ak2 * s12, -ak2 * s12
+    j21, j22 = ak1 * c1 + ak2 * c12, ak2 * c12
+    dj12 = -dak2 * s12 - ak2 * c12 * w12
+    dj22 = dak2 * c12 - ak2 * s12 * w12
+    dj11 = -dak1 * s1 - ak1 * c1 * qd1 + dj12
+    dj21 = dak1 * c1 - ak1 * s1 * qd1 + dj22
+
+    # Singularity-robust inverse (spec section 6) Ĵᵀ S⁻¹, S = Ĵ Ĵᵀ + μ² I, and dS/dt.
+    sa, sb, sc = j11 * j11 + j12 * j12, j11 * j21 + j12 * j22, j21 * j21 + j22 * j22
+    dsa = 2 * (j11 * dj11 + j12 * dj12)
+    dsb = dj11 * j21 + j11 * dj21 + dj12 * j22 + j12 * dj22
+    dsc = 2 * (j21 * dj21 + j22 * dj22)
+    # det S0 = (det Ĵ)², from det Ĵ itself: exact 0 where the columns are
+    # parallel, where the Gram determinant leaves round-off of ‖Ĵ‖⁴.
+    dj = j11 * j22 - j12 * j21
+    w2 = dj * dj
+    dw2 = 2 * dj * (dj11 * j22 + j11 * dj22 - dj12 * j21 - j12 * dj21)
+    w0sq = params.w0 * params.w0
+    damped = w2 < w0sq
+    mu2 = jnp.where(damped, params.mu0**2 * (1.0 - w2 / w0sq), 0.0)
+    dmu2 = jnp.where(damped, -(params.mu0**2) / w0sq * dw2, 0.0)
+    ma, mc, dma, dmc = sa + mu2, sc + mu2, dsa + dmu2, dsc + dmu2
+    det = ma * mc - sb * sb
+    ddet = dma * mc + ma * dmc - 2 * sb * dsb
+    ia, ib, ic = mc / det, -sb / det, ma / det  # S⁻¹ = [[ia, ib], [ib, ic]]
+    dia, dib, dic = (dmc - ia * ddet) / det, (-dsb - ib * ddet) / det, (dma - ic * ddet) / det
+    ia, ib, ic, dia, dib, dic, w2 = bar(ia, ib, ic, dia, dib, dic, w2)
+
+    # q̇_r = Ĵᵀ S⁻¹ u, u = v̂ - k4 e (26); q̈_r its exact time derivative (27).
+    u1, u2 = v1 - g.k4 * e1, v2 - g.k4 * e2
+    du1, du2 = dv1 - g.k4 * de1, dv2 - g.k4 * de2
+    g1, g2 = ia * u1 + ib * u2, ib * u1 + ic * u2
+    dg1 = dia * u1 + dib * u2 + ia * du1 + ib * du2
+    dg2 = dib * u1 + dic * u2 + ib * du1 + ic * du2
+    qr1, qr2 = j11 * g1 + j21 * g2, j12 * g1 + j22 * g2
+    qrr1 = dj11 * g1 + dj21 * g2 + j11 * dg1 + j21 * dg2
+    qrr2 = dj12 * g1 + dj22 * g2 + j12 * dg1 + j22 * dg2
+    qr1, qr2, qrr1, qrr2 = bar(qr1, qr2, qrr1, qrr2)
+
+    # Torque (29) and dynamic adaptation (30), Y_d of Eq. (3).
+    rr1, rr2 = qd1 - qr1, qd2 - qr2  # (28)
+    yd = [[qrr1, c2 * (2 * qrr1 + qrr2) - s2 * (qd2 * qr1 + w12 * qr2), qrr2],
+          [None, c2 * qrr1 + s2 * qd1 * qr1, qrr1 + qrr2]]
+    if gravity:
+        yd[0] += [c1, c12]
+        yd[1] += [None, c12]
+    dot = lambda row: sum(yi * ai for yi, ai in zip(row, ad) if yi is not None)
+    tau1 = dot(yd[0]) - g.alpha * rr1
+    tau2 = dot(yd[1]) - g.alpha * rr2
+    dad = [-g.gamma1 * ((ya * rr1 if ya is not None else 0.0) + (yb * rr2 if yb is not None else 0.0))
+           for ya, yb in zip(yd[0], yd[1])]
+
+    # Plant (1) with the true parameters: q̈ = M⁻¹ (τ - C q̇ - G), Cramer's rule.
+    m11, m12, m22 = th[0] + 2 * th[1] * c2, th[2] + th[1] * c2, th[2]
+    h = th[1] * s2
+    f1 = tau1 + h * qd2 * qd1 + h * w12 * qd2
+    f2 = tau2 - h * qd1 * qd1
+    if gravity:
+        f1 = f1 - (th[3] * c1 + th[4] * c12)
+        f2 = f2 - th[4] * c12
+    dm = m11 * m22 - m12 * m12
+    qdd1, qdd2 = (m22 * f1 - m12 * f2) / dm, (m11 * f2 - m12 * f1) / dm
+
+    dy = {("q", 0): qd1, ("q", 1): qd2, ("qd", 0): qdd1, ("qd", 1): qdd2, ("vhat", 0): dv1, ("vhat", 1): dv2,
+          ("xi", 0): dxi1, ("xi", 1): dxi2, ("ahat_k", 0): dak1, ("ahat_k", 1): dak2}
+    dy.update({("ahat_d", i): jnp.broadcast_to(d, q1.shape) for i, d in enumerate(dad)})
+    w = jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
+    return dy, Aux(jnp.stack([tau1, tau2], -1), w)

@@ -1,0 +1,120 @@
+"""The closed-form hot path of controller (29) against the generic pipeline:
+the vector field, what it reports, its gradients, and whole rollouts."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrmjax
+from mrmjax import _closed_form as closed_form
+from mrmjax._system import evaluate_generic
+
+LEAVES = ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k", "z", "W", "qd_mr")
+
+
+def _shaken(sc, scale=0.3, seed=0):
+    """The scenario's initial state with every integrated leaf perturbed."""
+    rng = np.random.default_rng(seed)
+    s = sc.state0
+    return s.replace(**{k: getattr(s, k) + scale * rng.standard_normal(getattr(s, k).shape)
+                        for k in ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k")})
+
+
+def _assert_same_field(p, s, t, rtol=1e-12):
+    assert closed_form.applies(p)
+    d1, a1 = jax.jit(mrmjax.evaluate)(p, s, jnp.asarray(t))
+    d2, a2 = jax.jit(evaluate_generic)(p, s, jnp.asarray(t))
+    for k in LEAVES:
+        ref = np.asarray(getattr(d2, k))
+        np.testing.assert_allclose(getattr(d1, k), ref, rtol=rtol, atol=rtol * max(1.0, np.abs(ref).max()), err_msg=k)
+    np.testing.assert_allclose(a1.tau, a2.tau, rtol=rtol, atol=rtol * max(1.0, float(np.abs(a2.tau).max())))
+    np.testing.assert_allclose(a1.w, a2.w, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("overrides", [
+    {},
+    {"robot": {"gravity": True}, "initial": {"ahat_d": [1.0, 0.5, 0.5, 10.0, 5.0]}},
+    {"observer": {"sign_eps": 0.05}},
+    {"singularity": {"w0": 5.0, "mu0": 0.5}},  # every agent inside the damped zone
+    {"robot": {"l1": [1.0, 0.9, 1.1, 1.0], "m2": [1.0, 1.3, 0.8, 1.0], "base": [0.1, -0.2]}},
+], ids=["paper", "gravity", "smooth-sign", "damped", "heterogeneous"])
+def test_field_equals_the_generic_pipeline(overrides):
+    sc = mrmjax.load_scenario("sim2", overrides=overrides)
+    for seed, t in ((0, 0.0), (1, 0.7), (2, 13.1)):
+        _assert_same_field(sc.params, _shaken(sc, seed=seed), t)
+    if "singularity" in overrides:
+        w = jax.jit(mrmjax.evaluate)(sc.params, _shaken(sc), jnp.asarray(0.0))[1].w
+        assert np.all(np.asarray(w) < 5.0)
+
+
+def test_field_equals_the_generic_pipeline_at_the_singular_start(sim2):
+    """Table 1's agent 4 starts on the singularity (q2 = 0): w = 0, damped."""
+    _assert_same_field(sim2.params, sim2.state0, 0.0, rtol=1e-11)
+
+
+def test_field_with_a_general_leader():
+    sc = mrmjax.load_scenario("sim2")
+    lead = mrmjax.LeaderFunction(lambda t: jnp.stack([1 + 0.5 * jnp.cos(t) + 0.1 * t, 1 + 0.3 * jnp.sin(2 * t)]))
+    _assert_same_field(sc.params.replace(leader=lead), _shaken(sc), 1.3)
+
+
+def test_other_configurations_take_the_generic_path(sim3):
+    assert not closed_form.applies(sim3.params)
+    assert not closed_form.applies(sim3.params.replace(controller="observer"))
+
+
+def test_gradients_equal_the_generic_pipeline(sim2):
+    """Reverse mode through the closed form (product and quotient rules
+    written out) against reverse mode through the generic one (jvp inside):
+    every gain, the state, and the damping parameters."""
+    p, s = sim2.params, _shaken(sim2)
+    weights = jax.tree.map(lambda a: jnp.asarray(np.random.default_rng(3).standard_normal(a.shape)), s)
+
+    def scalar(field):
+        def f(gains, state, w0, mu0):
+            d, aux = field(p.replace(gains=gains, w0=w0, mu0=mu0), state, jnp.asarray(0.4))
+            return sum(jnp.sum(a * b) for a, b in zip(jax.tree.leaves(d), jax.tree.leaves(weights))) + 1e-3 * jnp.sum(aux.tau)
+        return jax.jit(jax.grad(f, argnums=(0, 1, 2, 3)))
+
+    args = (p.gains, s, p.w0 * 3.0, p.mu0)  # w0 raised so the damping terms take part
+    g1, g2 = scalar(mrmjax.evaluate)(*args), scalar(evaluate_generic)(*args)
+    for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g2)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * max(1.0, float(np.abs(b).max())))
+
+
+def test_unpack_pack_round_trip(sim2):
+    s = _shaken(sim2)
+    y = closed_form.unpack(s)
+    assert all(v.shape == (4,) for v in y.values())
+    back = closed_form.pack(y, s)
+    for k in LEAVES:
+        np.testing.assert_array_equal(getattr(back, k), getattr(s, k))
+
+
+def test_fusion_barrier_is_the_identity_and_propagates_nan():
+    xs = (jnp.arange(3.0), jnp.ones((2, 2)))
+    out = closed_form.fusion_barrier(jnp.asarray(1.0), xs)
+    for a, b in zip(out, xs):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(np.isnan(closed_form.fusion_barrier(jnp.asarray(jnp.nan), xs)[0]))
+    g = jax.grad(lambda x: jnp.sum(closed_form.fusion_barrier(jnp.asarray(0.0), (x * x,))[0]))(jnp.arange(3.0))
+    np.testing.assert_array_equal(g, 2 * jnp.arange(3.0))
+
+
+def test_rollout_equals_the_generic_rollout(sim2, monkeypatch):
+    """The RK4 rollout on columns (hot path) and on the State through the
+    generic pipeline: the same trajectory, saved samples and health."""
+    p, s = sim2.params, sim2.state0
+    integ = mrmjax.RK4(dt=2.5e-4)
+    run = lambda: mrmjax.rollout(p, s, 0.2, save_every=0.05, integrator=integ)
+    fast = jax.jit(run)()
+    monkeypatch.setattr(closed_form, "applies", lambda params: False)
+    slow = jax.jit(run)()
+    for a, b in zip(jax.tree.leaves(fast), jax.tree.leaves(slow)):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
+            np.testing.assert_array_equal(a, b)
+        else:
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, float(np.abs(b).max())))
+    assert bool(fast.health.damping_active[3])  # agent 4 starts singular
