@@ -27,6 +27,17 @@ import mrmjax
 HERE = pathlib.Path(__file__).resolve().parent
 
 
+def use_every_core() -> int:
+    """Expose one XLA CPU device per core (call before anything touches a device).
+
+    XLA's CPU backend runs these programs on one thread per device, so a
+    batch sharded over ``os.cpu_count()`` devices is what uses the whole CPU;
+    an unsharded computation still runs on device 0. Returns the device count.
+    """
+    jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+    return len(jax.devices())
+
+
 # -- timing ----------------------------------------------------------------------------
 def block(x):
     return jax.tree.map(lambda a: a.block_until_ready() if hasattr(a, "block_until_ready") else a, x)
@@ -191,11 +202,9 @@ def perturbed(state, batch: int, scale: float = 0.01, seed: int = 0):
 
 
 def batched_rollout(horizon: float, dt: float, save_every: float, save=error_save):
-    """``f(params, states) -> Solution``: fixed-step RK4 rollout vmapped over the
-    leading axis of ``states`` (parameters shared)."""
+    """``f(params, states) -> Solution``: the fixed-step RK4 rollout of every
+    member of the leading axis of ``states`` (parameters shared), by
+    :func:`mrmjax.rollout_batch` (the hot path with the batch minor)."""
     integ = mrmjax.RK4(dt=dt)
-
-    def one(params, s):
-        return mrmjax.rollout(params, s, horizon, save_every=save_every, integrator=integ, save=save)
-
-    return jax.vmap(one, in_axes=(None, 0))
+    return lambda params, states: mrmjax.rollout_batch(params, states, horizon, save_every=save_every,
+                                                       integrator=integ, save=save)

@@ -22,12 +22,23 @@ def _rate(work: float, t: dict) -> dict:
 
 # -- throughput ----------------------------------------------------------------------------
 def throughput(controller: str = "c29", n: int = 4, batch: int = 4096, dtype=jnp.float32, steps: int = 100,
-               dt: float | None = None, repeats: int = 3, min_total: float = 0.5) -> dict:
+               dt: float | None = None, repeats: int = 3, min_total: float = 0.5, devices: int = 1) -> dict:
     """Agent-steps per second of the fixed-step RK4 rollout, vmapped over
     ``batch`` perturbed scenarios of ``n`` agents, from the post-stiff state;
-    the rollout records each agent's tracking error every 100 steps."""
+    the rollout records each agent's tracking error every 100 steps.
+
+    ``devices > 1``: the batch is sharded over that many devices (a one-axis
+    ``Mesh``, parameters replicated), one partition per device."""
     params, s = warm_state(n, controller, dtype)
     states = perturbed(s, batch)
+    if devices > 1:
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        if len(jax.devices()) < devices or batch % devices:
+            raise ValueError(f"devices = {devices}: have {len(jax.devices())} devices, batch {batch} must divide evenly")
+        mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
+        states = jax.device_put(states, NamedSharding(mesh, PartitionSpec("batch")))
+        params = jax.device_put(params, NamedSharding(mesh, PartitionSpec()))
     dt = dt or WARM[controller][2]
     horizon = steps * dt
     save_every = horizon / max(1, steps // 100)
@@ -37,7 +48,7 @@ def throughput(controller: str = "c29", n: int = 4, batch: int = 4096, dtype=jnp
     sol = compiled(params, states)
     work = batch * n * steps
     return dict(controller=controller, n_agents=n, batch=batch, dtype=jnp.dtype(dtype).name, steps=steps, dt=dt,
-                seconds=t, compile_s=c_s, agent_steps_per_s=_rate(work, t)["median"], agent_steps_per_s_spread=_rate(work, t),
+                devices=devices, seconds=t, compile_s=c_s, agent_steps_per_s=_rate(work, t)["median"], agent_steps_per_s_spread=_rate(work, t),
                 all_finite=bool(~np.any(np.asarray(sol.health.nonfinite))))
 
 
@@ -82,13 +93,15 @@ def step_flops(controller: str = "c29", n: int = 4, batch: int = 1024, dtype=jnp
 # -- accuracy against SciPy ------------------------------------------------------------------
 def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 0.05, tol: float = 1e-4,
                      n_check: int = 3, dts=(5e-4, 2.5e-4, 1.25e-4, 6.25e-5), rtols=(1e-5, 1e-6, 1e-7, 1e-8),
-                     ref_rtol: float = 1e-10, dtype=jnp.float64, repeats: int = 2, numpy_batch: int = 0,
-                     adaptive: bool = False) -> dict:
+                     ref_rtol: float = 1e-10, dtypes=(jnp.float64,), repeats: int = 2, numpy_batch: int = 0,
+                     adaptive: bool = False, devices: int = 1) -> dict:
     """Simulation 2 from its state at t = 1 s over ``window`` seconds, at equal
     accuracy: every solver's X (every ``save_every``) within ``tol`` m of a
     DOP853 reference at ``ref_rtol`` on the first ``n_check`` scenarios of the batch.
 
-    mrmjax: the largest step in ``dts`` that meets ``tol``, then the batch timed.
+    mrmjax: the largest step in ``dts`` that meets ``tol`` (at each step the
+    ``dtypes`` in order: float32 first where given), then the batch timed on
+    one device and, with ``devices > 1``, sharded over that many (the whole CPU).
     SciPy RK45 (``atol = rtol * 1e-3``): the loosest ``rtol`` that meets it, one
     scenario at a time; its time is the median over the ``n_check`` scenarios.
     With ``numpy_batch`` the vectorised NumPy RK4 peer is timed on that many
@@ -113,23 +126,36 @@ def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 
     out["ref_s"] = time.perf_counter() - t0
 
     # mrmjax, fixed-step RK4, batch.
-    p_d = jax.tree.map(lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, params)
-    st_d = jax.tree.map(lambda a: jnp.asarray(a, dtype), states64)
     tried = []
     for dt in dts:
-        fn = batched_rollout(window, dt, save_every, save=x_save)
-        compiled, c_s = compile_fn(fn, p_d, st_d)
-        t0 = time.perf_counter()
-        sol = block(compiled(p_d, st_d))
-        first = time.perf_counter() - t0
-        err = float(np.max(np.abs(np.asarray(sol.ys)[:n_check, 1:] - ref)))
-        tried.append(dict(dt=dt, err=err, compile_s=c_s))
-        if err <= tol:
-            t = time_call(compiled, p_d, st_d, repeats=repeats, warmup=False)
-            t = stats(t["samples"] + [first])
-            out["mrmjax"] = dict(dt=dt, err=err, dtype=jnp.dtype(dtype).name, batch_seconds=t, compile_s=c_s,
-                                 per_scenario_s=t["median"] / batch, scenarios_per_s=batch / t["median"],
-                                 all_finite=bool(~np.any(np.asarray(sol.health.nonfinite))))
+        for dtype in dtypes:
+            cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
+            p_d, st_d = jax.tree.map(cast, params), jax.tree.map(cast, states64)
+            fn = batched_rollout(window, dt, save_every, save=x_save)
+            compiled, c_s = compile_fn(fn, p_d, st_d)
+            t0 = time.perf_counter()
+            sol = block(compiled(p_d, st_d))
+            first = time.perf_counter() - t0
+            err = float(np.max(np.abs(np.asarray(sol.ys, np.float64)[:n_check, 1:] - ref)))
+            tried.append(dict(dt=dt, dtype=jnp.dtype(dtype).name, err=err, compile_s=c_s))
+            if err <= tol:
+                t = time_call(compiled, p_d, st_d, repeats=repeats, warmup=False)
+                t = stats(t["samples"] + [first])
+                out["mrmjax"] = dict(dt=dt, err=err, dtype=jnp.dtype(dtype).name, batch_seconds=t, compile_s=c_s,
+                                     per_scenario_s=t["median"] / batch, scenarios_per_s=batch / t["median"],
+                                     all_finite=bool(~np.any(np.asarray(sol.health.nonfinite))))
+                if devices > 1:
+                    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+                    mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
+                    st_s = jax.device_put(st_d, NamedSharding(mesh, PartitionSpec("batch")))
+                    p_s = jax.device_put(p_d, NamedSharding(mesh, PartitionSpec()))
+                    comp_s, c_s2 = compile_fn(fn, p_s, st_s)
+                    t = time_call(comp_s, p_s, st_s, repeats=repeats)
+                    out["mrmjax_whole_cpu"] = dict(devices=devices, batch_seconds=t, compile_s=c_s2,
+                                                   per_scenario_s=t["median"] / batch)
+                break
+        if "mrmjax" in out:
             break
     out["mrmjax_tried"] = tried
 
@@ -150,6 +176,8 @@ def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 
 
     if "mrmjax" in out and "scipy" in out:
         out["scipy_speedup"] = out["scipy"]["per_scenario_s"] / out["mrmjax"]["per_scenario_s"]
+        if "mrmjax_whole_cpu" in out:
+            out["scipy_speedup_whole_cpu"] = out["scipy"]["per_scenario_s"] / out["mrmjax_whole_cpu"]["per_scenario_s"]
 
     if numpy_batch and "mrmjax" in out:
         dt = out["mrmjax"]["dt"]
@@ -213,8 +241,7 @@ def gradient_cost(horizon: float = 1.0, batch: int = 16, dtype=jnp.float64, dt: 
 
     def cost(gains, params, states):
         p = params.replace(gains=gains)
-        sol = jax.vmap(lambda st: mrmjax.rollout(p, st, horizon, save_every=save_every, integrator=integ,
-                                                 save=error_save))(states)
+        sol = mrmjax.rollout_batch(p, states, horizon, save_every=save_every, integrator=integ, save=error_save)
         return jnp.mean(jnp.square(sol.ys))
 
     args = (params.gains, params, states)

@@ -37,7 +37,8 @@ import numpy as np  # noqa: E402
 import mrmjax  # noqa: E402
 import _closed_form as cf  # noqa: E402
 import _fast_rollout as fr  # noqa: E402
-from _common import HERE, batched_rollout, compile_fn, flops_of, machine, perturbed, time_call, warm_state, write_json  # noqa: E402
+from _common import (HERE, batched_rollout, compile_fn, error_save, flops_of, machine, perturbed, time_call,  # noqa: E402
+                     warm_state, write_json)
 
 
 def hlo_stats(compiled, agents: int) -> dict:
@@ -77,7 +78,9 @@ def _jaxpr_count(fn, *args, prims=("sin", "cos")) -> int:
 
 
 def stages(batch: int = 4096, dtype=jnp.float32) -> dict:
-    """Time of each stage of ``mrmjax.evaluate`` (vmapped over the batch)."""
+    """Time of each stage of the generic pipeline (``evaluate_generic``,
+    vmapped over the batch), and of the closed-form field that replaces it
+    for controller (29)."""
     params, s = warm_state(4, "c29", dtype)
     st = perturbed(s, batch)
     t = jnp.asarray(0.3, dtype)
@@ -107,15 +110,19 @@ def stages(batch: int = 4096, dtype=jnp.float32) -> dict:
     def plant_stage(st, tau):
         return jax.vmap(lambda q, qd, tau_, ad: mrmjax.forward_dynamics(robot, q, qd, tau_, ad))(st.q, st.qd, tau, params.a_d)
 
-    f = lambda y, tt: mrmjax.evaluate(params, y, tt)
+    from mrmjax._system import evaluate_generic
+
+    f = lambda y, tt: evaluate_generic(params, y, tt)
+    fast = lambda y, tt: mrmjax.evaluate(params, y, tt)  # the closed-form hot path for c29
     h = jnp.asarray(1e-3, dtype)
     pieces = {
         "observer (8)-(9)": (jax.vmap(observer_stage, in_axes=(0, None)), (st, t)),
         "measurement (4)-(5) + consensus errors": (jax.vmap(measure_stage, in_axes=(0, None)), (st, t)),
         "controller (26)-(30) with jvp": (jax.vmap(law_stage), (st, obs[0], *meas)),
         "plant (1)": (jax.vmap(plant_stage), (st, law[0])),
-        "evaluate (whole vector field)": (jax.vmap(lambda y, tt: mrmjax.vector_field(params, y, tt), in_axes=(0, None)), (st, t)),
+        "evaluate (whole vector field)": (jax.vmap(lambda y, tt: f(y, tt)[0], in_axes=(0, None)), (st, t)),
         "rk4_step (4 evaluations)": (jax.vmap(lambda y, tt: mrmjax.rk4_step(f, y, tt, h)[0], in_axes=(0, None)), (st, t)),
+        "hot path: evaluate, closed form": (jax.vmap(lambda y, tt: fast(y, tt)[0], in_axes=(0, None)), (st, t)),
     }
     for name, (fn, args) in pieces.items():
         compiled, c_s = compile_fn(fn, *args)
@@ -164,8 +171,32 @@ def variants(batch: int = 4096, dtype=jnp.float32, steps: int = 100, dt: float =
     compiled, c_s = compile_fn(fn, params, st)
     tm = time_call(compiled, params, st, repeats=repeats, min_total=0.0)
     ref = np.asarray(compiled(params, st).ys)[:, -1]  # (B, N) error norm at the end
-    res["mrmjax.rollout"] = dict(agent_steps_per_s=agents * steps / tm["median"], seconds=tm, compile_s=c_s,
-                                 max_abs_diff=0.0)
+    res["mrmjax.rollout_batch"] = dict(agent_steps_per_s=agents * steps / tm["median"], seconds=tm, compile_s=c_s,
+                                       max_abs_diff=0.0)
+
+    # The same hot path with the batch major: vmap(rollout), columns (B, N).
+    one = lambda p, s_: mrmjax.rollout(p, s_, horizon, save_every=horizon, integrator=mrmjax.RK4(dt=dt), save=error_save)
+    compiled, c_s = compile_fn(jax.vmap(one, in_axes=(None, 0)), params, st)
+    tm = time_call(compiled, params, st, repeats=repeats, min_total=0.0)
+    err = np.asarray(compiled(params, st).ys)[:, -1]
+    res["vmap(mrmjax.rollout): batch major"] = dict(agent_steps_per_s=agents * steps / tm["median"], seconds=tm,
+                                                    compile_s=c_s, max_abs_diff=float(np.max(np.abs(err - ref))))
+
+    # Before the closed-form hot path: the generic pipeline (robot interface,
+    # per-agent laws vmapped, (N, 2, 2) algebra; rollout_batch falls back to
+    # vmap(rollout) for it), the same rollout otherwise.
+    from mrmjax import _closed_form as lib_cf
+
+    applies = lib_cf.applies
+    lib_cf.applies = lambda params: False
+    try:
+        compiled, c_s = compile_fn(batched_rollout(horizon, dt, horizon), params, st)
+    finally:
+        lib_cf.applies = applies
+    tm = time_call(compiled, params, st, repeats=repeats, min_total=0.0)
+    err = np.asarray(compiled(params, st).ys)[:, -1]
+    res["generic pipeline (before the hot path)"] = dict(agent_steps_per_s=agents * steps / tm["median"], seconds=tm,
+                                                         compile_s=c_s, max_abs_diff=float(np.max(np.abs(err - ref))))
 
     y0 = cf.from_state(st, jnp)
     for name, bars, af, asum in (
@@ -182,7 +213,7 @@ def variants(batch: int = 4096, dtype=jnp.float32, steps: int = 100, dt: float =
         err = err.T if af else err
         res[name] = dict(agent_steps_per_s=agents * steps / tm["median"], seconds=tm, compile_s=c_s,
                          max_abs_diff=float(np.max(np.abs(err - ref))))
-    base = res["mrmjax.rollout"]["agent_steps_per_s"]
+    base = res["mrmjax.rollout_batch"]["agent_steps_per_s"]
     for r in res.values():
         r["speedup_vs_mrmjax"] = r["agent_steps_per_s"] / base
     return dict(batch=batch, dtype=jnp.dtype(dtype).name, steps=steps, dt=dt, variants=res)

@@ -5,13 +5,18 @@ a 2-core CPU; writes ``benchmarks/quick.json``.
 
 Figures: ``agent_steps_per_s_f32_c29`` and ``agent_steps_per_s_f64_c29``
 (controller (29), Simulation 2's team, batch 4,096, fixed-step RK4 at 1e-3 s
-after the stiff phase), ``scipy_speedup`` (mrmjax per-scenario throughput over
-SciPy RK45's, both within 1e-4 m in X of a tight reference, Simulation 2 from
-t = 1 s to 3 s), ``grad_over_forward``, ``compile_s_forward``, ``compile_s_grad``
-(reverse-mode gradient of a tuning cost over a 1 s rollout). Also
-``prototype_agent_steps_per_s_f32_c29``: the same work with the hot-path
-prototype of ``_fast_rollout.py`` (closed form, fusion barriers, batch-minor
-layout), which is NOT mrmjax's figure but what the proposed core changes buy.
+after the stiff phase, ``mrmjax.rollout_batch`` with the batch sharded over
+one XLA CPU device per core: the whole CPU), with ``..._one_device`` beside
+them (one core, what an unsharded ``jit`` gets); ``scipy_speedup`` (mrmjax
+per-scenario throughput over SciPy RK45's, both within 1e-4 m in X of a tight
+reference, Simulation 2 from t = 1 s to 3 s; one core each: mrmjax on one
+device, SciPy's Python loop), ``scipy_speedup_whole_cpu`` (mrmjax's batch
+sharded over every core); ``grad_over_forward``, ``compile_s_forward``,
+``compile_s_grad`` (reverse-mode gradient of a tuning cost over a 1 s
+rollout). Also ``prototype_agent_steps_per_s_f32_c29``: the same work with the
+benchmark-only prototype of ``_fast_rollout.py`` (closed form on tuples of
+``(N, B)`` arrays, no health), one device: how far the library's hot path is
+from a bare loop.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import jax.numpy as jnp  # noqa: E402
 
 import _measure  # noqa: E402
-from _common import HERE, machine, write_json  # noqa: E402
+from _common import HERE, machine, use_every_core, write_json  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -36,16 +41,19 @@ def main(argv=None) -> dict:
     ap.add_argument("--scipy-batch", type=int, default=128, help="mrmjax batch of the SciPy comparison")
     args = ap.parse_args(argv)
 
+    n_dev = use_every_core()
     t_start = time.perf_counter()
     log = lambda msg: print(f"[{time.perf_counter() - t_start:6.1f} s] {msg}", flush=True)
     res: dict = dict(machine=machine(), figures={}, details={})
     fig, det = res["figures"], res["details"]
 
     for name, dtype in (("f32", jnp.float32), ("f64", jnp.float64)):
-        r = _measure.throughput("c29", 4, args.batch, dtype, steps=100, repeats=3, min_total=0.0)
-        fig[f"agent_steps_per_s_{name}_c29"] = r["agent_steps_per_s"]
-        det[f"throughput_{name}_c29"] = r
-        log(f"throughput {name}: {r['agent_steps_per_s']:.3g} agent-steps/s (compile {r['compile_s']:.1f} s)")
+        for devices, suffix in ((n_dev, ""), (1, "_one_device")):
+            r = _measure.throughput("c29", 4, args.batch, dtype, steps=100, repeats=3, min_total=0.0, devices=devices)
+            fig[f"agent_steps_per_s_{name}_c29{suffix}"] = r["agent_steps_per_s"]
+            det[f"throughput_{name}_c29{suffix}"] = r
+            log(f"throughput {name} on {devices} device(s): {r['agent_steps_per_s']:.3g} agent-steps/s "
+                f"(compile {r['compile_s']:.1f} s)")
 
     # The hot-path prototype (benchmarks/_fast_rollout.py), same work, same run: not mrmjax's figure.
     r = _measure.prototype_throughput(args.batch, jnp.float32)
@@ -53,10 +61,13 @@ def main(argv=None) -> dict:
     fig["prototype_agent_steps_per_s_f32_c29"] = r["agent_steps_per_s"]
     log(f"prototype f32: {r['agent_steps_per_s']:.3g} agent-steps/s (max |diff| vs mrmjax {r['max_abs_diff']:.1e})")
 
-    r = _measure.scipy_comparison(batch=args.scipy_batch, n_check=2, repeats=2)
+    r = _measure.scipy_comparison(batch=args.scipy_batch, n_check=2, repeats=2, dtypes=(jnp.float32, jnp.float64),
+                                  devices=n_dev)
     det["scipy_comparison"] = r
     fig["scipy_speedup"] = r.get("scipy_speedup")
-    log(f"scipy speedup: {fig['scipy_speedup']}")
+    fig["scipy_speedup_whole_cpu"] = r.get("scipy_speedup_whole_cpu")
+    log(f"scipy speedup: {fig['scipy_speedup']} (one core each; mrmjax on the whole CPU: "
+        f"{fig['scipy_speedup_whole_cpu']})")
 
     r = _measure.gradient_cost(horizon=1.0, batch=16, dtype=jnp.float64, repeats=3)
     det["gradient"] = r

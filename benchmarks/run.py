@@ -37,11 +37,12 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
+import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import _measure  # noqa: E402
 import profile_hot_path  # noqa: E402
-from _common import HERE, compile_fn, machine, time_call, write_json  # noqa: E402
+from _common import HERE, compile_fn, machine, time_call, use_every_core, write_json  # noqa: E402
 
 SECTIONS = ("throughput", "flops", "accuracy", "gradient", "hot_path")
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
@@ -51,7 +52,14 @@ def section_throughput(small: bool) -> dict:
     batches = (1, 64, 1024) if small else (1, 16, 256, 1024, 4096, 16384)
     teams = (4, 16) if small else (4, 16, 64, 256)
     total_agents = 1024 if small else 16384  # team sweep at a fixed number of agents: batch = total / N
-    out = dict(vs_batch=[], vs_n=[])
+    out = dict(vs_batch=[], vs_n=[], whole_cpu=[])
+    n_dev = len(jax.devices())
+    if n_dev > 1:  # the headline work with the batch sharded over one CPU device per core
+        for dname, dtype in DTYPES.items():
+            for b in ((1024,) if small else (4096, 16384)):
+                r = _measure.throughput("c29", 4, b, dtype, steps=100, repeats=3, devices=n_dev)
+                out["whole_cpu"].append(r)
+                _log(f"throughput c29 {dname} N=4 B={b} on {n_dev} devices: {r['agent_steps_per_s']:.3g}")
     for controller in ("c29", "c43"):
         for dname, dtype in DTYPES.items():
             for b in batches:
@@ -128,7 +136,8 @@ def section_accuracy(small: bool) -> dict:
     _log(f"accuracy peers B={pb}: speedup {out['peers'].get('scipy_speedup')}")
     # A batch of 1,024 (SciPy's loop is linear in scenarios: its figure is per scenario).
     big = 128 if small else 1024
-    out[f"tol_1e-4_batch_{big}"] = _measure.scipy_comparison(batch=big, n_check=3, repeats=1)
+    out[f"tol_1e-4_batch_{big}"] = _measure.scipy_comparison(batch=big, n_check=3, repeats=1,
+                                                              dtypes=(jnp.float32, jnp.float64), devices=len(jax.devices()))
     _log(f"accuracy 1e-4 B={big}: speedup {out[f'tol_1e-4_batch_{big}'].get('scipy_speedup')}")
     # 1e-6: the fixed-step path is first order through sgn; one scenario.
     out["tol_1e-6_batch_1"] = _measure.scipy_comparison(
@@ -248,7 +257,16 @@ def markdown(res: dict) -> str:
                  r["compile_s"], r["all_finite"]) for r in thr["vs_batch"] + thr["vs_n"]]
         md.append(_table(["controller", "dtype", "N", "batch", "agent-steps/s", "spread", "compile s", "finite"], rows))
         md.append("Rows after the batch sweep: team size N at a fixed total of agents (batch = total / N); the "
-                  "consensus products are dense N×N, so cost per agent grows with N.\n")
+                  "consensus products are dense N×N, so cost per agent grows with N. Every row above runs on one "
+                  "XLA CPU device, which uses one core.\n")
+        if thr.get("whole_cpu"):
+            md.append("The whole CPU: the batch sharded over one XLA CPU device per core (a one-axis `Mesh`, "
+                      "parameters replicated):\n")
+            rows = [(r["controller"], r["dtype"], r["n_agents"], r["batch"], r["devices"], r["agent_steps_per_s"],
+                     f"{_fmt(r['agent_steps_per_s_spread']['min'])}–{_fmt(r['agent_steps_per_s_spread']['max'])}",
+                     r["compile_s"], r["all_finite"]) for r in thr["whole_cpu"]]
+            md.append(_table(["controller", "dtype", "N", "batch", "devices", "agent-steps/s", "spread", "compile s",
+                              "finite"], rows))
         md.append("![throughput vs batch](throughput_batch.png) ![throughput vs N](throughput_n.png)\n")
     fl = res.get("flops")
     if fl:
@@ -269,7 +287,7 @@ def markdown(res: dict) -> str:
         md.append("## Time to accuracy and peers (Simulation 2, t = 1 s → 3 s)\n")
         md.append("Every solver's X, sampled every 0.05 s, must be within the tolerance of a SciPy DOP853 reference "
                   "(rtol 1e-10, or 1e-12 for the 1e-6 rows) on the checked scenarios. mrmjax: the largest RK4 step "
-                  "that meets it, float64; SciPy RK45 (`atol = rtol·1e-3`): the loosest rtol that meets it, one "
+                  "that meets it, float64 (float32 first in the large-batch row), one device; SciPy RK45 (`atol = rtol·1e-3`): the loosest rtol that meets it, one "
                   "scenario at a time. Ratios are per-scenario times. The window stops at 3 s because past ≈ 3.5 s "
                   "the observer approaches sliding and fixed-step references at 5e-5 and 1e-4 s already differ by "
                   "more than 1e-3 m (the sgn makes RK4 first order; spec section 7).\n")
@@ -278,11 +296,17 @@ def markdown(res: dict) -> str:
             if not key.startswith("tol_") and key != "peers":
                 continue
             mj, sp = r.get("mrmjax"), r.get("scipy")
-            rows.append((key, r["batch"], r["tol"], mj and mj["dt"], mj and mj["err"], mj and mj["per_scenario_s"],
-                         mj and mj["compile_s"], sp and sp["rtol"], sp and sp["err"], sp and sp["per_scenario_s"],
-                         r.get("scipy_speedup")))
-        md.append(_table(["run", "batch", "tol (m)", "mrmjax dt", "mrmjax err", "mrmjax s/scenario", "compile s",
+            rows.append((key, r["batch"], r["tol"], mj and mj["dt"], mj and mj["dtype"], mj and mj["err"],
+                         mj and mj["per_scenario_s"], mj and mj["compile_s"], sp and sp["rtol"], sp and sp["err"],
+                         sp and sp["per_scenario_s"], r.get("scipy_speedup")))
+        md.append(_table(["run", "batch", "tol (m)", "mrmjax dt", "dtype", "mrmjax err", "mrmjax s/scenario", "compile s",
                           "SciPy rtol", "SciPy err", "SciPy s/scenario", "SciPy / mrmjax"], rows))
+        for key, r in acc.items():
+            wc = r.get("mrmjax_whole_cpu") if isinstance(r, dict) else None
+            if wc:
+                md.append(f"`{key}` with the batch sharded over {wc['devices']} CPU devices (the whole CPU): "
+                          f"{_fmt(wc['per_scenario_s'])} s per scenario, {_fmt(r['scipy_speedup_whole_cpu'])}× SciPy's "
+                          "loop (which uses one core).\n")
         pe = acc.get("peers", {})
         prow = []
         if "numpy_rk4" in pe:
@@ -330,8 +354,12 @@ def markdown(res: dict) -> str:
     hp = res.get("hot_path")
     if hp:
         md.append("## Hot path: profile and prototypes\n")
+        md.append("Controller (29) on planar arms runs the closed-form hot path (`mrmjax/_closed_form.py`: "
+                  "structure-of-arrays columns, 2×2 algebra written out, fusion barriers); the generic pipeline "
+                  "(robot interface, per-agent laws vmapped) serves everything else and is the *before* row of the "
+                  "whole-rollout tables. The stage profile below is of that generic pipeline.\n")
         st = hp["stages"]
-        md.append(f"Stages of `mrmjax.evaluate` (c29, {st['dtype']}, batch {st['batch']}), each compiled alone; "
+        md.append(f"Stages of the generic pipeline `evaluate_generic` (c29, {st['dtype']}, batch {st['batch']}), each compiled alone; "
                   "`sin+cos` counts the transcendentals in XLA's optimised program against those the traced "
                   "program asks for.\n")
         rows = [(name, r["ns_per_agent"], r["flops_per_agent"], r["fusions"], r["sine"] + r["cosine"], r["trig_in_program"])
@@ -363,7 +391,7 @@ def markdown(res: dict) -> str:
             md.append(_table(["checkpoint", "forward s", "gradient s", "ratio", "compile grad s", "grad temp MiB"], rows))
         g = hp.get("gradient_prototype")
         if g:
-            md.append(f"\nPrototype (barriers, (N, B)) gradient / forward: {g['grad_over_forward']:.2f} "
+            md.append(f"\nBenchmark prototype (barriers, (N, B)) gradient / forward: {g['grad_over_forward']:.2f} "
                       f"(compile {g['compile_s_forward']:.1f} s / {g['compile_s_grad']:.1f} s).\n")
     return "\n".join(md)
 
@@ -391,6 +419,7 @@ def main(argv=None) -> dict:
         bad = set(only) - set(SECTIONS)
         if bad:
             raise SystemExit(f"--only: unknown section(s) {sorted(bad)}; choose from {', '.join(SECTIONS)}")
+        use_every_core()
         res = dict(machine=machine(), small=args.small, sections=only)
         if args.out.exists():  # keep sections measured before and not re-run now
             try:

@@ -23,7 +23,7 @@ from mrmjax._integrate import RK4, Adaptive, rk4_step, spectral_radius  # noqa: 
 from mrmjax._leader import Circle, LeaderFunction, observer_bounds, paper_circle  # noqa: E402
 from mrmjax._linalg import sr_inverse  # noqa: E402
 from mrmjax._observer import observer, sign  # noqa: E402
-from mrmjax._rollout import Health, Solution, default_save, rollout, simulate  # noqa: E402
+from mrmjax._rollout import Health, Solution, default_save, rollout, rollout_batch, simulate  # noqa: E402
 from mrmjax._scenario import BUILTIN, Scenario, ScenarioError, load_scenario, parse_scenario, read_config  # noqa: E402
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Aux, Gains, Params, State, evaluate, initial_state, measure, vector_field  # noqa: E402
 

@@ -74,24 +74,39 @@ def c29_field(params, state, t):
     return pack(dy, jax.tree.map(jnp.zeros_like, state)), aux
 
 
-def c29_rates(params, y: dict, t):
-    """``(dy/dt, aux)`` on components ``y`` (:func:`unpack`).
+def c29_rates(params, y: dict, t, batch_params: bool = False):
+    """``(dy/dt, aux)`` on columns ``y`` (:func:`unpack`).
 
-    ``params.robot`` is a :class:`~mrmjax.robots.PlanarTwoLink`, with or
-    without gravity.
+    Each column is ``(N,)`` for one team, or ``(N, B)`` for a batch of ``B``
+    teams with the batch minor (what :func:`mrmjax.rollout_batch` integrates:
+    every element-wise loop then runs over ``B``, not over ``N`` = 4). The
+    batch shares ``params``, or, with ``batch_params``, every ``params`` leaf
+    has a leading batch axis. ``params.robot`` is a
+    :class:`~mrmjax.robots.PlanarTwoLink`, with or without gravity.
     """
     from mrmjax._system import Aux
 
     g, graph = params.gains, params.graph
-    a, b = graph.adjacency, graph.leader_access
-    deg = jnp.sum(a, -1)
     gravity = params.robot.gravity
     bar = lambda *xs: fusion_barrier(t, xs)
+    n_batch = y["q", 0].ndim - 1
+    if batch_params:  # leaves (B, ...): per-agent ones to (N, B), per-team scalars (B,) broadcast as they are
+        agent = lambda v: jnp.moveaxis(v, 0, -1)
+        a = graph.adjacency
+        adj = lambda z: jnp.einsum("bij,jb->ib", a, z)
+        lead = params.leader.derivatives(t, 1) if not jax.tree.leaves(params.leader) else \
+            jnp.moveaxis(jax.vmap(lambda ld: ld.derivatives(t, 1))(params.leader), 0, -1)
+    else:
+        agent = lambda v: v.reshape(v.shape + (1,) * n_batch)
+        a = graph.adjacency
+        adj = lambda z: a @ z
+        lead = params.leader.derivatives(t, 1)
+    deg, b = agent(jnp.sum(a, -1)), agent(graph.leader_access)
 
     def cons(z, z0):  # (H z - b z0)_i, Eq. (9)/(10), on one component
-        return deg * z - a @ z + b * (z - z0)
+        return deg * z - adj(z) + b * (z - z0)
 
-    col = lambda m, i: m[..., i]
+    col = lambda m, i: agent(m[..., i])
     q1, q2, qd1, qd2 = y["q", 0], y["q", 1], y["qd", 0], y["qd", 1]
     v1, v2, xi1, xi2 = y["vhat", 0], y["vhat", 1], y["xi", 0], y["xi", 1]
     ak1, ak2 = y["ahat_k", 0], y["ahat_k", 1]
@@ -100,7 +115,6 @@ def c29_rates(params, y: dict, t):
     th = [col(params.a_d, i) for i in range(params.a_d.shape[-1])]
     bx, by = col(params.base, 0), col(params.base, 1)
 
-    lead = params.leader.derivatives(t, 1)
     x0, y0, xd0, yd0 = lead[0, 0], lead[0, 1], lead[1, 0], lead[1, 1]
 
     # Observer (8)-(9).

@@ -74,6 +74,13 @@ def _peak(aux):
     return jnp.max(jnp.abs(aux.tau), axis=-1)
 
 
+def _n_intervals(horizon: float, save_every: float) -> int:
+    n_int = int(round(horizon / save_every))
+    if n_int < 1 or abs(n_int * save_every - horizon) > 1e-9 * max(1.0, horizon):
+        raise ValueError(f"horizon = {horizon} must be a positive whole multiple of save_every = {save_every}")
+    return n_int
+
+
 def _nan_like(y):
     return jax.tree.map(lambda a: jnp.full_like(a, jnp.nan), y)
 
@@ -92,13 +99,10 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
         :class:`RK4` (fixed steps, for gradients and sweeps).
       save: ``save(params, state, t) -> pytree`` recorded at each sample.
     """
-    n_int = int(round(horizon / save_every))
-    if n_int < 1 or abs(n_int * save_every - horizon) > 1e-9 * max(1.0, horizon):
-        raise ValueError(f"horizon = {horizon} must be a positive whole multiple of save_every = {save_every}")
+    n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))
     f = lambda y, t: evaluate(params, y, t)
     n = params.n_agents
-    inf = jnp.asarray(jnp.inf, dtype)
     first = save(params, state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
@@ -110,51 +114,9 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
             y0 = closed_form.unpack(state0)
         else:
             as_state, y0 = (lambda y: y), state0
-        # With checkpointing, each RK4 step is rematerialised too: the backward
-        # pass keeps one state per step of the interval it is in, not every
-        # stage's intermediates.
-        step = jax.checkpoint(lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)) if integrator.checkpoint else \
-            (lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier))
-        y, min_w, peak, steps, min_h, chunks = y0, jnp.full((n,), inf), jnp.zeros((n,), dtype), 0, inf, []
-        offset = 0
-        for n_seg, n_sub, h in segments(integrator, horizon, save_every):
-            h_arr = jnp.asarray(h, dtype)
-
-            def interval(carry, k, n_sub=n_sub, h_arr=h_arr):
-                t_k = k * jnp.asarray(save_every, dtype)
-
-                def sub(c, j):
-                    y, mw, pt = c
-                    y, aux = step(y, t_k + j * h_arr, h_arr)
-                    return (y, jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux))), None
-
-                carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_sub, dtype=dtype))
-                return carry, save(params, as_state(carry[0]), t_k + jnp.asarray(save_every, dtype))
-
-            ks = jnp.arange(offset, offset + n_seg, dtype=dtype)
-            if integrator.checkpoint:
-                # Two levels: blocks of ~√n intervals, each rematerialised, and
-                # each interval inside a block rematerialised again, so the
-                # backward pass stores O(√n + n_sub) states, not O(n · n_sub).
-                interval = jax.checkpoint(interval)
-                block = max(1, math.isqrt(n_seg))
-                n_main = n_seg - n_seg % block
-                blocked = jax.checkpoint(lambda c, kb: jax.lax.scan(interval, c, kb))
-                carry, out = jax.lax.scan(blocked, (y, min_w, peak), ks[:n_main].reshape(n_main // block, block))
-                out = jax.tree.map(lambda a: a.reshape((n_main,) + a.shape[2:]), out)
-                if n_main < n_seg:  # the remainder (< √n intervals), one level
-                    carry, rest = jax.lax.scan(interval, carry, ks[n_main:])
-                    out = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), out, rest)
-                y, min_w, peak = carry
-            else:
-                (y, min_w, peak), out = jax.lax.scan(interval, (y, min_w, peak), ks)
-            chunks.append(out)
-            offset += n_seg
-            steps += n_seg * n_sub
-            min_h = jnp.minimum(min_h, h_arr)
-        saved = jax.tree.map(lambda a, *bs: jnp.concatenate([a[None], *bs]), first, *chunks)
+        y, min_w, peak, saved, counts = _fixed_steps(f, y0, (n,), horizon, save_every, integrator,
+                                                     lambda y, t: save(params, as_state(y), t), first, dtype)
         y = as_state(y)
-        counts = (jnp.asarray(steps), jnp.asarray(0), min_h, jnp.asarray(False))
     elif isinstance(integrator, Adaptive):
         y, min_w, peak, saved, counts = _spectral(f, params, state0, n_int, save_every, integrator, save, first, dtype)
     else:
@@ -166,6 +128,96 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
                     accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
     ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
     return Solution(ts=ts, ys=saved, final=y, health=health)
+
+
+def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, first, dtype):
+    """The RK4 plan of :func:`segments` as scans over save intervals of scans
+    over steps: ``(y, min_w, peak, saved, counts)``; ``save_at(y, t)`` records
+    a sample, ``w_shape`` is the shape of ``aux.w``."""
+    inf = jnp.asarray(jnp.inf, dtype)
+    # With checkpointing, each RK4 step is rematerialised too: the backward
+    # pass keeps one state per step of the interval it is in, not every
+    # stage's intermediates.
+    step = lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)
+    step = jax.checkpoint(step) if integrator.checkpoint else step
+    y, min_w, peak, steps, min_h, chunks = y0, jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), 0, inf, []
+    offset = 0
+    for n_seg, n_sub, h in segments(integrator, horizon, save_every):
+        h_arr = jnp.asarray(h, dtype)
+
+        def interval(carry, k, n_sub=n_sub, h_arr=h_arr):
+            t_k = k * jnp.asarray(save_every, dtype)
+
+            def sub(c, j):
+                y, mw, pt = c
+                y, aux = step(y, t_k + j * h_arr, h_arr)
+                return (y, jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux))), None
+
+            carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_sub, dtype=dtype))
+            return carry, save_at(carry[0], t_k + jnp.asarray(save_every, dtype))
+
+        ks = jnp.arange(offset, offset + n_seg, dtype=dtype)
+        if integrator.checkpoint:
+            # Two levels: blocks of ~√n intervals, each rematerialised, and
+            # each interval inside a block rematerialised again, so the
+            # backward pass stores O(√n + n_sub) states, not O(n · n_sub).
+            interval = jax.checkpoint(interval)
+            block = max(1, math.isqrt(n_seg))
+            n_main = n_seg - n_seg % block
+            blocked = jax.checkpoint(lambda c, kb: jax.lax.scan(interval, c, kb))
+            carry, out = jax.lax.scan(blocked, (y, min_w, peak), ks[:n_main].reshape(n_main // block, block))
+            out = jax.tree.map(lambda a: a.reshape((n_main,) + a.shape[2:]), out)
+            if n_main < n_seg:  # the remainder (< √n intervals), one level
+                carry, rest = jax.lax.scan(interval, carry, ks[n_main:])
+                out = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), out, rest)
+            y, min_w, peak = carry
+        else:
+            (y, min_w, peak), out = jax.lax.scan(interval, (y, min_w, peak), ks)
+        chunks.append(out)
+        offset += n_seg
+        steps += n_seg * n_sub
+        min_h = jnp.minimum(min_h, h_arr)
+    saved = jax.tree.map(lambda a, *bs: jnp.concatenate([a[None], *bs]), first, *chunks)
+    return y, min_w, peak, saved, (jnp.asarray(steps), jnp.asarray(0), min_h, jnp.asarray(False))
+
+
+def rollout_batch(params: Params, states: State, horizon: float, *, save_every: float = 0.01,
+                  integrator: RK4 | Adaptive = Adaptive(), save: Callable = default_save,
+                  batch_params: bool = False) -> Solution:
+    """:func:`rollout` over a batch: ``vmap(rollout)`` over the leading axis of
+    ``states`` (and of every ``params`` leaf with ``batch_params``); every leaf
+    of the :class:`Solution` has that leading batch axis.
+
+    Controller (29) on planar arms with :class:`RK4` takes the hot path with
+    the batch as the MINOR axis of every column, ``(N, B)``, so element-wise
+    loops run over the batch, not over the N agents; the results equal
+    ``vmap(rollout)`` to round-off. Anything else is ``vmap(rollout)``.
+    """
+    p_axis = 0 if batch_params else None
+    one = lambda p, s: rollout(p, s, horizon, save_every=save_every, integrator=integrator, save=save)
+    if not (isinstance(integrator, RK4) and closed_form.applies(params)):
+        return jax.vmap(one, in_axes=(p_axis, 0))(params, states)
+    n_int = _n_intervals(horizon, save_every)
+    dtype = jnp.result_type(*jax.tree.leaves(states))
+    batch, n = states.q.shape[0], params.n_agents
+    minor = lambda y: {k: jnp.moveaxis(v, 0, -1) for k, v in y.items()}  # (B, N) -> (N, B)
+    as_states = lambda y: closed_form.pack({k: jnp.moveaxis(v, -1, 0) for k, v in y.items()}, states)
+    save_all = lambda st, t: jax.vmap(lambda p, s: save(p, s, t), in_axes=(p_axis, 0))(params, st)
+    f = lambda y, t: closed_form.c29_rates(params, y, t, batch_params)
+    first = save_all(states, jnp.asarray(0.0, dtype))
+    y, min_w, peak, saved, counts = _fixed_steps(f, minor(closed_form.unpack(states)), (n, batch), horizon, save_every,
+                                                 integrator, lambda y, t: save_all(as_states(y), t), first, dtype)
+    final = as_states(y)
+    saved = jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), saved)  # (T + 1, B, ...) -> (B, T + 1, ...)
+    member_finite = lambda a: jnp.all(jnp.isfinite(a).reshape(batch, -1), axis=1)
+    finite = jnp.all(jnp.stack([member_finite(a) for a in jax.tree.leaves((final, saved))]), axis=0)
+    min_w, peak = min_w.T, peak.T
+    w0 = params.w0[:, None] if batch_params else params.w0
+    accepted, rejected, min_h, stalled = (jnp.broadcast_to(c, (batch,)) for c in counts)
+    health = Health(nonfinite=~finite, stalled=stalled, min_w=min_w, damping_active=min_w < w0,
+                    accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
+    ts = jnp.broadcast_to(jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype), (batch, n_int + 1))
+    return Solution(ts=ts, ys=saved, final=final, health=health)
 
 
 def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):

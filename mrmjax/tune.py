@@ -188,8 +188,7 @@ def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0
     def loss(theta, states):
         gains = gains_from(theta, params.gains)
         p = params.replace(gains=gains)
-        sols = jax.vmap(lambda s: mrmjax.rollout(p, s, horizon, save_every=save_every, integrator=integrator,
-                                                 save=_save))(states)
+        sols = mrmjax.rollout_batch(p, states, horizon, save_every=save_every, integrator=integrator, save=_save)
         ts = sols.ts[0]
         peak = jnp.max(sols.health.peak_torque, -1)
         trap = lambda y: jnp.sum((y[:, 1:] + y[:, :-1]) * 0.5, -1) * save_every

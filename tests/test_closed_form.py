@@ -118,3 +118,71 @@ def test_rollout_equals_the_generic_rollout(sim2, monkeypatch):
         else:
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, float(np.abs(b).max())))
     assert bool(fast.health.damping_active[3])  # agent 4 starts singular
+
+
+def _assert_trees_close(a_tree, b_tree, rtol=1e-10):
+    for a, b in zip(jax.tree.leaves(a_tree), jax.tree.leaves(b_tree)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape
+        if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
+            np.testing.assert_array_equal(a, b)
+        else:
+            np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * max(1.0, float(np.nanmax(np.abs(b)))))
+
+
+def _near(sc, seed):
+    """The scenario's initial state with q, q̇, v̂ moved by ~0.01 (a stable start)."""
+    rng = np.random.default_rng(seed)
+    s = sc.state0
+    return s.replace(**{k: getattr(s, k) + 0.01 * rng.standard_normal(getattr(s, k).shape) for k in ("q", "qd", "vhat")})
+
+
+def _batch(sc, batch=3):
+    return jax.tree.map(lambda *a: jnp.stack(a), *[_near(sc, k) for k in range(batch)])
+
+
+#: The stiff start (spec section 7) needs small steps: 0.02 s at 2.5e-5 s (c29), 1e-2 s at 6.25e-6 s (c43).
+STIFF = {"sim2": (0.02, 2.5e-5), "sim3": (0.01, 6.25e-6)}
+
+
+@pytest.mark.parametrize("name", ["sim2", "sim3"])
+def test_rollout_batch_equals_vmap_of_rollout_shared_params(name):
+    """Batch minor (hot path, c29) or vmap fallback (c43): vmap(rollout)'s results."""
+    sc = mrmjax.load_scenario(name)
+    states = _batch(sc)
+    horizon, dt = STIFF[name]
+    kw = dict(save_every=horizon / 2, integrator=mrmjax.RK4(dt=dt))
+    got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
+    ref = jax.jit(jax.vmap(lambda p, s: mrmjax.rollout(p, s, horizon, **kw), in_axes=(None, 0)))(sc.params, states)
+    assert not np.any(np.asarray(ref.health.nonfinite))
+    _assert_trees_close(got, ref)
+
+
+def test_rollout_batch_equals_vmap_of_rollout_batched_params():
+    """Every member its own graph, gains, bodies and leader."""
+    scs = [mrmjax.load_scenario("sim2", overrides=o) for o in (
+        {}, {"graph": {"n_agents": 4, "edges": [[1, 2], [2, 3], [3, 4], [4, 1]], "leader_access": [2, 4]}},
+        {"gains": {"k4": 7.0, "alpha": 30.0}, "robot": {"l1": [1.0, 0.9, 1.1, 1.0]},
+         "leader": {"radius": 0.4, "phase": 0.3}, "singularity": {"w0": 0.6}})]
+    params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params for s in scs])
+    states = jax.tree.map(lambda *a: jnp.stack(a), *[_near(s, k) for k, s in enumerate(scs)])
+    kw = dict(save_every=0.01, integrator=mrmjax.RK4(dt=2.5e-5))
+    got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, 0.02, batch_params=True, **kw))(params, states)
+    ref = jax.jit(jax.vmap(lambda p, s: mrmjax.rollout(p, s, 0.02, **kw)))(params, states)
+    assert not np.any(np.asarray(ref.health.nonfinite))
+    _assert_trees_close(got, ref)
+
+
+def test_rollout_batch_gradient_equals_vmap_of_rollout(sim2):
+    states = _batch(sim2, 2)
+    kw = dict(save_every=0.005, integrator=mrmjax.RK4(dt=2.5e-5, checkpoint=True))
+
+    def cost(run):
+        def c(gains):
+            p = sim2.params.replace(gains=gains)
+            return jnp.mean(jnp.sum((run(p, states).ys["X"] - 1.0) ** 2, -1))
+        return jax.jit(jax.grad(c))(sim2.params.gains)
+
+    got = cost(lambda p, s: mrmjax.rollout_batch(p, s, 0.01, **kw))
+    ref = cost(jax.vmap(lambda p, s: mrmjax.rollout(p, s, 0.01, **kw), in_axes=(None, 0)))
+    _assert_trees_close(got, ref, rtol=1e-9)

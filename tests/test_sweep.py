@@ -145,6 +145,8 @@ def test_sweep_main_reports_bad_file_without_compiling(tmp_path, capsys):
     assert rc == 2 and c.count == 0
     assert "gains.k2" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+    assert sweep.sweep_main([str(f), "--out", str(tmp_path / "out"), "--cpu-devices", "0"]) == 2
+    assert "--cpu-devices must be >= 1" in capsys.readouterr().err
 
 
 def test_small_example_file_is_valid():
@@ -376,16 +378,18 @@ def test_statistics_count_and_exclude_unhealthy_scenarios():
 
 # -- sharding ----------------------------------------------------------------------------------
 def test_four_devices_give_the_one_device_results(reference, tmp_path):
-    """The batch sharded over 4 (forced host) devices gives chunks bit-identical
-    to the one-device run: every device runs the same one-device executable."""
+    """The batch sharded over 4 host devices (``--cpu-devices 4``) gives chunks
+    bit-identical to the one-device run: every device runs the same one-device
+    executable."""
     toml = reference["root"] / "tiny.toml"
     code = ("import sys, jax, mrmjax.sweep as s\n"
+            "assert s.sweep_main([sys.argv[1], '--out', sys.argv[2], '--quiet', '--cpu-devices', '4']) == 0\n"
             "assert jax.device_count() == 4, jax.devices()\n"
             "p = s.program(s.parse_sweep(sys.argv[1]), 3)\n"
             "assert p.mesh.devices.size == 4 and p.batch == 4 * p.spec.device_batch\n"
-            "assert s.sweep_main([sys.argv[1], '--out', sys.argv[2], '--quiet']) == 0\n"
             "assert p.n_compiles == 1 and len(p.compiled) == 4\n")
-    env = dict(os.environ, PYTHONPATH=str(REPO), XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env.pop("XLA_FLAGS", None)
     r = subprocess.run([sys.executable, "-c", code, str(toml), str(tmp_path / "a")], cwd=REPO,
                        env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

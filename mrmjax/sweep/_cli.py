@@ -21,14 +21,23 @@ from mrmjax.sweep._stats import healthy, summary
 
 
 def sweep_main(argv: list[str]) -> int:
-    """``mrmjax sweep SWEEP.toml --out DIR [--resume] [--quiet]``."""
+    """``mrmjax sweep SWEEP.toml --out DIR [--resume] [--quiet] [--cpu-devices N]``."""
     ap = argparse.ArgumentParser(prog="mrmjax sweep", description="Run a Monte Carlo sweep of scenarios.")
     ap.add_argument("sweep", help="the sweep file (TOML)")
     ap.add_argument("--out", required=True, help="result directory (chunks, manifest.json, summary.json)")
     ap.add_argument("--resume", action="store_true", help="continue from the last complete chunk in --out")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
+    ap.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                    help="split the CPU into N XLA devices, the batch sharded over them (XLA runs each on its "
+                         "own thread: N = the number of cores uses the whole CPU; results are the same bits)")
     args = ap.parse_args(argv)
+    if args.cpu_devices is not None and args.cpu_devices < 1:
+        print(f"mrmjax sweep: error: --cpu-devices must be >= 1, got {args.cpu_devices}", file=sys.stderr)
+        return 2
     try:
+        if args.cpu_devices is not None:
+            import jax
+            jax.config.update("jax_num_cpu_devices", args.cpu_devices)  # before any device is touched
         spec = parse_sweep(args.sweep)
         if spec["distributed"] or os.environ.get("MRMJAX_DISTRIBUTED") == "1":
             import jax

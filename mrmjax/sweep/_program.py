@@ -33,7 +33,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceShardin
 from mrmjax._graph import Graph, lambda_min_h
 from mrmjax._integrate import RK4, segments
 from mrmjax._leader import Circle
-from mrmjax._rollout import default_save, rollout
+from mrmjax._rollout import default_save, rollout, rollout_batch
 from mrmjax._system import Gains, Params, evaluate, initial_state, measure
 from mrmjax.robots import PlanarTwoLink
 from mrmjax.sweep._config import SweepSpec
@@ -98,11 +98,26 @@ def params_of(spec: SweepSpec, d: Draw) -> Params:
 
 
 def summarize_one(spec: SweepSpec, d: Draw) -> dict:
-    """Roll one scenario out and reduce it to :data:`SUMMARY_FIELDS` (pure; vmap it)."""
+    """Roll one scenario out and reduce it to :data:`SUMMARY_FIELDS` (pure)."""
     params = params_of(spec, d)
     state0 = initial_state(params, d.q, d.qd, d.vhat, d.ahat_k, d.ahat_d)
     sol = rollout(params, state0, spec["horizon"], save_every=spec["save_every"], integrator=integrator(spec),
                   save=tracking_save)
+    return _summary(spec, d, params, sol)
+
+
+def summarize_batch(spec: SweepSpec, ds: Draw) -> dict:
+    """:func:`summarize_one` over a batch of draws (leading axis), with
+    :func:`mrmjax.rollout_batch`: the hot path runs with the batch minor."""
+    params = jax.vmap(lambda d: params_of(spec, d))(ds)
+    states = jax.vmap(lambda p, d: initial_state(p, d.q, d.qd, d.vhat, d.ahat_k, d.ahat_d))(params, ds)
+    sols = rollout_batch(params, states, spec["horizon"], save_every=spec["save_every"], integrator=integrator(spec),
+                         save=tracking_save, batch_params=True)
+    return jax.vmap(lambda d, p, sol: _summary(spec, d, p, sol))(ds, params, sols)
+
+
+def _summary(spec: SweepSpec, d: Draw, params, sol) -> dict:
+    """One scenario's :data:`SUMMARY_FIELDS` from its rollout."""
     ts, err = sol.ts, sol.ys["err"]
     worst = jnp.max(err, -1)
     thr = spec["settle_threshold"]
@@ -227,5 +242,5 @@ def program(spec: SweepSpec, n_agents: int, devices: tuple | None = None) -> Pro
 def _program(spec: SweepSpec, n_agents: int, devs: tuple) -> Program:
     mesh = Mesh(np.asarray(devs), ("batch",))
     batch = spec.device_batch * len(devs)
-    fn = jax.jit(jax.vmap(lambda d: summarize_one(spec, d)))
+    fn = jax.jit(lambda ds: summarize_batch(spec, ds))
     return Program(spec=spec, n_agents=n_agents, mesh=mesh, batch=batch, fn=fn)
