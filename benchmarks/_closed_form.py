@@ -6,8 +6,13 @@ Array-module generic (``xp`` is ``numpy`` or ``jax.numpy``):
 
 * with NumPy it is the vector field of the peers (SciPy ``solve_ivp`` one
   scenario at a time; a vectorised fixed-step RK4 over the batch);
-* with ``jax.numpy`` it is the prototype of the faster hot path measured
-  against ``mrmjax.evaluate`` (``benchmarks/profile_hot_path.py``).
+* with ``jax.numpy`` it is the bare prototype of the library's hot path
+  (``mrmjax/_closed_form.py``, which came from it), measured beside it in
+  ``benchmarks/profile_hot_path.py``.
+
+It is kept apart from ``mrmjax/_closed_form.py`` on purpose: the SciPy and
+NumPy peers need an array-module-generic field, and an independent
+transcription checks the library's (``check``).
 
 It is the same vector field as ``mrmjax.vector_field`` for ``controller =
 "c29"`` (checked to round-off in ``check``): the singularity-robust inverse,

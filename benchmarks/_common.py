@@ -28,13 +28,15 @@ HERE = pathlib.Path(__file__).resolve().parent
 
 
 def use_every_core() -> int:
-    """Expose one XLA CPU device per core (call before anything touches a device).
+    """Expose one XLA CPU device per core this process may run on (call
+    before anything touches a device).
 
     XLA's CPU backend runs these programs on one thread per device, so a
     batch sharded over ``os.cpu_count()`` devices is what uses the whole CPU;
     an unsharded computation still runs on device 0. Returns the device count.
     """
-    jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    jax.config.update("jax_num_cpu_devices", cores)
     return len(jax.devices())
 
 
@@ -199,6 +201,41 @@ def perturbed(state, batch: int, scale: float = 0.01, seed: int = 0):
 
     return state.replace(**{k: rep(getattr(state, k), k in ("q", "qd", "vhat"))
                             for k in ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k", "z", "W", "qd_mr")})
+
+
+def library_step(params, states, h, t=0.3):
+    """``(fn, args)``: one RK4 step of a batch as ``mrmjax.rollout_batch`` takes
+    it: for controller (29) on planar arms the closed-form hot path on
+    ``(N, B)`` columns with its fusion barriers; otherwise ``vmap`` of
+    ``mrmjax.rk4_step`` on the generic pipeline."""
+    from mrmjax import _closed_form as lib_cf
+
+    dtype = states.q.dtype
+    t, h = jnp.asarray(t, dtype), jnp.asarray(h, dtype)
+    if lib_cf.applies(params):
+        cols = {k: jnp.moveaxis(v, 0, -1) for k, v in lib_cf.unpack(states).items()}
+        rates = lambda y, tt: lib_cf.c29_rates(params, y, tt)
+        return (lambda y, tt: mrmjax.rk4_step(rates, y, tt, h, lib_cf.fusion_barrier)[0]), (cols, t)
+    f = lambda y, tt: mrmjax.evaluate(params, y, tt)
+    return jax.vmap(lambda y, tt: mrmjax.rk4_step(f, y, tt, h, lib_cf.fusion_barrier)[0], in_axes=(0, None)), (states, t)
+
+
+def shard_batch(params, states, devices: int):
+    """``(params, states)`` placed for ``devices`` devices: the batch (leading
+    axis of ``states``) split over a one-axis ``Mesh``, ``params`` replicated."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    batch = jax.tree.leaves(states)[0].shape[0]
+    if len(jax.devices()) < devices or batch % devices:
+        raise ValueError(f"{devices} devices: have {len(jax.devices())}, and the batch {batch} must divide evenly")
+    mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
+    return (jax.device_put(params, NamedSharding(mesh, PartitionSpec())),
+            jax.device_put(states, NamedSharding(mesh, PartitionSpec("batch"))))
+
+
+def devices_for(batch: int) -> int:
+    """The most devices (at most ``len(jax.devices())``) that divide ``batch``."""
+    return max(d for d in range(1, len(jax.devices()) + 1) if batch % d == 0)
 
 
 def batched_rollout(horizon: float, dt: float, save_every: float, save=error_save):

@@ -1,9 +1,11 @@
-"""Prototype hot path: fixed-step RK4 of the closed-form controller (29)
-network (:mod:`_closed_form`) on structure-of-arrays state ``(B, N)`` per
-component, as one ``lax.scan`` over save intervals of an inner ``lax.scan``
-over steps, the same structure as ``mrmjax.rollout`` with ``RK4``.
+"""Bare prototype of the hot path: fixed-step RK4 of the closed-form
+controller (29) network (:mod:`_closed_form`) on tuples of ``(B, N)`` or
+``(N, B)`` arrays, as one ``lax.scan`` over save intervals of an inner
+``lax.scan`` over steps, the structure of ``mrmjax.rollout`` with ``RK4`` but
+without health, saving or the State pytree.
 
-Not part of the library: it measures what the proposed core changes buy.
+Not part of the library (whose hot path, ``mrmjax/_closed_form.py``, came
+from it): it measures how far the library is from a bare loop.
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ import numpy as np
 import mrmjax
 import _closed_form as cf
 import _peers
-from _common import WARM, batched_rollout, block, compile_fn, error_save, flops_of, perturbed, stats, time_call, warm_state, x_save
+from _common import (WARM, batched_rollout, block, compile_fn, error_save, flops_of, library_step, perturbed,
+                     shard_batch, stats, time_call, warm_state, x_save)
 
 
 def _rate(work: float, t: dict) -> dict:
@@ -23,8 +24,8 @@ def _rate(work: float, t: dict) -> dict:
 # -- throughput ----------------------------------------------------------------------------
 def throughput(controller: str = "c29", n: int = 4, batch: int = 4096, dtype=jnp.float32, steps: int = 100,
                dt: float | None = None, repeats: int = 3, min_total: float = 0.5, devices: int = 1) -> dict:
-    """Agent-steps per second of the fixed-step RK4 rollout, vmapped over
-    ``batch`` perturbed scenarios of ``n`` agents, from the post-stiff state;
+    """Agent-steps per second of the fixed-step RK4 rollout
+    (``mrmjax.rollout_batch``) of ``batch`` perturbed scenarios of ``n`` agents, from the post-stiff state;
     the rollout records each agent's tracking error every 100 steps.
 
     ``devices > 1``: the batch is sharded over that many devices (a one-axis
@@ -32,13 +33,7 @@ def throughput(controller: str = "c29", n: int = 4, batch: int = 4096, dtype=jnp
     params, s = warm_state(n, controller, dtype)
     states = perturbed(s, batch)
     if devices > 1:
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        if len(jax.devices()) < devices or batch % devices:
-            raise ValueError(f"devices = {devices}: have {len(jax.devices())} devices, batch {batch} must divide evenly")
-        mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
-        states = jax.device_put(states, NamedSharding(mesh, PartitionSpec("batch")))
-        params = jax.device_put(params, NamedSharding(mesh, PartitionSpec()))
+        params, states = shard_batch(params, states, devices)
     dt = dt or WARM[controller][2]
     horizon = steps * dt
     save_every = horizon / max(1, steps // 100)
@@ -76,15 +71,14 @@ def prototype_throughput(batch: int = 4096, dtype=jnp.float32, steps: int = 100,
 
 def step_flops(controller: str = "c29", n: int = 4, batch: int = 1024, dtype=jnp.float32) -> dict:
     """Floating-point operations per agent-step (one RK4 step, four vector-field
-    evaluations) from XLA's cost analysis of the vmapped ``mrmjax.rk4_step``."""
+    evaluations) from XLA's cost analysis of the step ``mrmjax.rollout_batch``
+    takes (:func:`_common.library_step`)."""
     params, s = warm_state(n, controller, dtype)
     states = perturbed(s, batch)
-    h = jnp.asarray(WARM[controller][2], dtype)
-    f = lambda y, t: mrmjax.evaluate(params, y, t)
-    step = jax.vmap(lambda y: mrmjax.rk4_step(f, y, jnp.asarray(0.3, dtype), h)[0])
-    compiled, _ = compile_fn(step, states)
+    step, args = library_step(params, states, WARM[controller][2])
+    compiled, _ = compile_fn(step, *args)
     flops = flops_of(compiled)
-    t = time_call(compiled, states, repeats=5, min_total=0.3)
+    t = time_call(compiled, *args, repeats=5, min_total=0.3)
     return dict(controller=controller, n_agents=n, batch=batch, dtype=jnp.dtype(dtype).name,
                 flops_per_agent_step=None if flops is None else flops / (batch * n),
                 single_step_agent_steps_per_s=batch * n / t["median"], single_step_seconds=t)
@@ -145,11 +139,7 @@ def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 
                                      per_scenario_s=t["median"] / batch, scenarios_per_s=batch / t["median"],
                                      all_finite=bool(~np.any(np.asarray(sol.health.nonfinite))))
                 if devices > 1:
-                    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-                    mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
-                    st_s = jax.device_put(st_d, NamedSharding(mesh, PartitionSpec("batch")))
-                    p_s = jax.device_put(p_d, NamedSharding(mesh, PartitionSpec()))
+                    p_s, st_s = shard_batch(p_d, st_d, devices)
                     comp_s, c_s2 = compile_fn(fn, p_s, st_s)
                     t = time_call(comp_s, p_s, st_s, repeats=repeats)
                     out["mrmjax_whole_cpu"] = dict(devices=devices, batch_seconds=t, compile_s=c_s2,

@@ -1,23 +1,26 @@
-"""Where the fixed-step rollout spends its time, and what the proposed hot-path
-changes buy, measured side by side in one run (issue 5, item 7).
+"""Where the fixed-step rollout spends its time, and what the hot path
+(``mrmjax/_closed_form.py``) buys over the generic pipeline, measured side by
+side in one run (issue 5, item 7).
 
     PYTHONPATH=. python benchmarks/profile_hot_path.py [--batch 4096] [--out benchmarks/profile.json]
     PYTHONPATH=. python benchmarks/profile_hot_path.py --hlo-only   # item 2 only, one RK4 step (~1 min)
 
-1. **Stages** of ``mrmjax.evaluate`` (controller (29)) timed apart on a batch:
-   leader + observer, measurement (FK, Jacobian), controller law (with its
-   ``jvp``), plant; and one whole RK4 step.
-2. **Compiled code**: XLA's flops per agent-step, the number of fusions, and
-   how many ``sin``/``cos`` the optimised HLO holds against the number the
-   program asks for (XLA's CPU fusion duplicates producers, transcendentals
-   included, into every consumer fusion).
+1. **Stages** of the generic pipeline ``evaluate_generic`` (controller (29))
+   timed apart on a batch: leader + observer, measurement (FK, Jacobian),
+   controller law (with its ``jvp``), plant; one whole RK4 step; and the
+   closed-form field that replaces them.
+2. **Compiled code** of one RK4 step: XLA's flops per agent-step, the number
+   of fusions, and how many ``sin``/``cos`` the optimised HLO holds against
+   the number the program asks for (XLA's CPU fusion duplicates producers,
+   transcendentals included, into every consumer fusion), for the generic
+   pipeline, the library's hot path and the benchmark's NumPy/JAX twin
+   :mod:`_closed_form` with and without fusion barriers.
 3. **Variants** of the whole rollout (same work: batch of Simulation 2 teams
    after the stiff phase, RK4 at 1e-3 s, 100 steps, tracking error saved):
-   ``mrmjax`` as is; the closed form of :mod:`_closed_form` (no small-matrix
-   arrays, Cramer's rule, product-rule derivative of the damped inverse);
-   the same with fusion barriers (:func:`_closed_form.fusion_barrier`);
-   the same with the batch axis minor ``(N, B)``. Each variant's result is
-   checked against ``mrmjax``'s.
+   ``mrmjax.rollout_batch`` (hot path, batch minor); ``vmap(mrmjax.rollout)``
+   (hot path, batch major); the generic pipeline (before the hot path); and
+   the bare prototypes of :mod:`_fast_rollout` (tuples of arrays, no health).
+   Each variant's result is checked against ``rollout_batch``'s.
 """
 
 from __future__ import annotations
@@ -37,8 +40,8 @@ import numpy as np  # noqa: E402
 import mrmjax  # noqa: E402
 import _closed_form as cf  # noqa: E402
 import _fast_rollout as fr  # noqa: E402
-from _common import (HERE, batched_rollout, compile_fn, error_save, flops_of, machine, perturbed, time_call,  # noqa: E402
-                     warm_state, write_json)
+from _common import (HERE, batched_rollout, compile_fn, error_save, flops_of, library_step, machine,  # noqa: E402
+                     perturbed, time_call, warm_state, write_json)
 
 
 def hlo_stats(compiled, agents: int) -> dict:
@@ -134,19 +137,24 @@ def stages(batch: int = 4096, dtype=jnp.float32) -> dict:
 
 
 def hlo_rk4_step(batch: int = 4096, dtype=jnp.float32) -> dict:
-    """XLA's view of ONE RK4 step, ``mrmjax`` against the closed form with and
-    without fusion barriers: fusions, transcendentals kept in the optimised
-    HLO against those the program asks for, flops per agent-step, and time."""
+    """XLA's view of ONE RK4 step, the generic pipeline and the library's hot
+    path against the benchmark's closed form with and without fusion
+    barriers: fusions, transcendentals kept in the optimised HLO against those
+    the program asks for, flops per agent-step, and time."""
+    from mrmjax._system import evaluate_generic
+
     params, s = warm_state(4, "c29", dtype)
     st = perturbed(s, batch)
     t, h = jnp.asarray(0.3, dtype), jnp.asarray(1e-3, dtype)
     agents = batch * params.n_agents
-    f = lambda y, tt: mrmjax.evaluate(params, y, tt)
+    f = lambda y, tt: evaluate_generic(params, y, tt)
     p = jax.tree.map(lambda a: jnp.asarray(a, dtype), cf.params_dict(params, jnp, agents_first=True))
     y = tuple(a.T for a in cf.from_state(st, jnp))
     fb = cf.fusion_barrier
     cases = {
-        "mrmjax.rk4_step": (jax.vmap(lambda y_, tt: mrmjax.rk4_step(f, y_, tt, h)[0], in_axes=(0, None)), (st, t)),
+        "generic pipeline: vmap(rk4_step)": (jax.vmap(lambda y_, tt: mrmjax.rk4_step(f, y_, tt, h)[0], in_axes=(0, None)),
+                                             (st, t)),
+        "mrmjax hot path (rollout_batch's step)": library_step(params, st, 1e-3),
         "closed form, no barriers": (lambda p_, y_, tt: cf.rk4_step(jnp, p_, y_, tt, h, None, True, None)[0], (p, y, t)),
         "closed form, fusion barriers": (lambda p_, y_, tt: cf.rk4_step(jnp, p_, y_, tt, h, fb, True, fb)[0], (p, y, t)),
     }

@@ -13,7 +13,7 @@ reference, Simulation 2 from t = 1 s to 3 s; one core each: mrmjax on one
 device, SciPy's Python loop), ``scipy_speedup_whole_cpu`` (mrmjax's batch
 sharded over every core); ``grad_over_forward``, ``compile_s_forward``,
 ``compile_s_grad`` (reverse-mode gradient of a tuning cost over a 1 s
-rollout). Also ``prototype_agent_steps_per_s_f32_c29``: the same work with the
+rollout, checkpointed per step as ``mrmjax tune`` runs it). Also ``prototype_agent_steps_per_s_f32_c29``: the same work with the
 benchmark-only prototype of ``_fast_rollout.py`` (closed form on tuples of
 ``(N, B)`` arrays, no health), one device: how far the library's hot path is
 from a bare loop.
@@ -31,7 +31,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import jax.numpy as jnp  # noqa: E402
 
 import _measure  # noqa: E402
-from _common import HERE, machine, use_every_core, write_json  # noqa: E402
+from _common import HERE, devices_for, machine, use_every_core, write_json  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -41,14 +41,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--scipy-batch", type=int, default=128, help="mrmjax batch of the SciPy comparison")
     args = ap.parse_args(argv)
 
-    n_dev = use_every_core()
+    use_every_core()
     t_start = time.perf_counter()
     log = lambda msg: print(f"[{time.perf_counter() - t_start:6.1f} s] {msg}", flush=True)
     res: dict = dict(machine=machine(), figures={}, details={})
     fig, det = res["figures"], res["details"]
 
     for name, dtype in (("f32", jnp.float32), ("f64", jnp.float64)):
-        for devices, suffix in ((n_dev, ""), (1, "_one_device")):
+        for devices, suffix in ((devices_for(args.batch), ""), (1, "_one_device")):
             r = _measure.throughput("c29", 4, args.batch, dtype, steps=100, repeats=3, min_total=0.0, devices=devices)
             fig[f"agent_steps_per_s_{name}_c29{suffix}"] = r["agent_steps_per_s"]
             det[f"throughput_{name}_c29{suffix}"] = r
@@ -62,14 +62,14 @@ def main(argv=None) -> dict:
     log(f"prototype f32: {r['agent_steps_per_s']:.3g} agent-steps/s (max |diff| vs mrmjax {r['max_abs_diff']:.1e})")
 
     r = _measure.scipy_comparison(batch=args.scipy_batch, n_check=2, repeats=2, dtypes=(jnp.float32, jnp.float64),
-                                  devices=n_dev)
+                                  devices=devices_for(args.scipy_batch))
     det["scipy_comparison"] = r
     fig["scipy_speedup"] = r.get("scipy_speedup")
     fig["scipy_speedup_whole_cpu"] = r.get("scipy_speedup_whole_cpu")
     log(f"scipy speedup: {fig['scipy_speedup']} (one core each; mrmjax on the whole CPU: "
         f"{fig['scipy_speedup_whole_cpu']})")
 
-    r = _measure.gradient_cost(horizon=1.0, batch=16, dtype=jnp.float64, repeats=3)
+    r = _measure.gradient_cost(horizon=1.0, batch=16, dtype=jnp.float64, checkpoint=True, repeats=3)  # as the tuner runs it
     det["gradient"] = r
     fig["grad_over_forward"] = r["grad_over_forward"]
     fig["compile_s_forward"] = r["compile_s_forward"]

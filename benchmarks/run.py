@@ -42,7 +42,7 @@ import jax.numpy as jnp  # noqa: E402
 
 import _measure  # noqa: E402
 import profile_hot_path  # noqa: E402
-from _common import HERE, compile_fn, machine, time_call, use_every_core, write_json  # noqa: E402
+from _common import HERE, compile_fn, devices_for, machine, time_call, use_every_core, write_json  # noqa: E402
 
 SECTIONS = ("throughput", "flops", "accuracy", "gradient", "hot_path")
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
@@ -53,10 +53,10 @@ def section_throughput(small: bool) -> dict:
     teams = (4, 16) if small else (4, 16, 64, 256)
     total_agents = 1024 if small else 16384  # team sweep at a fixed number of agents: batch = total / N
     out = dict(vs_batch=[], vs_n=[], whole_cpu=[])
-    n_dev = len(jax.devices())
-    if n_dev > 1:  # the headline work with the batch sharded over one CPU device per core
+    if len(jax.devices()) > 1:  # the headline work with the batch sharded over one CPU device per core
         for dname, dtype in DTYPES.items():
             for b in ((1024,) if small else (4096, 16384)):
+                n_dev = devices_for(b)
                 r = _measure.throughput("c29", 4, b, dtype, steps=100, repeats=3, devices=n_dev)
                 out["whole_cpu"].append(r)
                 _log(f"throughput c29 {dname} N=4 B={b} on {n_dev} devices: {r['agent_steps_per_s']:.3g}")
@@ -137,7 +137,7 @@ def section_accuracy(small: bool) -> dict:
     # A batch of 1,024 (SciPy's loop is linear in scenarios: its figure is per scenario).
     big = 128 if small else 1024
     out[f"tol_1e-4_batch_{big}"] = _measure.scipy_comparison(batch=big, n_check=3, repeats=1,
-                                                              dtypes=(jnp.float32, jnp.float64), devices=len(jax.devices()))
+                                                              dtypes=(jnp.float32, jnp.float64), devices=devices_for(big))
     _log(f"accuracy 1e-4 B={big}: speedup {out[f'tol_1e-4_batch_{big}'].get('scipy_speedup')}")
     # 1e-6: the fixed-step path is first order through sgn; one scenario.
     out["tol_1e-6_batch_1"] = _measure.scipy_comparison(
@@ -276,7 +276,8 @@ def markdown(res: dict) -> str:
                   f"{_fmt(pk.get('matmul_gflops_float64'))} GFLOP/s float64. Nominal AVX-512 FMA peak at the reported "
                   f"{_fmt(pk.get('clock_mhz_reported'))} MHz: {_fmt(pk.get('nominal_peak_gflops_float32'))} / "
                   f"{_fmt(pk.get('nominal_peak_gflops_float64'))} GFLOP/s. Flops per agent-step from XLA's cost "
-                  "analysis of one vmapped `rk4_step` (transcendentals are not counted as flops by XLA).\n")
+                  "analysis of one RK4 step as `rollout_batch` takes it (c29: the hot path on (N, B) columns; c43: "
+                  "vmap of the generic pipeline; transcendentals are not counted as flops by XLA).\n")
         rows = [(r["controller"], r["dtype"], r["flops_per_agent_step"], r.get("rollout_agent_steps_per_s"),
                  r.get("achieved_gflops"), r.get("fraction_of_matmul_rate"), r.get("fraction_of_nominal_peak"))
                 for r in fl["per_step"]]

@@ -9,11 +9,12 @@ inverse, its exact time derivative (what ``jax.jvp`` gives the generic path)
 by the product and quotient rules, and the plant's solve by Cramer's rule.
 
 Why it is faster (``benchmarks/RESULTS.md``, "Hot path"): every scalar
-component is its own ``(N,)`` array (``(B, N)`` under a batch ``vmap``)
-instead of ``(N, 2, 2)`` arrays whose minor dimensions of 2 defeat
-vectorisation, and :func:`fusion_barrier` marks the intermediates that XLA's
-CPU fusion would otherwise recompute inside every consumer (sin and cos most
-of all).
+component is its own array, ``(N,)`` per team, ``(B, N)`` under a batch
+``vmap`` and ``(N, B)`` in :func:`mrmjax.rollout_batch` (batch minor: XLA's
+element-wise loops then run over ``B``, not over ``N`` = 4), instead of
+``(N, 2, 2)`` arrays whose minor dimensions of 2 defeat vectorisation; and
+:func:`fusion_barrier` marks the intermediates that XLA's CPU fusion would
+otherwise recompute inside every consumer (sin and cos most of all).
 """
 
 from __future__ import annotations
@@ -128,11 +129,11 @@ def c29_rates(params, y: dict, t, batch_params: bool = False):
     s12, c12 = jnp.sin(q1 + q2), jnp.cos(q1 + q2)
     s1, c1, s2, c2, s12, c12 = bar(s1, c1, s2, c2, s12, c12)
     w12 = qd1 + qd2
-    x = l1 * c1 + l2 * c12 + bx
-    y = l1 * s1 + l2 * s12 + by
+    px = l1 * c1 + l2 * c12 + bx
+    py = l1 * s1 + l2 * s12 + by
     xdot = -l1 * s1 * qd1 - l2 * s12 * w12
     ydot = l1 * c1 * qd1 + l2 * c12 * w12
-    e1, e2 = cons(x, x0), cons(y, y0)
+    e1, e2 = cons(px, x0), cons(py, y0)
     de1, de2 = cons(xdot, xd0), cons(ydot, yd0)
     e1, e2, de1, de2, xdot, ydot = bar(e1, e2, de1, de2, xdot, ydot)
 

@@ -122,12 +122,15 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     else:
         raise TypeError(f"integrator must be RK4 or Adaptive, got {type(integrator).__name__}")
 
-    accepted, rejected, min_h, stalled = counts
-    finite = tree_finite(y) & tree_finite(saved)
-    health = Health(nonfinite=~finite, stalled=stalled, min_w=min_w, damping_active=min_w < params.w0,
-                    accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
+    health = _health(tree_finite(y) & tree_finite(saved), counts, min_w, peak, params.w0)
     ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
     return Solution(ts=ts, ys=saved, final=y, health=health)
+
+
+def _health(finite, counts, min_w, peak, w0) -> Health:
+    accepted, rejected, min_h, stalled = counts
+    return Health(nonfinite=~finite, stalled=stalled, min_w=min_w, damping_active=min_w < w0,
+                  accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
 
 
 def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, first, dtype):
@@ -211,11 +214,8 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     saved = jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), saved)  # (T + 1, B, ...) -> (B, T + 1, ...)
     member_finite = lambda a: jnp.all(jnp.isfinite(a).reshape(batch, -1), axis=1)
     finite = jnp.all(jnp.stack([member_finite(a) for a in jax.tree.leaves((final, saved))]), axis=0)
-    min_w, peak = min_w.T, peak.T
     w0 = params.w0[:, None] if batch_params else params.w0
-    accepted, rejected, min_h, stalled = (jnp.broadcast_to(c, (batch,)) for c in counts)
-    health = Health(nonfinite=~finite, stalled=stalled, min_w=min_w, damping_active=min_w < w0,
-                    accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
+    health = _health(finite, tuple(jnp.broadcast_to(c, (batch,)) for c in counts), min_w.T, peak.T, w0)
     ts = jnp.broadcast_to(jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype), (batch, n_int + 1))
     return Solution(ts=ts, ys=saved, final=final, health=health)
 

@@ -106,17 +106,20 @@ def test_rollout_equals_the_generic_rollout(sim2, monkeypatch):
     """The RK4 rollout on columns (hot path) and on the State through the
     generic pipeline: the same trajectory, saved samples and health."""
     p, s = sim2.params, sim2.state0
-    integ = mrmjax.RK4(dt=2.5e-4)
-    run = lambda: mrmjax.rollout(p, s, 0.2, save_every=0.05, integrator=integ)
-    fast = jax.jit(run)()
+    horizon, dt = STIFF["sim2"]
+    integ = mrmjax.RK4(dt=dt)
+    calls = []
+    rates = closed_form.c29_rates
+    monkeypatch.setattr(closed_form, "c29_rates", lambda *a, **k: calls.append(1) or rates(*a, **k))
+    # A new function object for each jit: jit caches traces by function identity.
+    fast = jax.jit(lambda: mrmjax.rollout(p, s, horizon, save_every=horizon / 2, integrator=integ))()
+    assert calls, "the hot path was not taken"
     monkeypatch.setattr(closed_form, "applies", lambda params: False)
-    slow = jax.jit(run)()
-    for a, b in zip(jax.tree.leaves(fast), jax.tree.leaves(slow)):
-        a, b = np.asarray(a), np.asarray(b)
-        if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
-            np.testing.assert_array_equal(a, b)
-        else:
-            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, float(np.abs(b).max())))
+    calls.clear()
+    slow = jax.jit(lambda: mrmjax.rollout(p, s, horizon, save_every=horizon / 2, integrator=integ))()
+    assert not calls, "the generic path took the hot path"
+    assert not bool(slow.health.nonfinite) and float(jnp.max(slow.health.peak_torque)) < 1e6
+    _assert_trees_close(fast, slow, rtol=1e-9)
     assert bool(fast.health.damping_active[3])  # agent 4 starts singular
 
 
@@ -171,6 +174,24 @@ def test_rollout_batch_equals_vmap_of_rollout_batched_params():
     ref = jax.jit(jax.vmap(lambda p, s: mrmjax.rollout(p, s, 0.02, **kw)))(params, states)
     assert not np.any(np.asarray(ref.health.nonfinite))
     _assert_trees_close(got, ref)
+
+
+def test_rollout_batch_batched_params_gravity_smooth_sign_general_leader():
+    """The other branches of the batched closed form: gravity, tanh sign, a
+    leader without array leaves, and one member's NaN flagged for it alone."""
+    lead = mrmjax.LeaderFunction(lambda t: jnp.stack([1 + 0.5 * jnp.cos(t), 1 + 0.5 * jnp.sin(t)]))
+    over = {"robot": {"gravity": True}, "initial": {"ahat_d": [4.0, 0.5, 0.5, 10.0, 5.0]}, "observer": {"sign_eps": 0.05}}
+    scs = [mrmjax.load_scenario("sim2", overrides=dict(over, gains={"k4": k4})) for k4 in (5.0, 8.0, 3.0)]
+    params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params.replace(leader=lead) for s in scs])
+    states = jax.tree.map(lambda *a: jnp.stack(a), *[_near(s, k) for k, s in enumerate(scs)])
+    states = states.replace(q=states.q.at[1, 2, 0].set(jnp.nan))
+    kw = dict(save_every=0.01, integrator=mrmjax.RK4(dt=2.5e-5))
+    got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, 0.02, batch_params=True, **kw))(params, states)
+    ref = jax.jit(jax.vmap(lambda p, s: mrmjax.rollout(p, s, 0.02, **kw)))(params, states)
+    np.testing.assert_array_equal(got.health.nonfinite, [False, True, False])
+    np.testing.assert_array_equal(ref.health.nonfinite, [False, True, False])
+    keep = lambda tree: jax.tree.map(lambda a: a[np.array([0, 2])], tree)
+    _assert_trees_close(keep(got), keep(ref))
 
 
 def test_rollout_batch_gradient_equals_vmap_of_rollout(sim2):

@@ -12,7 +12,7 @@ From the command line: ``mrmjax sweep SWEEP.toml --out DIR [--resume]`` and
 from mrmjax.sweep._cli import report_main, sweep_main
 from mrmjax.sweep._config import DEFAULTS, FAMILIES, SCHEMA, SweepError, SweepSpec, parse_sweep
 from mrmjax.sweep._program import (
-    SUMMARY_FIELDS, Program, program, steps_per_scenario, summarize_one, tracking_save, trajectory_one, trajectory_program)
+    SUMMARY_FIELDS, Program, program, steps_per_scenario, summarize_batch, tracking_save, trajectory_one, trajectory_program)
 from mrmjax.sweep._run import Progress, plan, run_sweep
 from mrmjax.sweep._sample import Draw, draw_one, draw_scenarios
 from mrmjax.sweep._stats import describe, healthy, summary
@@ -21,6 +21,6 @@ from mrmjax.sweep._store import load_chunks, load_columns, load_trajectories, re
 __all__ = [
     "DEFAULTS", "FAMILIES", "SCHEMA", "SUMMARY_FIELDS", "Draw", "Program", "Progress", "SweepError", "SweepSpec",
     "describe", "draw_one", "draw_scenarios", "healthy", "load_chunks", "load_columns", "parse_sweep", "plan",
-    "program", "read_manifest", "report_main", "run_sweep", "steps_per_scenario", "summarize_one", "summary",
+    "program", "read_manifest", "report_main", "run_sweep", "steps_per_scenario", "summarize_batch", "summary",
     "sweep_main", "tracking_save", "trajectory_one", "trajectory_program", "load_trajectories",
 ]

@@ -1,4 +1,5 @@
-"""``mrmjax sweep SWEEP.toml --out DIR [--resume]`` and ``mrmjax report DIR``.
+"""``mrmjax sweep SWEEP.toml --out DIR [--resume] [--cpu-devices N]`` and
+``mrmjax report DIR``.
 
 Both take ``argv`` (the words after the subcommand) and return an exit status;
 errors in the sweep file are reported as one line naming the entry, before
@@ -37,7 +38,11 @@ def sweep_main(argv: list[str]) -> int:
     try:
         if args.cpu_devices is not None:
             import jax
-            jax.config.update("jax_num_cpu_devices", args.cpu_devices)  # before any device is touched
+            try:
+                jax.config.update("jax_num_cpu_devices", args.cpu_devices)  # before any device is touched
+            except RuntimeError as err:  # the backend was initialised by the caller (sweep_main from Python)
+                raise SweepError(f"--cpu-devices {args.cpu_devices}: {err}; pass it before JAX touches a device "
+                                 "(from the command line, or jax.config.update('jax_num_cpu_devices', N) first)") from None
         spec = parse_sweep(args.sweep)
         if spec["distributed"] or os.environ.get("MRMJAX_DISTRIBUTED") == "1":
             import jax

@@ -3,7 +3,9 @@
 One program per (team size, horizon, controller): the graph, gains, bodies and
 initial state are array leaves of the :class:`~mrmjax.sweep._sample.Draw`
 batch, so every chunk of every topology reuses it. The batch axis is sharded
-over every device with a one-axis :class:`jax.sharding.Mesh`.
+over every device with a one-axis :class:`jax.sharding.Mesh` (on a CPU that is
+one device, using one core, unless ``mrmjax sweep --cpu-devices N`` splits
+it).
 
 Every device runs ``device_batch`` scenarios per call, whatever the chunk size
 or device count, through the SAME one-device program: it is lowered for each
@@ -97,18 +99,10 @@ def params_of(spec: SweepSpec, d: Draw) -> Params:
         robot=PlanarTwoLink(gravity=False), controller=spec["controller"], sign_eps=float(spec["observer"]["sign_eps"]))
 
 
-def summarize_one(spec: SweepSpec, d: Draw) -> dict:
-    """Roll one scenario out and reduce it to :data:`SUMMARY_FIELDS` (pure)."""
-    params = params_of(spec, d)
-    state0 = initial_state(params, d.q, d.qd, d.vhat, d.ahat_k, d.ahat_d)
-    sol = rollout(params, state0, spec["horizon"], save_every=spec["save_every"], integrator=integrator(spec),
-                  save=tracking_save)
-    return _summary(spec, d, params, sol)
-
-
 def summarize_batch(spec: SweepSpec, ds: Draw) -> dict:
-    """:func:`summarize_one` over a batch of draws (leading axis), with
-    :func:`mrmjax.rollout_batch`: the hot path runs with the batch minor."""
+    """Roll a batch of scenarios (``ds``, leading axis) out and reduce each to
+    :data:`SUMMARY_FIELDS` (pure): :func:`mrmjax.rollout_batch`, so the hot
+    path runs with the batch minor."""
     params = jax.vmap(lambda d: params_of(spec, d))(ds)
     states = jax.vmap(lambda p, d: initial_state(p, d.q, d.qd, d.vhat, d.ahat_k, d.ahat_d))(params, ds)
     sols = rollout_batch(params, states, spec["horizon"], save_every=spec["save_every"], integrator=integrator(spec),
@@ -148,8 +142,9 @@ def _summary(spec: SweepSpec, d: Draw, params, sol) -> dict:
 def trajectory_one(spec: SweepSpec, d: Draw) -> dict:
     """One scenario's decimated trajectory: ``t`` and the fields of
     :func:`mrmjax.default_save` (``X0, Xd0, X, q, qd, tau, vhat, ahat_d,
-    ahat_k``) every ``trajectories.every`` seconds, integrated exactly as the
-    summaries were (same save grid, same steps)."""
+    ahat_k``) every ``trajectories.every`` seconds, integrated as the
+    summaries were (same save grid, same steps; one scenario at a time, so
+    equal to the batched summaries' run to round-off, not bit for bit)."""
     params = params_of(spec, d)
     state0 = initial_state(params, d.q, d.qd, d.vhat, d.ahat_k, d.ahat_d)
     sol = rollout(params, state0, spec["horizon"], save_every=spec["save_every"], integrator=integrator(spec),
