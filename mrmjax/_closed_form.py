@@ -25,10 +25,6 @@ import jax.numpy as jnp
 from mrmjax._observer import sign
 
 
-def _identity_or_nan(pred, xs):
-    return jax.lax.cond(pred, lambda x: x, lambda x: jax.tree.map(lambda a: a * jnp.nan, x), xs)
-
-
 def fusion_barrier(t: jax.Array, xs):
     """``xs`` unchanged, through a ``lax.cond`` on ``t == t``.
 
@@ -39,7 +35,7 @@ def fusion_barrier(t: jax.Array, xs):
     (measured: no change). Under a ``vmap`` that batches ``t`` the ``cond``
     becomes a ``select``: still correct, no barrier. Differentiable.
     """
-    return _identity_or_nan(t == t, xs)
+    return jax.lax.cond(t == t, lambda x: x, lambda x: jax.tree.map(lambda a: a * jnp.nan, x), xs)
 
 
 def applies(params) -> bool:
@@ -91,15 +87,14 @@ def c29_rates(params, y: dict, t, batch_params: bool = False):
     gravity = params.robot.gravity
     bar = lambda *xs: fusion_barrier(t, xs)
     n_batch = y["q", 0].ndim - 1
+    a = graph.adjacency
     if batch_params:  # leaves (B, ...): per-agent ones to (N, B), per-team scalars (B,) broadcast as they are
         agent = lambda v: jnp.moveaxis(v, 0, -1)
-        a = graph.adjacency
         adj = lambda z: jnp.einsum("bij,jb->ib", a, z)
         lead = params.leader.derivatives(t, 1) if not jax.tree.leaves(params.leader) else \
             jnp.moveaxis(jax.vmap(lambda ld: ld.derivatives(t, 1))(params.leader), 0, -1)
     else:
         agent = lambda v: v.reshape(v.shape + (1,) * n_batch)
-        a = graph.adjacency
         adj = lambda z: a @ z
         lead = params.leader.derivatives(t, 1)
     deg, b = agent(jnp.sum(a, -1)), agent(graph.leader_access)
