@@ -191,7 +191,7 @@ def _table(headers, rows) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plots(res: dict) -> list[str]:
+def plots(res: dict, where: pathlib.Path = HERE) -> list[str]:
     try:
         import matplotlib
 
@@ -215,7 +215,7 @@ def plots(res: dict) -> list[str]:
             ax.legend(fontsize=8)
             ax.grid(True, which="both", alpha=0.3)
             fig.tight_layout()
-            fig.savefig(HERE / fname, dpi=110)
+            fig.savefig(where / fname, dpi=110)
             plt.close(fig)
             made.append(fname)
     grad = res.get("gradient")
@@ -232,7 +232,7 @@ def plots(res: dict) -> list[str]:
         axs[0].set_xlabel("horizon (s)"), axs[0].set_ylabel("gradient / forward time"), axs[0].legend(fontsize=8)
         axs[1].set_xlabel("horizon (s)"), axs[1].set_ylabel("compile time (s)"), axs[1].legend(fontsize=7)
         fig.tight_layout()
-        fig.savefig(HERE / "gradient_horizon.png", dpi=110)
+        fig.savefig(where / "gradient_horizon.png", dpi=110)
         plt.close(fig)
         made.append("gradient_horizon.png")
     return made
@@ -438,7 +438,7 @@ def main(argv=None) -> dict:
             write_json(args.out, res)
         res["wall_s"] = time.perf_counter() - _T0
         write_json(args.out, res)
-    made = plots(res)
+    made = plots(res, args.markdown.parent)  # beside the Markdown that shows them
     args.markdown.write_text(markdown(res))
     _log(f"wrote {args.out}, {args.markdown}" + (f", {', '.join(made)}" if made else ""))
     return res
