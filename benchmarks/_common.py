@@ -233,15 +233,41 @@ def shard_batch(params, states, devices: int):
             jax.device_put(states, NamedSharding(mesh, PartitionSpec("batch"))))
 
 
+def per_device(fn: Callable, params, states, devices: int):
+    """``(call, compile_s)``: ``fn(params, states_shard)`` compiled once per
+    device for its equal shard of the batch (the leading axis of ``states``),
+    as ``mrmjax sweep`` runs; ``call()`` dispatches every shard to its own
+    device asynchronously and blocks until all are done. Unlike one GSPMD
+    program over a mesh, no collective can enter the step loop (a batch-wide
+    ``lax.cond`` predicate would otherwise be an all-reduce every step)."""
+    from jax.sharding import SingleDeviceSharding
+
+    batch = jax.tree.leaves(states)[0].shape[0]
+    if len(jax.devices()) < devices or batch % devices:
+        raise ValueError(f"{devices} devices: have {len(jax.devices())}, and the batch {batch} must divide evenly")
+    per = batch // devices
+    devs = jax.devices()[:devices]
+    args = [(jax.device_put(params, dv), jax.device_put(jax.tree.map(lambda a: a[i * per:(i + 1) * per], states), dv))
+            for i, dv in enumerate(devs)]
+    t0 = time.perf_counter()
+    compiled = [jax.jit(fn).lower(*a).compile() for a in args]
+    compile_s = time.perf_counter() - t0
+
+    def call():
+        return block([c(*a) for c, a in zip(compiled, args)])
+
+    return call, compile_s
+
+
 def devices_for(batch: int) -> int:
     """The most devices (at most ``len(jax.devices())``) that divide ``batch``."""
     return max(d for d in range(1, len(jax.devices()) + 1) if batch % d == 0)
 
 
-def batched_rollout(horizon: float, dt: float, save_every: float, save=error_save):
+def batched_rollout(horizon: float, dt: float, save_every: float, save=error_save, locate_switches: bool = False):
     """``f(params, states) -> Solution``: the fixed-step RK4 rollout of every
     member of the leading axis of ``states`` (parameters shared), by
     :func:`mrmjax.rollout_batch` (the hot path with the batch minor)."""
-    integ = mrmjax.RK4(dt=dt)
+    integ = mrmjax.RK4(dt=dt, locate_switches=locate_switches)
     return lambda params, states: mrmjax.rollout_batch(params, states, horizon, save_every=save_every,
                                                        integrator=integ, save=save)

@@ -13,7 +13,7 @@ import mrmjax
 import _closed_form as cf
 import _peers
 from _common import (WARM, batched_rollout, block, compile_fn, error_save, flops_of, library_step, perturbed,
-                     shard_batch, stats, time_call, warm_state, x_save)
+                     per_device, shard_batch, stats, time_call, warm_state, x_save)
 
 
 def _rate(work: float, t: dict) -> dict:
@@ -86,20 +86,26 @@ def step_flops(controller: str = "c29", n: int = 4, batch: int = 1024, dtype=jnp
 
 # -- accuracy against SciPy ------------------------------------------------------------------
 def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 0.05, tol: float = 1e-4,
-                     n_check: int = 3, dts=(5e-4, 2.5e-4, 1.25e-4, 6.25e-5), rtols=(1e-5, 1e-6, 1e-7, 1e-8),
+                     n_check: int = 3, dts=(5e-4, 4e-4, 3.125e-4, 2.5e-4, 1.25e-4, 6.25e-5),
+                     located_dts=(2.5e-3, 2e-3, 1.25e-3, 1e-3, 5e-4, 2.5e-4),
+                     rtols=(1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 1e-8),
                      ref_rtol: float = 1e-10, dtypes=(jnp.float64,), repeats: int = 2, numpy_batch: int = 0,
                      adaptive: bool = False, devices: int = 1) -> dict:
     """Simulation 2 from its state at t = 1 s over ``window`` seconds, at equal
     accuracy: every solver's X (every ``save_every``) within ``tol`` m of a
     DOP853 reference at ``ref_rtol`` on the first ``n_check`` scenarios of the batch.
 
-    mrmjax: the largest step in ``dts`` that meets ``tol`` (at each step the
-    ``dtypes`` in order: float32 first where given), then the batch timed on
-    one device and, with ``devices > 1``, sharded over that many (the whole CPU).
-    SciPy RK45 (``atol = rtol * 1e-3``): the loosest ``rtol`` that meets it, one
-    scenario at a time; its time is the median over the ``n_check`` scenarios.
-    With ``numpy_batch`` the vectorised NumPy RK4 peer is timed on that many
-    scenarios at mrmjax's step; with ``adaptive`` mrmjax's own adaptive path too.
+    mrmjax, two fixed-step integrators: plain RK4 (``dts``) and RK4 that
+    locates the observer's sign switches (``located_dts``,
+    ``RK4(locate_switches=True)``); for each, the largest step that meets
+    ``tol`` (at each step the ``dtypes`` in order: float32 first where given),
+    the batch timed on one device. The faster per scenario is ``mrmjax``
+    (and, with ``devices > 1``, is timed sharded over that many: the whole
+    CPU). SciPy RK45 (``atol = rtol * 1e-3``): the loosest ``rtol`` that meets
+    it, one scenario at a time; its time is the median over the ``n_check``
+    scenarios. Both grids are a factor ≤ 2.5 apart. With ``numpy_batch`` the
+    vectorised NumPy RK4 peer is timed on that many scenarios at plain RK4's
+    step; with ``adaptive`` mrmjax's own adaptive path too.
     """
     params, s0 = warm_state(4, "c29", jnp.float64)
     states64 = perturbed(s0, batch)
@@ -109,7 +115,7 @@ def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 
                      reference=f"scipy DOP853 rtol {ref_rtol:g} atol {ref_rtol * 1e-2:g}")
 
     # Tight reference on the checked scenarios: SciPy DOP853 at rtol 1e-10
-    # (it agrees with rtol 1e-12 to ~2e-9 m here; RK4 at 2.5e-5 s is ~1e-5 off).
+    # (it agrees with rtol 1e-12 to ~2e-9 m here).
     check = jax.tree.map(lambda a: a[:n_check], states64)
     pd = cf.params_dict(params)
     t_eval = np.arange(1, n_int + 1) * save_every
@@ -119,35 +125,44 @@ def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 
     ref = np.stack([r["X"] for r in refs])
     out["ref_s"] = time.perf_counter() - t0
 
-    # mrmjax, fixed-step RK4, batch.
-    tried = []
-    for dt in dts:
-        for dtype in dtypes:
-            cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
-            p_d, st_d = jax.tree.map(cast, params), jax.tree.map(cast, states64)
-            fn = batched_rollout(window, dt, save_every, save=x_save)
-            compiled, c_s = compile_fn(fn, p_d, st_d)
-            t0 = time.perf_counter()
-            sol = block(compiled(p_d, st_d))
-            first = time.perf_counter() - t0
-            err = float(np.max(np.abs(np.asarray(sol.ys, np.float64)[:n_check, 1:] - ref)))
-            tried.append(dict(dt=dt, dtype=jnp.dtype(dtype).name, err=err, compile_s=c_s))
-            if err <= tol:
-                t = time_call(compiled, p_d, st_d, repeats=repeats, warmup=False)
-                t = stats(t["samples"] + [first])
-                out["mrmjax"] = dict(dt=dt, err=err, dtype=jnp.dtype(dtype).name, batch_seconds=t, compile_s=c_s,
-                                     per_scenario_s=t["median"] / batch, scenarios_per_s=batch / t["median"],
-                                     all_finite=bool(~np.any(np.asarray(sol.health.nonfinite))))
-                if devices > 1:
-                    p_s, st_s = shard_batch(p_d, st_d, devices)
-                    comp_s, c_s2 = compile_fn(fn, p_s, st_s)
-                    t = time_call(comp_s, p_s, st_s, repeats=repeats)
-                    out["mrmjax_whole_cpu"] = dict(devices=devices, batch_seconds=t, compile_s=c_s2,
-                                                   per_scenario_s=t["median"] / batch)
+    # mrmjax, fixed steps, batch: each integrator at its largest passing step.
+    tried, by_method = [], {}
+    for method, grid in (("rk4", dts), ("rk4_located", located_dts)):
+        for dt in grid:
+            for dtype in dtypes:
+                cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
+                p_d, st_d = jax.tree.map(cast, params), jax.tree.map(cast, states64)
+                fn = batched_rollout(window, dt, save_every, save=x_save, locate_switches=method == "rk4_located")
+                compiled, c_s = compile_fn(fn, p_d, st_d)
+                t0 = time.perf_counter()
+                sol = block(compiled(p_d, st_d))
+                first = time.perf_counter() - t0
+                err = float(np.max(np.abs(np.asarray(sol.ys, np.float64)[:n_check, 1:] - ref)))
+                tried.append(dict(method=method, dt=dt, dtype=jnp.dtype(dtype).name, err=err, compile_s=c_s))
+                if err <= tol:
+                    t = time_call(compiled, p_d, st_d, repeats=repeats, warmup=False)
+                    t = stats(t["samples"] + [first])
+                    by_method[method] = dict(method=method, dt=dt, err=err, dtype=jnp.dtype(dtype).name,
+                                             batch_seconds=t, compile_s=c_s, per_scenario_s=t["median"] / batch,
+                                             scenarios_per_s=batch / t["median"],
+                                             all_finite=bool(~np.any(np.asarray(sol.health.nonfinite))),
+                                             _args=(fn, p_d, st_d))
+                    break
+            if method in by_method:
                 break
-        if "mrmjax" in out:
-            break
     out["mrmjax_tried"] = tried
+    if by_method:
+        best = min(by_method.values(), key=lambda r: r["per_scenario_s"])
+        fn, p_d, st_d = best["_args"]
+        if devices > 1:  # one program per device on its shard, as the sweeps run
+            call, c_s2 = per_device(fn, p_d, st_d, devices)
+            t = time_call(call, repeats=repeats)
+            out["mrmjax_whole_cpu"] = dict(method=best["method"], devices=devices, batch_seconds=t, compile_s=c_s2,
+                                           per_scenario_s=t["median"] / batch)
+        for r in by_method.values():
+            del r["_args"]
+        out["mrmjax"] = best
+        out["mrmjax_by_method"] = by_method
 
     # SciPy RK45, one scenario at a time.
     tried = []
@@ -166,11 +181,14 @@ def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 
 
     if "mrmjax" in out and "scipy" in out:
         out["scipy_speedup"] = out["scipy"]["per_scenario_s"] / out["mrmjax"]["per_scenario_s"]
+        out["scipy_speedup_by_method"] = {m: out["scipy"]["per_scenario_s"] / r["per_scenario_s"]
+                                          for m, r in out["mrmjax_by_method"].items()}
         if "mrmjax_whole_cpu" in out:
             out["scipy_speedup_whole_cpu"] = out["scipy"]["per_scenario_s"] / out["mrmjax_whole_cpu"]["per_scenario_s"]
 
-    if numpy_batch and "mrmjax" in out:
-        dt = out["mrmjax"]["dt"]
+    if numpy_batch and "rk4" in out.get("mrmjax_by_method", {}):
+        plain = out["mrmjax_by_method"]["rk4"]
+        dt = plain["dt"]
         sub = jax.tree.map(lambda a: np.asarray(a)[:numpy_batch], states64)
         y0 = cf.from_state(sub)
         t0 = time.perf_counter()
@@ -178,6 +196,7 @@ def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 
         secs = time.perf_counter() - t0
         err = float(np.max(np.abs(np.moveaxis(xs, 0, 1)[:n_check] - ref)))
         out["numpy_rk4"] = dict(dt=dt, batch=numpy_batch, seconds=secs, per_scenario_s=secs / numpy_batch, err=err,
+                                ratio_to_mrmjax_rk4=(secs / numpy_batch) / plain["per_scenario_s"],
                                 ratio_to_mrmjax=(secs / numpy_batch) / out["mrmjax"]["per_scenario_s"])
 
     if adaptive:
@@ -202,8 +221,10 @@ def _adaptive_peer(params, states, window, save_every, ref, n_check, tol, out) -
                         accepted_steps=int(np.max(np.asarray(sol.health.accepted_steps)))))
         if err <= tol:
             r = res[-1]
+            if "rk4" in out.get("mrmjax_by_method", {}):
+                r["ratio_to_mrmjax_rk4"] = r["per_scenario_s"] / out["mrmjax_by_method"]["rk4"]["per_scenario_s"]
             if "mrmjax" in out:
-                r["ratio_to_mrmjax_rk4"] = r["per_scenario_s"] / out["mrmjax"]["per_scenario_s"]
+                r["ratio_to_mrmjax"] = r["per_scenario_s"] / out["mrmjax"]["per_scenario_s"]
             return dict(chosen=r, tried=res)
     return dict(chosen=None, tried=res)
 

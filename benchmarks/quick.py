@@ -66,8 +66,9 @@ def main(argv=None) -> dict:
     det["scipy_comparison"] = r
     fig["scipy_speedup"] = r.get("scipy_speedup")
     fig["scipy_speedup_whole_cpu"] = r.get("scipy_speedup_whole_cpu")
-    log(f"scipy speedup: {fig['scipy_speedup']} (one core each; mrmjax on the whole CPU: "
-        f"{fig['scipy_speedup_whole_cpu']})")
+    fig["scipy_speedup_plain_rk4"] = (r.get("scipy_speedup_by_method") or {}).get("rk4")
+    log(f"scipy speedup: {fig['scipy_speedup']} with {(r.get('mrmjax') or {}).get('method')} (one core each; "
+        f"mrmjax on the whole CPU: {fig['scipy_speedup_whole_cpu']}; plain RK4: {fig['scipy_speedup_plain_rk4']})")
 
     r = _measure.gradient_cost(horizon=1.0, batch=16, dtype=jnp.float64, checkpoint=True, repeats=3)  # as the tuner runs it
     det["gradient"] = r

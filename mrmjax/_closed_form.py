@@ -22,7 +22,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mrmjax._observer import sign
+from mrmjax._leader import Circle
+from mrmjax._observer import frozen_sign, switching_rates
 
 
 def fusion_barrier(t: jax.Array, xs):
@@ -64,14 +65,59 @@ def pack(y: dict, like):
     return like.replace(**{k: jnp.stack([c[i] for i in range(len(c))], -1) for k, c in cols.items()})
 
 
-def c29_field(params, state, t):
+def _layout(params, y: dict, t, batch_params: bool, order: int):
+    """``(agent, cons, lead)`` for columns ``y``: ``agent(v)`` broadcasts a
+    per-agent parameter column against them, ``cons(z, z0)`` is the consensus
+    error ``H z − b z0`` of one component (Eqs. (9)/(10)), ``lead`` the
+    leader's derivatives to ``order``, ``(order + 1, 2)`` plus the batch
+    where ``t`` (shape ``(B,)``, one time per member) or the leader is batched."""
+    graph = params.graph
+    a = graph.adjacency
+    n_batch = y["q", 0].ndim - 1
+    per_member_t = jnp.ndim(t) > 0
+    derivs = lambda ld, t_: ld.derivatives(t_, order)
+    if batch_params:  # leaves (B, ...): per-agent ones to (N, B), per-team scalars (B,) broadcast as they are
+        agent = lambda v: jnp.moveaxis(v, 0, -1)
+        adj = lambda z: jnp.einsum("bij,jb->ib", a, z)
+        batched_leader = bool(jax.tree.leaves(params.leader))
+    else:
+        agent = lambda v: v.reshape(v.shape + (1,) * n_batch)
+        adj = lambda z: a @ z
+        batched_leader = False
+    if batched_leader:
+        lead = jnp.moveaxis(jax.vmap(derivs, in_axes=(0, 0 if per_member_t else None))(params.leader, t), 0, -1)
+    elif per_member_t and isinstance(params.leader, Circle):  # broadcasts over t: (order + 1, 2, B)
+        lead = derivs(params.leader, t)
+    elif per_member_t:
+        lead = jnp.moveaxis(jax.vmap(lambda t_: derivs(params.leader, t_))(t), 0, -1)
+    else:
+        lead = derivs(params.leader, t)
+    deg, b = agent(jnp.sum(a, -1)), agent(graph.leader_access)
+
+    def cons(z, z0):
+        return deg * z - adj(z) + b * (z - z0)
+
+    return agent, cons, lead
+
+
+def c29_switching(params, y: dict, dy: dict, t, batch_params: bool = False):
+    """The observer's switching functions on columns: ``(σ, σ̇, σ̈)``, each a
+    pair (one per task-space component) of arrays shaped like the columns
+    (:func:`mrmjax._observer.switching_rates`), at ``y`` with rates ``dy``."""
+    _, cons, lead = _layout(params, y, t, batch_params, 3)
+    per = [switching_rates(params.gains.k1, cons, lead[:, c], y["vhat", c], dy["vhat", c], dy["xi", c]) for c in range(2)]
+    return tuple(tuple(p[k] for p in per) for k in range(3))
+
+
+def c29_field(params, state, t, signs=None):
     """``(dstate/dt, aux)`` of controller (29)/(30) with observer (8)-(9), on a
     :class:`~mrmjax.State` (what :func:`mrmjax._system.evaluate` returns)."""
-    dy, aux = c29_rates(params, unpack(state), t)
+    frozen = None if signs is None else (signs[..., 0], signs[..., 1])
+    dy, aux = c29_rates(params, unpack(state), t, signs=frozen)
     return pack(dy, jax.tree.map(jnp.zeros_like, state)), aux
 
 
-def c29_rates(params, y: dict, t, batch_params: bool = False):
+def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
     """``(dy/dt, aux)`` on columns ``y`` (:func:`unpack`).
 
     Each column is ``(N,)`` for one team, or ``(N, B)`` for a batch of ``B``
@@ -83,24 +129,11 @@ def c29_rates(params, y: dict, t, batch_params: bool = False):
     """
     from mrmjax._system import Aux
 
-    g, graph = params.gains, params.graph
+    g = params.gains
     gravity = params.robot.gravity
-    bar = lambda *xs: fusion_barrier(t, xs)
-    n_batch = y["q", 0].ndim - 1
-    a = graph.adjacency
-    if batch_params:  # leaves (B, ...): per-agent ones to (N, B), per-team scalars (B,) broadcast as they are
-        agent = lambda v: jnp.moveaxis(v, 0, -1)
-        adj = lambda z: jnp.einsum("bij,jb->ib", a, z)
-        lead = params.leader.derivatives(t, 1) if not jax.tree.leaves(params.leader) else \
-            jnp.moveaxis(jax.vmap(lambda ld: ld.derivatives(t, 1))(params.leader), 0, -1)
-    else:
-        agent = lambda v: v.reshape(v.shape + (1,) * n_batch)
-        adj = lambda z: a @ z
-        lead = params.leader.derivatives(t, 1)
-    deg, b = agent(jnp.sum(a, -1)), agent(graph.leader_access)
-
-    def cons(z, z0):  # (H z - b z0)_i, Eq. (9)/(10), on one component
-        return deg * z - adj(z) + b * (z - z0)
+    t_bar = t if jnp.ndim(t) == 0 else t.reshape(-1)[0]
+    bar = lambda *xs: fusion_barrier(t_bar, xs)
+    agent, cons, lead = _layout(params, y, t, batch_params, 1)
 
     col = lambda m, i: agent(m[..., i])
     q1, q2, qd1, qd2 = y["q", 0], y["q", 1], y["qd", 0], y["qd", 1]
@@ -116,8 +149,9 @@ def c29_rates(params, y: dict, t, batch_params: bool = False):
     # Observer (8)-(9).
     vb1, vb2 = cons(v1, xd0), cons(v2, yd0)
     dv1, dv2 = -(g.k1 + 1.0) * v1 - xi1, -(g.k1 + 1.0) * v2 - xi2
-    dxi1 = g.k2 * vb1 + g.k3 * sign(vb1, params.sign_eps)
-    dxi2 = g.k2 * vb2 + g.k3 * sign(vb2, params.sign_eps)
+    fr1, fr2 = (None, None) if signs is None else signs
+    dxi1 = g.k2 * vb1 + g.k3 * frozen_sign(vb1, params.sign_eps, fr1)
+    dxi2 = g.k2 * vb2 + g.k3 * frozen_sign(vb2, params.sign_eps, fr2)
 
     # Measurement with the true kinematics (4)-(5).
     s1, c1, s2, c2 = jnp.sin(q1), jnp.cos(q1), jnp.sin(q2), jnp.cos(q2)

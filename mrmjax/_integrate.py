@@ -33,11 +33,20 @@ class RK4:
       checkpoint: rematerialise in the backward pass, in three levels (blocks
         of ⌊√n⌋ save intervals, each interval, each step), so a gradient
         stores O(√n_samples + n_substeps) states and no stage intermediates.
+      locate_switches: split each step at the first zero of the observer's
+        switching functions ``v̄`` inside it (:func:`switched_rk4_step`), so
+        no RK4 stage straddles a jump of ``sgn``. Before the observer slides
+        this restores RK4's accuracy (about 50× smaller errors at the same
+        step on Simulation 2, or 10× larger steps at 1e-4 m,
+        ``benchmarks/RESULTS.md``); a step with a switch costs two RK4
+        sub-steps. Ignored with the smooth sign (``sign_eps > 0``) and by the
+        adaptive integrator.
     """
 
     dt: float = 1e-3
     schedule: tuple = ()
     checkpoint: bool = False
+    locate_switches: bool = False
 
     def refined(self, factor: float) -> "RK4":
         """The same schedule with every step ``factor`` times smaller."""
@@ -130,14 +139,83 @@ def rk4_step(f, y, t, h, barrier=None):
     """
     bar = (lambda k: barrier(t, k)) if barrier else (lambda k: k)
     k1, aux = f(y, t)
-    k1 = bar(k1)
+    return _rk4_from(f, y, t, h, bar(k1), bar), aux
+
+
+def _rk4_from(f, y, t, h, k1, bar):
+    """RK4 over ``h`` from ``y`` at ``t`` whose first stage ``k1`` is known."""
     k2, _ = f(_axpy(h / 2, k1, y), t + h / 2)
     k2 = bar(k2)
     k3, _ = f(_axpy(h / 2, k2, y), t + h / 2)
     k3 = bar(k3)
     k4, _ = f(_axpy(h, k3, y), t + h)
     incr = jax.tree.map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, k1, k2, k3, k4)
-    return _axpy(h, incr, y), aux
+    return _axpy(h, incr, y)
+
+
+def _first_crossing(s0, s1, s2, h):
+    """``(s, crosses)``: the first zero in ``[0, h]`` of the quadratic
+    ``σ(s) = s0 + s1 s + s2 s²/2`` where it has one (a sign change over the
+    step, or a dip across zero and back whose vertex lies inside it), from
+    the closed form in its cancellation-free arrangement; elsewhere ``h``."""
+    sig = lambda s: s0 + s * (s1 + 0.5 * s * s2)
+    vertex = jnp.clip(-s1 / jnp.where(s2 == 0, 1.0, s2), 0.0, h)
+    end = jnp.where(s0 * sig(h) < 0, h, vertex)  # a bracket [0, end] of the first zero
+    crosses = s0 * sig(end) < 0
+    a = 0.5 * s2
+    disc = jnp.maximum(s1 * s1 - 4 * a * s0, 0.0)
+    q = -0.5 * (s1 + jnp.where(s1 >= 0, 1.0, -1.0) * jnp.sqrt(jnp.where(crosses, disc, 1.0)))
+    q = jnp.where(q == 0, 1.0, q)
+    roots = [s0 / q, jnp.where(a == 0, jnp.inf, q / jnp.where(a == 0, 1.0, a))]
+    inside = [jnp.where((r >= 0) & (r <= end), r, jnp.inf) for r in roots]
+    r = jnp.clip(jnp.minimum(*inside), 0.0, end)
+    return jnp.where(crosses, r, h), crosses
+
+
+def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None):
+    """One RK4 step split at the first sign switch of the observer inside it.
+
+    The observer's ``sgn(v̄)`` (8) jumps where a component of ``v̄`` crosses
+    zero; an RK4 stage on the far side of the jump makes the step first
+    order there. This step predicts each ``v̄`` over the step from its value
+    and one-sided first two derivatives at the start (``switching(y, k1, t)
+    -> (σ, σ̇, σ̈)``, exact for the sign held), takes the earliest zero ``s``
+    per trajectory (``per_member`` reduces a tree shaped like ``σ`` to one
+    value per trajectory: a scalar, or ``(B,)`` with the batch minor), and
+    integrates RK4 over ``[t, t + s]`` with every sign held at its start
+    value, then RK4 over ``[t + s, t + h]`` with the crossing components'
+    signs held flipped and the others evaluated at each stage (the switch
+    changes the others' ``σ̈``, so their prediction is stale: a further
+    crossing later in the step is sampled by the stages, as plain RK4 does). Where no trajectory crosses, the second
+    sub-step is skipped (``lax.cond``); where one does not, its second
+    sub-step has length 0. A component whose ``v̄`` is exactly 0 keeps the
+    evaluated ``sgn``.
+
+    ``f(y, t, signs)`` takes the frozen signs (shaped like ``σ``; NaN:
+    evaluate). Returns ``(y(t + h), aux at (y, t))``.
+    """
+    bar = (lambda k: barrier(t, k)) if barrier else (lambda k: k)
+    k1, aux = f(y, t, None)
+    k1 = bar(k1)
+    s0, s1, s2 = switching(y, k1, t)
+    leaves, tdef = jax.tree.flatten(s0)
+    found = [_first_crossing(a, b, c, h) for a, b, c in zip(leaves, tdef.flatten_up_to(s1), tdef.flatten_up_to(s2))]
+    roots, crosses = (jax.tree.unflatten(tdef, [x[i] for x in found]) for i in (0, 1))
+    h_a = per_member(roots)
+    held = jax.tree.map(lambda a: jnp.where(a == 0, jnp.nan, jnp.sign(a)), s0)
+    first = jax.tree.map(lambda c, r: c & (r <= h_a), crosses, roots)
+    flipped = jax.tree.map(lambda s, fst: jnp.where(fst, -s, jnp.nan), held, first)
+    if barrier:  # materialise the split once (else XLA's CPU fusion recomputes it in every stage)
+        h_a, held, flipped = barrier(t, (h_a, held, flipped))
+    ff = lambda signs: (lambda y_, t_: f(y_, t_, signs))
+    y_a = _rk4_from(ff(held), y, t, h_a, k1, bar)
+
+    def second(y_a):
+        t_b, h_b = t + h_a, h - h_a
+        k1b, _ = f(y_a, t_b, flipped)
+        return _rk4_from(ff(flipped), y_a, t_b, h_b, bar(k1b), bar)
+
+    return jax.lax.cond(jnp.any(h_a < h), second, lambda y_a: y_a, y_a), aux
 
 
 def tree_norm(x) -> jax.Array:

@@ -28,12 +28,15 @@ class Circle:
     phase: jax.Array
 
     def derivatives(self, t: jax.Array, order: int = 1) -> jax.Array:
+        """``(order + 1, 2)``; for an array ``t``, ``(order + 1, 2) + t.shape``."""
         theta = self.omega * t + self.phase
-        out = [self.center + self.radius * jnp.stack([jnp.cos(theta), jnp.sin(theta)])]
+        center = jnp.reshape(self.center, self.center.shape + (1,) * jnp.ndim(t))
+        c, s = jnp.cos(theta), jnp.sin(theta)
+        out = [center + self.radius * jnp.stack([c, s])]
+        # d^k/dt^k [cos, sin](θ) = ω^k [cos, sin](θ + k π/2): the pair rotates by a quarter turn each time.
         for k in range(1, order + 1):
-            # d^k/dt^k [cos, sin](θ) = ω^k [cos, sin](θ + k π/2)
-            th = theta + k * jnp.pi / 2
-            out.append(self.radius * self.omega**k * jnp.stack([jnp.cos(th), jnp.sin(th)]))
+            c, s = -s, c
+            out.append(self.radius * self.omega**k * jnp.stack([c, s]))
         return jnp.stack(out)
 
 

@@ -14,16 +14,39 @@ def sign(x: jax.Array, eps: float = 0.0) -> jax.Array:
     return jnp.sign(x)
 
 
-def observer(vhat: jax.Array, xi: jax.Array, vbar: jax.Array, k1, k2, k3, sign_eps: float = 0.0):
+def frozen_sign(x: jax.Array, eps: float, frozen=None) -> jax.Array:
+    """:func:`sign`, except where ``frozen`` (same shape) holds a value that
+    is not NaN: that value. An integrator that locates the observer's sign
+    switches holds each sign fixed over a sub-step with it."""
+    s = sign(x, eps)
+    return s if frozen is None else jnp.where(jnp.isnan(frozen), s, frozen)
+
+
+def switching_rates(k1, cons, lead, vhat, dvhat, dxi):
+    """``(v̄, dv̄/dt, d²v̄/dt²)`` of Eq. (9) at a state where (8) gives
+    ``dv̂/dt = dvhat`` and ``dξ/dt = dxi``: the switching functions of the
+    observer's ``sgn`` and their first two derivatives, one-sided (the sign
+    held at its current value), for locating their zeros inside a step.
+
+    ``cons(z, z0)`` is the consensus error ``H z − b z0`` in the caller's
+    layout; ``lead`` the leader's ``[X0, Ẋ0, Ẍ0, X0⃛]`` (leading axis).
+    """
+    ddv = -(k1 + 1.0) * dvhat - dxi
+    return cons(vhat, lead[1]), cons(dvhat, lead[2]), cons(ddv, lead[3])
+
+
+def observer(vhat: jax.Array, xi: jax.Array, vbar: jax.Array, k1, k2, k3, sign_eps: float = 0.0, signs=None):
     """Eq. (8): ``dv̂/dt = −(k1 + 1) v̂ − ξ``, ``dξ/dt = k2 v̄ + k3 sgn(v̄)``.
 
     ``v̄`` is Eq. (9), the observer's consensus error
     ``Σ_j A_ij (v̂_i − v̂_j) + b_i (v̂_i − Ẋ0)``. Element-wise, so it serves one
     agent or the stacked team alike.
 
+    ``signs``, if given, holds the sign where it is not NaN (:func:`frozen_sign`).
+
     Returns:
       ``(dv̂/dt, dξ/dt)``.
     """
     dvhat = -(k1 + 1.0) * vhat - xi
-    dxi = k2 * vbar + k3 * sign(vbar, sign_eps)
+    dxi = k2 * vbar + k3 * frozen_sign(vbar, sign_eps, signs)
     return dvhat, dxi

@@ -16,8 +16,9 @@ import jax
 import jax.numpy as jnp
 
 from mrmjax import _closed_form as closed_form
-from mrmjax._integrate import RK4, STABILITY_LIMIT, Adaptive, dp5_step, rk4_step, segments, spectral_radius, tree_finite, tree_norm
-from mrmjax._system import Params, State, evaluate, measure
+from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, rk4_step, segments, spectral_radius,
+                               switched_rk4_step, tree_finite, tree_norm)
+from mrmjax._system import Params, State, evaluate, measure, switching
 
 
 @jax.tree_util.register_dataclass
@@ -109,13 +110,18 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
         # The closed-form hot path integrates the state as separate columns
         # (structure of arrays); `save` and the result still see a State.
         if closed_form.applies(params):
-            f = lambda y, t: closed_form.c29_rates(params, y, t)
+            f = lambda y, t, signs=None: closed_form.c29_rates(params, y, t, signs=signs)
+            sw = lambda y, dy, t: closed_form.c29_switching(params, y, dy, t)
             as_state = lambda y: closed_form.pack(y, state0)
             y0 = closed_form.unpack(state0)
         else:
+            f = lambda y, t, signs=None: evaluate(params, y, t, signs)
+            sw = lambda y, dy, t: switching(params, y, dy, t)
             as_state, y0 = (lambda y: y), state0
+        one = lambda tree: jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
         y, min_w, peak, saved, counts = _fixed_steps(f, y0, (n,), horizon, save_every, integrator,
-                                                     lambda y, t: save(params, as_state(y), t), first, dtype)
+                                                     lambda y, t: save(params, as_state(y), t), first, dtype,
+                                                     _switches(params, integrator, sw, one))
         y = as_state(y)
     elif isinstance(integrator, Adaptive):
         y, min_w, peak, saved, counts = _spectral(f, params, state0, n_int, save_every, integrator, save, first, dtype)
@@ -133,15 +139,26 @@ def _health(finite, counts, min_w, peak, w0) -> Health:
                   accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
 
 
-def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, first, dtype):
+def _switches(params, integrator: RK4, sw, per_member):
+    """``(switching, per_member)`` for :func:`switched_rk4_step` where the
+    integrator locates the observer's switches and the sign is exact; else None."""
+    return (sw, per_member) if integrator.locate_switches and params.sign_eps == 0.0 else None
+
+
+def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, first, dtype, switches=None):
     """The RK4 plan of :func:`segments` as scans over save intervals of scans
     over steps: ``(y, min_w, peak, saved, counts)``; ``save_at(y, t)`` records
-    a sample, ``w_shape`` is the shape of ``aux.w``."""
+    a sample, ``w_shape`` is the shape of ``aux.w``; ``f(y, t, signs=None)``.
+    With ``switches = (switching, per_member)`` every step is a
+    :func:`switched_rk4_step`."""
     inf = jnp.asarray(jnp.inf, dtype)
     # With checkpointing, each RK4 step is rematerialised too: the backward
     # pass keeps one state per step of the interval it is in, not every
     # stage's intermediates.
-    step = lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)
+    if switches is None:
+        step = lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)
+    else:
+        step = lambda y, t, h: switched_rk4_step(f, *switches, y, t, h, closed_form.fusion_barrier)
     step = jax.checkpoint(step) if integrator.checkpoint else step
     y, min_w, peak, steps, min_h, chunks = y0, jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), 0, inf, []
     offset = 0
@@ -206,10 +223,13 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     minor = lambda y: {k: jnp.moveaxis(v, 0, -1) for k, v in y.items()}  # (B, N) -> (N, B)
     as_states = lambda y: closed_form.pack({k: jnp.moveaxis(v, -1, 0) for k, v in y.items()}, states)
     save_all = lambda st, t: jax.vmap(lambda p, s: save(p, s, t), in_axes=(p_axis, 0))(params, st)
-    f = lambda y, t: closed_form.c29_rates(params, y, t, batch_params)
+    f = lambda y, t, signs=None: closed_form.c29_rates(params, y, t, batch_params, signs)
+    sw = lambda y, dy, t: closed_form.c29_switching(params, y, dy, t, batch_params)
+    per_member = lambda tree: jnp.min(jnp.stack([jnp.min(a, axis=0) for a in jax.tree.leaves(tree)]), axis=0)
     first = save_all(states, jnp.asarray(0.0, dtype))
     y, min_w, peak, saved, counts = _fixed_steps(f, minor(closed_form.unpack(states)), (n, batch), horizon, save_every,
-                                                 integrator, lambda y, t: save_all(as_states(y), t), first, dtype)
+                                                 integrator, lambda y, t: save_all(as_states(y), t), first, dtype,
+                                                 _switches(params, integrator, sw, per_member))
     final = as_states(y)
     saved = jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), saved)  # (T + 1, B, ...) -> (B, T + 1, ...)
     member_finite = lambda a: jnp.all(jnp.isfinite(a).reshape(batch, -1), axis=1)

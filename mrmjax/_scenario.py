@@ -57,7 +57,8 @@ SCHEMA: dict[str, Any] = {
     "observer": {"sign_eps": _NUM},
     "initial": {"q": _LIST, "qd": _LIST, "vhat": _LIST, "ahat_k": _LIST, "ahat_d": _LIST},
     "integrator": {"method": _STR, "rtol": _NUM, "atol": _NUM, "safety": _NUM, "h_max": _NUM, "h_min": _NUM, "n_power": _INT,
-                   "n_power_init": _INT, "max_steps": _INT, "dt": _NUM, "schedule": _LIST, "checkpoint": _BOOL},
+                   "n_power_init": _INT, "max_steps": _INT, "dt": _NUM, "schedule": _LIST, "checkpoint": _BOOL,
+                   "locate_switches": _BOOL},
 }
 
 
@@ -274,7 +275,7 @@ def _integrator(c: dict) -> RK4 | Adaptive:
         allowed = {"method", "rtol", "atol", "safety", "h_max", "h_min", "n_power", "n_power_init", "max_steps"}
         cls = Adaptive
     elif method == "rk4":
-        allowed = {"method", "dt", "schedule", "checkpoint"}
+        allowed = {"method", "dt", "schedule", "checkpoint", "locate_switches"}
         cls = RK4
     else:
         raise ScenarioError(f"integrator.method = {method!r} is unknown; use 'adaptive' or 'rk4'")

@@ -19,7 +19,7 @@ from mrmjax import _closed_form as closed_form
 from mrmjax._controller import filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity
 from mrmjax._graph import Graph, consensus_error
 from mrmjax._linalg import sr_inverse
-from mrmjax._observer import observer
+from mrmjax._observer import observer, switching_rates
 
 CONTROLLERS = ("observer", "c29", "c43")
 GAIN_NAMES = ("k1", "k2", "k3", "k4", "k5", "k6", "alpha", "gamma1", "gamma2", "gamma3", "gamma4", "lambda1")
@@ -136,19 +136,29 @@ def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
     return x, jnp.einsum("nij,nj->ni", j, state.qd)
 
 
-def evaluate(params: Params, state: State, t: jax.Array) -> tuple[State, Aux]:
+def evaluate(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:
     """The vector field and what it computes on the way: ``(dstate/dt, aux)``.
 
     Controller (29) on planar two-link arms takes the closed-form hot path
     (:mod:`mrmjax._closed_form`, the same field to round-off); everything else
-    the generic pipeline :func:`evaluate_generic`.
+    the generic pipeline :func:`evaluate_generic`. ``signs`` (N, n_x), if
+    given, holds the observer's ``sgn`` at its values that are not NaN.
     """
     if closed_form.applies(params):
-        return closed_form.c29_field(params, state, t)
-    return evaluate_generic(params, state, t)
+        return closed_form.c29_field(params, state, t, signs)
+    return evaluate_generic(params, state, t, signs)
 
 
-def evaluate_generic(params: Params, state: State, t: jax.Array) -> tuple[State, Aux]:
+def switching(params: Params, state: State, deriv: State, t: jax.Array):
+    """``(σ, σ̇, σ̈)``, each (N, n_x): the observer's switching functions
+    ``v̄`` (9) at ``state`` and their one-sided derivatives along ``deriv``
+    (:func:`mrmjax._observer.switching_rates`)."""
+    lead = params.leader.derivatives(t, 3)
+    cons = lambda z, z0: consensus_error(params.graph, z, z0)
+    return switching_rates(params.gains.k1, cons, lead, state.vhat, deriv.vhat, deriv.xi)
+
+
+def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:
     """:func:`evaluate` through the robot interface, for any robot and controller:
     measurement, observer, the per-agent laws ``vmap``ped, plant."""
     robot, g, graph = params.robot, params.gains, params.graph
@@ -157,7 +167,7 @@ def evaluate_generic(params: Params, state: State, t: jax.Array) -> tuple[State,
 
     # Observer (8)-(9).
     vbar = consensus_error(graph, state.vhat, xd0)
-    dvhat, dxi = observer(state.vhat, state.xi, vbar, g.k1, g.k2, g.k3, params.sign_eps)
+    dvhat, dxi = observer(state.vhat, state.xi, vbar, g.k1, g.k2, g.k3, params.sign_eps, signs)
 
     zeros = jax.tree.map(jnp.zeros_like, state)
     if params.controller == "observer":

@@ -1,0 +1,167 @@
+"""RK4 that locates the observer's sign switches (``RK4(locate_switches=True)``):
+the step on a system with a closed-form solution, the rollout plumbing on
+both vector-field paths, and the accuracy it buys on Simulation 2."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrmjax
+from mrmjax import _closed_form as closed_form
+from mrmjax._integrate import _first_crossing, rk4_step, switched_rk4_step
+
+
+def test_first_crossing():
+    h = 1.0
+    # σ(s) = 0.5 - s: one zero at 0.5.
+    r, c = _first_crossing(jnp.array(0.5), jnp.array(-1.0), jnp.array(0.0), h)
+    assert bool(c) and float(r) == pytest.approx(0.5, abs=1e-12)
+    # σ(s) = 1 - s²/2 on [0, 1]: no zero inside the step.
+    r, c = _first_crossing(jnp.array(1.0), jnp.array(0.0), jnp.array(-1.0), h)
+    assert not bool(c) and float(r) == h
+    # σ(s) = 0.02 - 0.4 s + s² (s2 = 2): dips across zero and back inside the step; first zero at 0.0528.
+    r, c = _first_crossing(jnp.array(0.02), jnp.array(-0.4), jnp.array(2.0), h)
+    assert bool(c) and float(r) == pytest.approx(0.2 - np.sqrt(0.02), abs=1e-9)
+    # Elementwise, with a per-member step.
+    r, c = _first_crossing(jnp.array([0.5, -0.5]), jnp.array([-1.0, -1.0]), jnp.zeros(2), jnp.array([1.0, 2.0]))
+    np.testing.assert_array_equal(np.asarray(c), [True, False])
+    np.testing.assert_allclose(np.asarray(r), [0.5, 2.0])
+
+
+def _bang_bang(x0, t):
+    """x'' = -sgn(x) from (x0 > 0, v = 0): parabolic arcs, a zero crossing
+    every 2 √(2 x0) after the first at √(2 x0); the exact (x, v) at t."""
+    quarter = np.sqrt(2 * x0)
+    tau = t % (4 * quarter)
+    if tau < quarter:
+        return x0 - tau**2 / 2, -tau
+    if tau < 3 * quarter:
+        s = tau - 2 * quarter  # symmetric arc through x = -x0 at tau = 2 quarter
+        return -x0 + s**2 / 2, s
+    s = tau - 4 * quarter
+    return x0 - s**2 / 2, -s
+
+
+def test_switched_step_is_exact_on_piecewise_quadratics():
+    """x'' = -sgn(x): every arc is a quadratic, which RK4 integrates exactly,
+    and so does the switch location (a quadratic's zero): the located RK4 is
+    exact to round-off through many crossings, where plain RK4 is not."""
+    def f(y, t, signs=None):
+        s = jnp.sign(y[0]) if signs is None else jnp.where(jnp.isnan(signs), jnp.sign(y[0]), signs)
+        return jnp.stack([y[1], -s]), None
+
+    switching = lambda y, dy, t: (y[0], y[1], dy[1])
+    one = lambda r: r
+    h, n = 0.1, 200  # crossings every 2.83 s from t = 1.41 s: seven of them, none on the grid
+    x0 = 1.0
+
+    def run(step):
+        def body(y, k):
+            return step(y, k * h), None
+        return jax.lax.scan(body, jnp.array([x0, 0.0]), jnp.arange(n, dtype=jnp.float64))[0]
+
+    located = run(lambda y, t: switched_rk4_step(f, switching, one, y, t, jnp.asarray(h))[0])
+    plain = run(lambda y, t: rk4_step(lambda y_, t_: f(y_, t_), y, t, h)[0])
+    exact = np.array(_bang_bang(x0, n * h))
+    np.testing.assert_allclose(np.asarray(located), exact, atol=1e-11)
+    assert np.max(np.abs(np.asarray(plain) - exact)) > 1e-4
+
+
+def test_switched_step_without_a_switch_is_rk4(sim2):
+    """Far from any switch (σ keeps its sign over the step) the located step
+    is plain RK4, bit for bit up to the fusion barrier."""
+    p, s = sim2.params, sim2.state0
+    f = lambda y, t, signs=None: closed_form.c29_rates(p, y, t, signs=signs)
+    sw = lambda y, dy, t: closed_form.c29_switching(p, y, dy, t)
+    one = lambda tree: jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
+    y = closed_form.unpack(s)
+    h = 1e-6
+    (sig, _, _) = sw(y, f(y, 0.0)[0], 0.0)
+    assert min(float(jnp.min(jnp.abs(a))) for a in sig) > 1e-3  # no switch within 1e-6 s
+    a, _ = jax.jit(lambda y: switched_rk4_step(f, sw, one, y, 0.0, h))(y)
+    b, _ = jax.jit(lambda y: rk4_step(lambda y_, t_: f(y_, t_), y, 0.0, h))(y)
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-14, atol=1e-15, err_msg=str(k))
+
+
+@pytest.fixture(scope="module")
+def warm():
+    """Simulation 2 at t = 1 s (through its stiff start), the leader phase-shifted
+    so a rollout from t = 0 continues it; and two perturbed copies."""
+    sc = mrmjax.load_scenario("sim2")
+    integ = mrmjax.RK4(dt=2.5e-5)
+    sol = mrmjax.simulate(sc.params, sc.state0, 1.0, save_every=0.5, integrator=integ, save=lambda p, s, t: s.q)
+    assert not bool(sol.health.nonfinite)
+    lead = sc.params.leader
+    params = sc.params.replace(leader=dataclasses.replace(lead, phase=lead.phase + lead.omega * 1.0))
+    rng = np.random.default_rng(0)
+    s = sol.final
+    states = jax.tree.map(lambda a: jnp.stack([a, a, a]), s)
+    states = states.replace(q=states.q.at[1:].add(0.01 * rng.standard_normal((2,) + s.q.shape)),
+                            vhat=states.vhat.at[1:].add(0.01 * rng.standard_normal((2,) + s.vhat.shape)))
+    return params, states
+
+
+def _x(p, s, t):
+    return mrmjax.measure(p, s)[0]
+
+
+def _batch(params, states, dt, locate, horizon=2.0):
+    integ = mrmjax.RK4(dt=dt, locate_switches=locate)
+    fn = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, save_every=0.05, integrator=integ, save=_x))
+    return fn(params, states)
+
+
+def test_located_rk4_on_simulation_2_window(warm):
+    """Simulation 2 from t = 1 s to 3 s (the benchmark's time-to-accuracy
+    window): at a 2.5 ms step the located RK4 is within 1e-4 m of a 0.25 ms
+    located run, and more than 10× closer than plain RK4 at the same step
+    (plain RK4 needs 0.4 ms for 1e-4 m: benchmarks/RESULTS.md)."""
+    params, states = warm
+    ref = np.asarray(_batch(params, states, 2.5e-4, True).ys)
+    loc = _batch(params, states, 2.5e-3, True)
+    plain = np.asarray(_batch(params, states, 2.5e-3, False).ys)
+    err_loc = np.max(np.abs(np.asarray(loc.ys) - ref))
+    err_plain = np.max(np.abs(plain - ref))
+    assert err_loc < 1e-4
+    assert err_plain > 10 * err_loc
+    assert not np.any(np.asarray(loc.health.nonfinite))
+
+
+def test_located_rollout_batch_equals_vmap_of_rollout_and_generic(warm, monkeypatch):
+    """The batch-minor path (one split time per member) against vmap(rollout)
+    on the closed form, and against the generic pipeline (signs held through
+    ``evaluate_generic``)."""
+    params, states = warm
+    integ = mrmjax.RK4(dt=1e-3, locate_switches=True)
+    horizon = 0.5
+    batch = _batch(params, states, 1e-3, True, horizon)
+    one = lambda p, s: mrmjax.rollout(p, s, horizon, save_every=0.05, integrator=integ, save=_x)
+    vm = jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, states)
+    np.testing.assert_allclose(np.asarray(batch.ys), np.asarray(vm.ys), rtol=0, atol=1e-12)
+    monkeypatch.setattr(closed_form, "applies", lambda params: False)
+    gen = jax.jit(jax.vmap(lambda p, s: one(p, s), in_axes=(None, 0)))(params, states)
+    np.testing.assert_allclose(np.asarray(gen.ys), np.asarray(vm.ys), rtol=0, atol=1e-10)
+    # The switches were met: the located run is not the plain one.
+    plain = _batch(params, states, 1e-3, False, horizon)
+    assert np.max(np.abs(np.asarray(plain.ys) - np.asarray(batch.ys))) > 1e-7
+
+
+def test_located_ignored_with_the_smooth_sign(warm):
+    params, states = warm
+    p = params.replace(sign_eps=0.05)
+    a = _batch(p, states, 1e-3, True, 0.2)
+    b = _batch(p, states, 1e-3, False, 0.2)
+    np.testing.assert_array_equal(np.asarray(a.ys), np.asarray(b.ys))
+
+
+def test_scenario_key():
+    sc = mrmjax.load_scenario("sim2", overrides={"integrator": {"method": "rk4", "dt": 1e-3, "locate_switches": True}})
+    assert sc.integrator == mrmjax.RK4(dt=1e-3, locate_switches=True)
+    with pytest.raises(mrmjax.ScenarioError, match="locate_switches"):
+        mrmjax.load_scenario("sim2", overrides={"integrator": {"locate_switches": True}})
+    with pytest.raises(mrmjax.ScenarioError, match="must be a boolean"):
+        mrmjax.load_scenario("sim2", overrides={"integrator": {"method": "rk4", "locate_switches": 1}})
