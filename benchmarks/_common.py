@@ -240,8 +240,6 @@ def per_device(fn: Callable, params, states, devices: int):
     device asynchronously and blocks until all are done. Unlike one GSPMD
     program over a mesh, no collective can enter the step loop (a batch-wide
     ``lax.cond`` predicate would otherwise be an all-reduce every step)."""
-    from jax.sharding import SingleDeviceSharding
-
     batch = jax.tree.leaves(states)[0].shape[0]
     if len(jax.devices()) < devices or batch % devices:
         raise ValueError(f"{devices} devices: have {len(jax.devices())}, and the batch {batch} must divide evenly")

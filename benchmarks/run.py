@@ -142,7 +142,8 @@ def section_accuracy(small: bool) -> dict:
     # 1e-6: the fixed-step path is first order through sgn; one scenario.
     out["tol_1e-6_batch_1"] = _measure.scipy_comparison(
         batch=1, n_check=1, tol=1e-6, repeats=1, ref_rtol=1e-12,
-        dts=(6.25e-6, 3.125e-6, 1.5625e-6) if not small else (6.25e-6,), rtols=(1e-8, 1e-9, 1e-10))
+        dts=(6.25e-6, 3.125e-6, 1.5625e-6) if not small else (6.25e-6,), located_dts=(1e-3, 5e-4, 2.5e-4, 1.25e-4),
+        rtols=(1e-8, 5e-9, 2e-9, 1e-9, 1e-10))
     _log(f"accuracy 1e-6 B=1: speedup {out['tol_1e-6_batch_1'].get('scipy_speedup')}")
     out["scipy_full_scenario"] = _measure.scipy_full_budget(budget_s=20.0 if small else 60.0)
     _log(f"scipy full scenario: reached t = {out['scipy_full_scenario']['t_reached']:.3f} s")
@@ -287,33 +288,36 @@ def markdown(res: dict) -> str:
     if acc:
         md.append("## Time to accuracy and peers (Simulation 2, t = 1 s → 3 s)\n")
         md.append("Every solver's X, sampled every 0.05 s, must be within the tolerance of a SciPy DOP853 reference "
-                  "(rtol 1e-10, or 1e-12 for the 1e-6 rows) on the checked scenarios. mrmjax: the largest RK4 step "
-                  "that meets it, float64 (float32 first in the large-batch row), one device; SciPy RK45 (`atol = rtol·1e-3`): the loosest rtol that meets it, one "
-                  "scenario at a time. Ratios are per-scenario times. The window stops at 3 s because past ≈ 3.5 s "
-                  "the observer approaches sliding and fixed-step references at 5e-5 and 1e-4 s already differ by "
-                  "more than 1e-3 m (the sgn makes RK4 first order; spec section 7).\n")
+                  "(rtol 1e-10, or 1e-12 for the 1e-6 rows) on the checked scenarios. mrmjax, two fixed-step "
+                  "integrators, each at the largest step of its grid that meets it (float64; float32 first in the "
+                  "large-batch row), one device: plain RK4 (`rk4`) and RK4 that locates the observer's sign switches "
+                  "(`rk4_located`, `RK4(locate_switches=True)`). SciPy RK45 (`atol = rtol·1e-3`): the loosest rtol "
+                  "that meets it, one scenario at a time. Both grids step by factors ≤ 2.5. Ratios are per-scenario "
+                  "times. The window stops at 3 s because past ≈ 3.5 s the observer approaches sliding (switches "
+                  "cluster; spec section 7) and fixed-step runs at 5e-5 and 1e-4 s already differ by more than 1e-3 m.\n")
         rows = []
         for key, r in acc.items():
             if not key.startswith("tol_") and key != "peers":
                 continue
-            mj, sp = r.get("mrmjax"), r.get("scipy")
-            rows.append((key, r["batch"], r["tol"], mj and mj["dt"], mj and mj["dtype"], mj and mj["err"],
-                         mj and mj["per_scenario_s"], mj and mj["compile_s"], sp and sp["rtol"], sp and sp["err"],
-                         sp and sp["per_scenario_s"], r.get("scipy_speedup")))
-        md.append(_table(["run", "batch", "tol (m)", "mrmjax dt", "dtype", "mrmjax err", "mrmjax s/scenario", "compile s",
-                          "SciPy rtol", "SciPy err", "SciPy s/scenario", "SciPy / mrmjax"], rows))
+            sp = r.get("scipy")
+            for method, mj in (r.get("mrmjax_by_method") or {"-": None}).items():
+                rows.append((key, r["batch"], r["tol"], method, mj and mj["dt"], mj and mj["dtype"], mj and mj["err"],
+                             mj and mj["per_scenario_s"], mj and mj["compile_s"], sp and sp["rtol"], sp and sp["err"],
+                             sp and sp["per_scenario_s"], (r.get("scipy_speedup_by_method") or {}).get(method)))
+        md.append(_table(["run", "batch", "tol (m)", "mrmjax integrator", "dt", "dtype", "mrmjax err", "mrmjax s/scenario",
+                          "compile s", "SciPy rtol", "SciPy err", "SciPy s/scenario", "SciPy / mrmjax"], rows))
         for key, r in acc.items():
             wc = r.get("mrmjax_whole_cpu") if isinstance(r, dict) else None
             if wc:
-                md.append(f"`{key}` with the batch sharded over {wc['devices']} CPU devices (the whole CPU): "
-                          f"{_fmt(wc['per_scenario_s'])} s per scenario, {_fmt(r['scipy_speedup_whole_cpu'])}× SciPy's "
-                          "loop (which uses one core).\n")
+                md.append(f"`{key}` ({wc.get('method', 'rk4')}) with the batch split over {wc['devices']} CPU devices "
+                          f"(the whole CPU, one program per device): {_fmt(wc['per_scenario_s'])} s per scenario, "
+                          f"{_fmt(r['scipy_speedup_whole_cpu'])}× SciPy's loop (which uses one core).\n")
         pe = acc.get("peers", {})
         prow = []
         if "numpy_rk4" in pe:
             n = pe["numpy_rk4"]
             prow.append(("NumPy RK4 vectorised over the batch", n["batch"], n["dt"], n["err"], n["per_scenario_s"],
-                         n["ratio_to_mrmjax"]))
+                         n.get("ratio_to_mrmjax_rk4", n["ratio_to_mrmjax"])))
         ad = (pe.get("adaptive") or {}).get("chosen")
         if ad:
             prow.append((f"mrmjax Adaptive (h_max {ad['h_max']:g})", pe["batch"], None, ad["err"], ad["per_scenario_s"],
@@ -322,15 +326,18 @@ def markdown(res: dict) -> str:
             prow.append((f"SciPy RK45 loop (rtol {pe['scipy']['rtol']:g})", 1, None, pe["scipy"]["err"],
                          pe["scipy"]["per_scenario_s"], pe.get("scipy_speedup")))
         if prow:
-            md.append("Peers on the same work (batch of the `peers` row), as time per scenario over mrmjax RK4's:\n")
+            md.append("Peers on the same work (batch of the `peers` row), as time per scenario over mrmjax's plain "
+                      "RK4 (NumPy RK4 runs at that step):\n")
             md.append(_table(["peer", "batch", "dt", "err (m)", "s / scenario", "ratio to mrmjax RK4"], prow))
         if pe.get("adaptive") and not ad:
             md.append("mrmjax Adaptive did not meet the tolerance at any h_max tried: "
                       + ", ".join(f"h_max {t['h_max']:g} → {t['err']:.2g} m" for t in pe["adaptive"]["tried"]) + "\n")
         for key, r in acc.items():
-            if key.startswith("tol_") and "mrmjax" not in r:
-                md.append(f"`{key}`: mrmjax RK4 met no step tried: "
-                          + ", ".join(f"dt {t['dt']:g} → {t['err']:.2g} m" for t in r["mrmjax_tried"]) + ".\n")
+            for method in ("rk4", "rk4_located"):
+                if key.startswith("tol_") and method not in (r.get("mrmjax_by_method") or {}):
+                    md.append(f"`{key}`: mrmjax {method} met no step tried: "
+                              + ", ".join(f"dt {t['dt']:g} → {t['err']:.2g} m" for t in r["mrmjax_tried"]
+                                          if t.get("method", "rk4") == method) + ".\n")
             if key.startswith("tol_") and "scipy" not in r:
                 md.append(f"`{key}`: SciPy met no rtol tried: "
                           + ", ".join(f"rtol {t['rtol']:g} → {t['err']:.2g} m" for t in r["scipy_tried"]) + ".\n")
