@@ -38,7 +38,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "quick.json")
     ap.add_argument("--batch", type=int, default=4096, help="batch of the throughput figures")
-    ap.add_argument("--scipy-batch", type=int, default=128, help="mrmjax batch of the SciPy comparison")
+    ap.add_argument("--scipy-batch", type=int, default=1024, help="mrmjax batch of the SciPy comparison")
     args = ap.parse_args(argv)
 
     use_every_core()
