@@ -103,7 +103,7 @@ def scipy_comparison(batch: int = 128, window: float = 2.0, save_every: float = 
     (and, with ``devices > 1``, is timed sharded over that many: the whole
     CPU). SciPy RK45 (``atol = rtol * 1e-3``): the loosest ``rtol`` that meets
     it, one scenario at a time; its time is the median over the ``n_check``
-    scenarios. Both grids are a factor ≤ 2.5 apart. With ``numpy_batch`` the
+    scenarios. Both grids step by factors ≤ 2.5 (SciPy's down to 5e-8). With ``numpy_batch`` the
     vectorised NumPy RK4 peer is timed on that many scenarios at plain RK4's
     step; with ``adaptive`` mrmjax's own adaptive path too.
     """

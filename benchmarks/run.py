@@ -322,9 +322,13 @@ def markdown(res: dict) -> str:
         if ad:
             prow.append((f"mrmjax Adaptive (h_max {ad['h_max']:g})", pe["batch"], None, ad["err"], ad["per_scenario_s"],
                          ad.get("ratio_to_mrmjax_rk4")))
+        lo = (pe.get("mrmjax_by_method") or {}).get("rk4_located")
+        if lo and "rk4" in pe.get("mrmjax_by_method", {}):
+            prow.append((f"mrmjax RK4, switches located (dt {lo['dt']:g})", pe["batch"], lo["dt"], lo["err"],
+                         lo["per_scenario_s"], lo["per_scenario_s"] / pe["mrmjax_by_method"]["rk4"]["per_scenario_s"]))
         if "scipy" in pe:
             prow.append((f"SciPy RK45 loop (rtol {pe['scipy']['rtol']:g})", 1, None, pe["scipy"]["err"],
-                         pe["scipy"]["per_scenario_s"], pe.get("scipy_speedup")))
+                         pe["scipy"]["per_scenario_s"], (pe.get("scipy_speedup_by_method") or {}).get("rk4")))
         if prow:
             md.append("Peers on the same work (batch of the `peers` row), as time per scenario over mrmjax's plain "
                       "RK4 (NumPy RK4 runs at that step):\n")

@@ -126,6 +126,11 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
     batch shares ``params``, or, with ``batch_params``, every ``params`` leaf
     has a leading batch axis. ``params.robot`` is a
     :class:`~mrmjax.robots.PlanarTwoLink`, with or without gravity.
+
+    ``t`` is a scalar, or ``(B,)`` (one time per member, as
+    :func:`mrmjax._integrate.switched_rk4_step` needs in the batch-minor
+    layout). ``signs``, if given, is a pair of arrays shaped like the columns,
+    the observer's ``sgn`` held per task-space component where not NaN.
     """
     from mrmjax._system import Aux
 

@@ -4,7 +4,8 @@ that leaves the observer out (spec section 7).
 
 Both advance ``y`` over one save interval at a time and share :func:`rk4_step`.
 The vector field is ``f(y, t) -> (dy/dt, aux)`` with ``aux.w`` the per-agent
-``|det Ĵ|`` that health reports.
+``|det Ĵ|`` that health reports; :func:`switched_rk4_step` (``RK4(locate_switches=True)``)
+calls ``f(y, t, signs)`` with the observer's signs held.
 """
 
 from __future__ import annotations
@@ -35,12 +36,16 @@ class RK4:
         stores O(√n_samples + n_substeps) states and no stage intermediates.
       locate_switches: split each step at the first zero of the observer's
         switching functions ``v̄`` inside it (:func:`switched_rk4_step`), so
-        no RK4 stage straddles a jump of ``sgn``. Before the observer slides
-        this restores RK4's accuracy (about 50× smaller errors at the same
-        step on Simulation 2, or 10× larger steps at 1e-4 m,
-        ``benchmarks/RESULTS.md``); a step with a switch costs two RK4
-        sub-steps. Ignored with the smooth sign (``sign_eps > 0``) and by the
-        adaptive integrator.
+        no RK4 stage straddles that jump of ``sgn``. Where switches are
+        isolated (Simulation 2 from 1 s to 3 s) this restores RK4's accuracy:
+        1e-4 m at a 2.5 ms step where plain RK4 needs 0.4 ms
+        (``benchmarks/quick.json``); where they cluster it helps less, and
+        with the observer sliding at 2.5 ms it is worse than plain RK4
+        (README, ``experiments/located_rk4.py``).
+        A step with a switch in the batch costs two RK4 sub-steps (eight
+        field evaluations, not four). Ignored with the smooth sign
+        (``sign_eps > 0``; scenario and sweep files reject the pair) and by
+        the adaptive integrator.
     """
 
     dt: float = 1e-3
@@ -157,11 +162,14 @@ def _first_crossing(s0, s1, s2, h):
     """``(s, crosses)``: the first zero in ``[0, h]`` of the quadratic
     ``σ(s) = s0 + s1 s + s2 s²/2`` where it has one (a sign change over the
     step, or a dip across zero and back whose vertex lies inside it), from
-    the closed form in its cancellation-free arrangement; elsewhere ``h``."""
+    the closed form in its cancellation-free arrangement; elsewhere ``h``.
+    Signs are compared, not multiplied (a product of two small values can
+    flush to zero in float32)."""
     sig = lambda s: s0 + s * (s1 + 0.5 * s * s2)
+    opposite = lambda a, b: ((a > 0) & (b < 0)) | ((a < 0) & (b > 0))
     vertex = jnp.clip(-s1 / jnp.where(s2 == 0, 1.0, s2), 0.0, h)
-    end = jnp.where(s0 * sig(h) < 0, h, vertex)  # a bracket [0, end] of the first zero
-    crosses = s0 * sig(end) < 0
+    end = jnp.where(opposite(s0, sig(h)), h, vertex)  # a bracket [0, end] of the first zero
+    crosses = opposite(s0, sig(end))
     a = 0.5 * s2
     disc = jnp.maximum(s1 * s1 - 4 * a * s0, 0.0)
     q = -0.5 * (s1 + jnp.where(s1 >= 0, 1.0, -1.0) * jnp.sqrt(jnp.where(crosses, disc, 1.0)))
@@ -184,14 +192,19 @@ def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None):
     value per trajectory: a scalar, or ``(B,)`` with the batch minor), and
     integrates RK4 over ``[t, t + s]`` with every sign held at its start
     value, then RK4 over ``[t + s, t + h]`` with the crossing components'
-    signs held flipped and the others evaluated at each stage (the switch
-    changes the others' ``σ̈``, so their prediction is stale: a further
-    crossing later in the step is sampled by the stages, as plain RK4 does). Where no trajectory crosses, the second
-    sub-step is skipped (``lax.cond``); where one does not, its second
-    sub-step has length 0. A component whose ``v̄`` is exactly 0 keeps the
-    evaluated ``sgn``.
+    signs held flipped and the others evaluated at each stage. Only that
+    first switch is located: the switch changes the others' ``σ̈``, so their
+    prediction is stale, and a further crossing later in the step (another
+    component's, or the flipped one's coming back, as when the observer
+    slides) is sampled by the stages or held, as plain RK4 would do.
 
-    ``f(y, t, signs)`` takes the frozen signs (shaped like ``σ``; NaN:
+    A component with ``v̄`` exactly 0 holds the sign it is moving towards
+    (that of ``σ̇``; evaluated where ``σ̇`` is 0 too). The second sub-step
+    runs (``lax.cond``) where any trajectory of the batch switches; a
+    trajectory that does not keeps its first sub-step's result. Under
+    ``vmap`` the ``cond`` becomes a ``select``: both sub-steps always run.
+
+    ``f(y, t, signs)`` takes the held signs (shaped like ``σ``; NaN:
     evaluate). Returns ``(y(t + h), aux at (y, t))``.
     """
     bar = (lambda k: barrier(t, k)) if barrier else (lambda k: k)
@@ -202,18 +215,25 @@ def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None):
     found = [_first_crossing(a, b, c, h) for a, b, c in zip(leaves, tdef.flatten_up_to(s1), tdef.flatten_up_to(s2))]
     roots, crosses = (jax.tree.unflatten(tdef, [x[i] for x in found]) for i in (0, 1))
     h_a = per_member(roots)
-    held = jax.tree.map(lambda a: jnp.where(a == 0, jnp.nan, jnp.sign(a)), s0)
-    first = jax.tree.map(lambda c, r: c & (r <= h_a), crosses, roots)
+    held = jax.tree.map(lambda a, b: jnp.where(a != 0, jnp.sign(a), jnp.where(b != 0, jnp.sign(b), jnp.nan)), s0, s1)
+    # Every component whose zero is the first (to round-off: symmetric teams switch together) flips.
+    tie = 64 * jnp.finfo(jnp.result_type(h_a)).eps * h
+    first = jax.tree.map(lambda c, r: c & (r <= h_a + tie), crosses, roots)
     flipped = jax.tree.map(lambda s, fst: jnp.where(fst, -s, jnp.nan), held, first)
     if barrier:  # materialise the split once (else XLA's CPU fusion recomputes it in every stage)
         h_a, held, flipped = barrier(t, (h_a, held, flipped))
     ff = lambda signs: (lambda y_, t_: f(y_, t_, signs))
+    # Where some v̄ starts exactly at 0, k1 saw sgn(0) = 0, not the sign held: evaluate it again.
+    on_zero = jnp.any(jnp.stack([jnp.any((a == 0) & (b != 0)) for a, b in zip(leaves, tdef.flatten_up_to(s1))]))
+    k1 = jax.lax.cond(on_zero, lambda k: bar(f(y, t, held)[0]), lambda k: k, k1)
     y_a = _rk4_from(ff(held), y, t, h_a, k1, bar)
 
     def second(y_a):
         t_b, h_b = t + h_a, h - h_a
         k1b, _ = f(y_a, t_b, flipped)
-        return _rk4_from(ff(flipped), y_a, t_b, h_b, bar(k1b), bar)
+        y_b = _rk4_from(ff(flipped), y_a, t_b, h_b, bar(k1b), bar)
+        # A member without a switch keeps y_a exactly (its field at y_a never enters).
+        return jax.tree.map(lambda b, a: jnp.where(h_b > 0, b, a), y_b, y_a)
 
     return jax.lax.cond(jnp.any(h_a < h), second, lambda y_a: y_a, y_a), aux
 

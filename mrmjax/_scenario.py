@@ -257,6 +257,9 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     ahat_d = _array(init.get("ahat_d", a_d), (n, robot.n_d), "initial.ahat_d", broadcast_from=(robot.n_d,))
 
     integrator = _integrator(cfg["integrator"])
+    if getattr(integrator, "locate_switches", False) and sign_eps > 0:
+        raise ScenarioError(f"integrator.locate_switches = true with observer.sign_eps = {sign_eps}: the smooth sign "
+                            "has no switches to locate; drop one of the two")
 
     as_ = lambda x: jnp.asarray(x, dtype)
     params = Params(

@@ -1,5 +1,6 @@
 """Leader trajectory: analytic derivatives, autodiff derivatives, Eq. (16) bounds."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -19,3 +20,14 @@ def test_observer_bounds_closed_form():
     c1, c2 = mrmjax.observer_bounds(mrmjax.paper_circle(), 2.0, 20.0)
     assert c1 == pytest.approx(0.5 * np.sqrt(10), rel=1e-9)
     assert c2 == pytest.approx(0.5 * np.sqrt(10), rel=1e-9)
+
+
+def test_circle_derivatives_broadcast_over_array_t():
+    """An array ``t`` gives its axes last, equal to mapping over it."""
+    c = mrmjax.paper_circle()
+    ts = jnp.linspace(0.0, 7.0, 5)
+    np.testing.assert_allclose(c.derivatives(ts, 3), jnp.moveaxis(jax.vmap(lambda t: c.derivatives(t, 3))(ts), 0, -1),
+                               rtol=0, atol=1e-15)
+    # The quarter-turn recursion is the k-th derivative of cos and sin.
+    t = jnp.asarray(0.7)
+    np.testing.assert_allclose(c.derivatives(t, 4)[4], 0.5 * jnp.stack([jnp.cos(t), jnp.sin(t)]), atol=1e-15)

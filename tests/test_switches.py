@@ -70,6 +70,24 @@ def test_switched_step_is_exact_on_piecewise_quadratics():
     assert np.max(np.abs(np.asarray(plain) - exact)) > 1e-4
 
 
+def test_switched_step_from_a_zero_of_the_switching_function():
+    """x'' = -sgn(x) from x = 0, v = 1: the step starts on the switching
+    surface (held sign: the one it moves towards), and every later crossing
+    falls on the step grid (t = 2, 4, ...), within round-off of a step end."""
+    def f(y, t, signs=None):
+        s = jnp.sign(y[0]) if signs is None else jnp.where(jnp.isnan(signs), jnp.sign(y[0]), signs)
+        return jnp.stack([y[1], -s]), None
+
+    switching = lambda y, dy, t: (y[0], y[1], dy[1])
+    h, n = 0.1, 100  # t = 10: two and a half periods of 4 s, x = 0 and v = -1 again
+
+    def body(y, k):
+        return switched_rk4_step(f, switching, lambda r: r, y, k * h, jnp.asarray(h))[0], None
+
+    y = jax.lax.scan(body, jnp.array([0.0, 1.0]), jnp.arange(n, dtype=jnp.float64))[0]
+    np.testing.assert_allclose(np.asarray(y), [0.0, -1.0], atol=1e-9)
+
+
 def test_switched_step_without_a_switch_is_rk4(sim2):
     """Far from any switch (σ keeps its sign over the step) the located step
     is plain RK4, bit for bit up to the fusion barrier."""
@@ -117,11 +135,12 @@ def _batch(params, states, dt, locate, horizon=2.0):
 
 def test_located_rk4_on_simulation_2_window(warm):
     """Simulation 2 from t = 1 s to 3 s (the benchmark's time-to-accuracy
-    window): at a 2.5 ms step the located RK4 is within 1e-4 m of a 0.25 ms
-    located run, and more than 10× closer than plain RK4 at the same step
-    (plain RK4 needs 0.4 ms for 1e-4 m: benchmarks/RESULTS.md)."""
+    window): at a 2.5 ms step the located RK4 is within 1e-4 m of plain RK4 at
+    25 µs (itself ≈ 1e-5 m from a DOP853 reference), and more than 10× closer
+    than plain RK4 at the same step (plain RK4 needs 0.4 ms for 1e-4 m:
+    benchmarks/quick.json)."""
     params, states = warm
-    ref = np.asarray(_batch(params, states, 2.5e-4, True).ys)
+    ref = np.asarray(_batch(params, states, 2.5e-5, False).ys)
     loc = _batch(params, states, 2.5e-3, True)
     plain = np.asarray(_batch(params, states, 2.5e-3, False).ys)
     err_loc = np.max(np.abs(np.asarray(loc.ys) - ref))
@@ -165,3 +184,55 @@ def test_scenario_key():
         mrmjax.load_scenario("sim2", overrides={"integrator": {"locate_switches": True}})
     with pytest.raises(mrmjax.ScenarioError, match="must be a boolean"):
         mrmjax.load_scenario("sim2", overrides={"integrator": {"method": "rk4", "locate_switches": 1}})
+    with pytest.raises(mrmjax.ScenarioError, match="no switches to locate"):
+        mrmjax.load_scenario("sim2", overrides={"integrator": {"method": "rk4", "locate_switches": True},
+                                                "observer": {"sign_eps": 0.05}})
+
+
+def test_located_rollout_batch_with_batched_params(warm):
+    """Per-member parameters (what sweeps run): each member's leader phase and
+    gains differ; the batch-minor located path equals vmap(rollout)."""
+    params, states = warm
+    bp = jax.tree.map(lambda a: jnp.stack([a, a, a]), params)
+    bp = bp.replace(gains=bp.gains.replace(k3=bp.gains.k3 * jnp.array([1.0, 1.5, 0.7])),
+                    leader=dataclasses.replace(bp.leader, phase=bp.leader.phase + jnp.array([0.0, 0.3, -0.2])))
+    integ = mrmjax.RK4(dt=1e-3, locate_switches=True)
+    horizon = 0.3
+    batch = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, save_every=0.05, integrator=integ, save=_x,
+                                                      batch_params=True))(bp, states)
+    one = lambda p, s: mrmjax.rollout(p, s, horizon, save_every=0.05, integrator=integ, save=_x)
+    vm = jax.jit(jax.vmap(one))(bp, states)
+    np.testing.assert_allclose(np.asarray(batch.ys), np.asarray(vm.ys), rtol=0, atol=1e-12)
+
+
+def test_sweep_key():
+    from mrmjax.sweep import _config, _program
+
+    base = dict(n_scenarios=4, n_agents=[4], horizon=1.0)
+    plain = _config.parse_sweep(base)
+    on = _config.parse_sweep({**base, "integrator": {"locate_switches": True}})
+    assert _program.integrator(on).locate_switches and not _program.integrator(plain).locate_switches
+    assert on.digest != plain.digest
+    # The digest of this sweep at 00d62a5, before the key existed: old runs still resume.
+    assert plain.digest == "60c2e0fab808bd99ea7a92d16e0c294d79d5b7e6e36280d920018bc902872547"
+    with pytest.raises(_config.SweepError, match="no switches to locate"):
+        _config.parse_sweep({**base, "integrator": {"locate_switches": True}, "observer": {"sign_eps": 0.05}})
+
+
+def test_gradient_through_located_switches(warm):
+    """Reverse mode through the located step (split times depend on the
+    gains, with checkpointing) against central differences, float64."""
+    params, states = warm
+    integ = mrmjax.RK4(dt=1e-3, locate_switches=True, checkpoint=True)
+
+    def cost(k3):
+        p = params.replace(gains=params.gains.replace(k3=k3))
+        sol = mrmjax.rollout_batch(p, states, 0.3, save_every=0.05, integrator=integ, save=_x)
+        return jnp.mean(jnp.square(sol.ys - sol.ys[:, :1]))
+
+    k3 = params.gains.k3
+    g = float(jax.jit(jax.grad(cost))(k3))
+    c = jax.jit(cost)
+    d = 1e-5
+    fd = (float(c(k3 + d)) - float(c(k3 - d))) / (2 * d)
+    assert np.isfinite(g) and g == pytest.approx(fd, rel=1e-4)

@@ -27,7 +27,7 @@ SCHEMA: dict[str, Any] = {
     "name": _STR, "description": _STR, "seed": _INT, "n_scenarios": _INT, "chunk_size": _INT, "device_batch": _INT,
     "n_agents": _INTS, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
     "settle_threshold": _NUM, "diverged_error": _NUM, "distributed": _BOOL,
-    "integrator": {"dt": _NUM, "schedule": _LIST},
+    "integrator": {"dt": _NUM, "schedule": _LIST, "locate_switches": _BOOL},
     "graph": {"families": _LIST, "edge_probability": _NUM, "geometric_radius": _NUM, "leader_count": _INTS, "leader_probability": _NUM,
               "leader_weight": _NUM, "max_tries": _INT},
     "leader": {"center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
@@ -45,7 +45,7 @@ SCHEMA: dict[str, Any] = {
 DEFAULTS: dict[str, Any] = {
     "name": "sweep", "description": "", "seed": 0, "chunk_size": 128, "device_batch": 32, "controller": "c29",
     "horizon": 20.0, "save_every": 0.01, "settle_threshold": 1e-2, "diverged_error": 10.0, "distributed": False,
-    "integrator": {"dt": 1e-3, "schedule": []},
+    "integrator": {"dt": 1e-3, "schedule": [], "locate_switches": False},
     "graph": {"families": ["random"], "edge_probability": 0.5, "geometric_radius": 0.5, "leader_count": [1, 1], "leader_weight": 1.0,
               "max_tries": 64},
     "leader": {"center": [1.0, 1.0], "radius": 0.5, "omega": 1.0, "phase": 0.0},
@@ -234,6 +234,9 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     for key in ("w0", "mu0"):
         _require(cfg["singularity"][key] > 0, f"singularity.{key} = {cfg['singularity'][key]} must be > 0")
     _require(cfg["observer"]["sign_eps"] >= 0, f"observer.sign_eps = {cfg['observer']['sign_eps']} must be ≥ 0")
+    _require(not (it["locate_switches"] and cfg["observer"]["sign_eps"] > 0),
+             f"integrator.locate_switches = true with observer.sign_eps = {cfg['observer']['sign_eps']}: the smooth "
+             "sign has no switches to locate; drop one of the two")
 
     tr = cfg["trajectories"]
     for i in tr["indices"]:
@@ -244,6 +247,11 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
              f"trajectories.every = {tr['every']} must be a whole multiple of save_every = {cfg['save_every']}")
     tr["indices"] = sorted(set(tr["indices"]))
 
-    canon = json.dumps(cfg, sort_keys=True, separators=(",", ":"))
+    # A key added after sweeps were run counts in the digest only when set
+    # off its default, so those sweeps still resume.
+    hashed = copy.deepcopy(cfg)
+    if not hashed["integrator"]["locate_switches"]:
+        del hashed["integrator"]["locate_switches"]
+    canon = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     return SweepSpec(config=cfg, sizes=tuple(sizes), per_size=cfg["n_scenarios"] // len(sizes), gains=gains,
                      digest=hashlib.sha256(canon.encode()).hexdigest())

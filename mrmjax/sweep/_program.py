@@ -74,7 +74,8 @@ def tracking_save(params: Params, state, t: jax.Array) -> dict:
 
 def integrator(spec: SweepSpec) -> RK4:
     it = spec["integrator"]
-    return RK4(dt=it["dt"], schedule=tuple((float(t), float(h)) for t, h in it["schedule"]))
+    return RK4(dt=it["dt"], schedule=tuple((float(t), float(h)) for t, h in it["schedule"]),
+               locate_switches=bool(it.get("locate_switches", False)))
 
 
 def steps_per_scenario(spec: SweepSpec) -> int:
