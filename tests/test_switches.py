@@ -219,20 +219,25 @@ def test_sweep_key():
         _config.parse_sweep({**base, "integrator": {"locate_switches": True}, "observer": {"sign_eps": 0.05}})
 
 
-def test_gradient_through_located_switches(warm):
+def test_gradient_through_located_switches():
     """Reverse mode through the located step (split times depend on the
-    gains, with checkpointing) against central differences, float64."""
-    params, states = warm
-    integ = mrmjax.RK4(dt=1e-3, locate_switches=True, checkpoint=True)
+    gains, with checkpointing) against central differences, float64: the
+    observer of Simulation 1 (a), which switches often from its far start."""
+    sc = mrmjax.load_scenario("sim1a")
+    integ = mrmjax.RK4(dt=5e-3, locate_switches=True, checkpoint=True)
 
     def cost(k3):
-        p = params.replace(gains=params.gains.replace(k3=k3))
-        sol = mrmjax.rollout_batch(p, states, 0.3, save_every=0.05, integrator=integ, save=_x)
-        return jnp.mean(jnp.square(sol.ys - sol.ys[:, :1]))
+        p = sc.params.replace(gains=sc.params.gains.replace(k3=k3))
+        sol = mrmjax.rollout(p, sc.state0, 1.0, save_every=0.1, integrator=integ, save=lambda p, s, t: s.vhat)
+        return jnp.mean(jnp.square(sol.ys))
 
-    k3 = params.gains.k3
+    k3 = sc.params.gains.k3
     g = float(jax.jit(jax.grad(cost))(k3))
     c = jax.jit(cost)
     d = 1e-5
     fd = (float(c(k3 + d)) - float(c(k3 - d))) / (2 * d)
+    plain = mrmjax.RK4(dt=5e-3)
+    v_plain = mrmjax.rollout(sc.params, sc.state0, 1.0, save_every=0.1, integrator=plain, save=lambda p, s, t: s.vhat).ys
+    v_loc = mrmjax.rollout(sc.params, sc.state0, 1.0, save_every=0.1, integrator=integ, save=lambda p, s, t: s.vhat).ys
+    assert float(jnp.max(jnp.abs(v_plain - v_loc))) > 1e-6  # switches were located
     assert np.isfinite(g) and g == pytest.approx(fd, rel=1e-4)
