@@ -22,7 +22,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mrmjax._leader import Circle
 from mrmjax._observer import frozen_sign, switching_rates
 
 
@@ -86,8 +85,6 @@ def _layout(params, y: dict, t, batch_params: bool, order: int):
         batched_leader = False
     if batched_leader:
         lead = jnp.moveaxis(jax.vmap(derivs, in_axes=(0, 0 if per_member_t else None))(params.leader, t), 0, -1)
-    elif per_member_t and isinstance(params.leader, Circle):  # broadcasts over t: (order + 1, 2, B)
-        lead = derivs(params.leader, t)
     elif per_member_t:
         lead = jnp.moveaxis(jax.vmap(lambda t_: derivs(params.leader, t_))(t), 0, -1)
     else:

@@ -212,7 +212,8 @@ def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None):
     k1 = bar(k1)
     s0, s1, s2 = switching(y, k1, t)
     leaves, tdef = jax.tree.flatten(s0)
-    found = [_first_crossing(a, b, c, h) for a, b, c in zip(leaves, tdef.flatten_up_to(s1), tdef.flatten_up_to(s2))]
+    rates = tdef.flatten_up_to(s1)
+    found = [_first_crossing(a, b, c, h) for a, b, c in zip(leaves, rates, tdef.flatten_up_to(s2))]
     roots, crosses = (jax.tree.unflatten(tdef, [x[i] for x in found]) for i in (0, 1))
     h_a = per_member(roots)
     held = jax.tree.map(lambda a, b: jnp.where(a != 0, jnp.sign(a), jnp.where(b != 0, jnp.sign(b), jnp.nan)), s0, s1)
@@ -224,7 +225,7 @@ def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None):
         h_a, held, flipped = barrier(t, (h_a, held, flipped))
     ff = lambda signs: (lambda y_, t_: f(y_, t_, signs))
     # Where some v̄ starts exactly at 0, k1 saw sgn(0) = 0, not the sign held: evaluate it again.
-    on_zero = jnp.any(jnp.stack([jnp.any((a == 0) & (b != 0)) for a, b in zip(leaves, tdef.flatten_up_to(s1))]))
+    on_zero = jnp.any(jnp.stack([jnp.any((a == 0) & (b != 0)) for a, b in zip(leaves, rates)]))
     k1 = jax.lax.cond(on_zero, lambda k: bar(f(y, t, held)[0]), lambda k: k, k1)
     y_a = _rk4_from(ff(held), y, t, h_a, k1, bar)
 
