@@ -306,8 +306,9 @@ def _integrator(c: dict) -> RK4 | Adaptive:
         for t, h in pairs:
             if not (t > 0 and h > 0 and math.isfinite(t) and math.isfinite(h)):
                 raise ScenarioError(f"integrator.schedule entry [{t}, {h}]: t_end and dt must be finite and > 0")
-        if list(pairs) != sorted(pairs):
-            raise ScenarioError("integrator.schedule must be in increasing t_end")
+        if any(b[0] <= a[0] for a, b in zip(pairs, pairs[1:])):
+            raise ScenarioError(f"integrator.schedule must be in strictly increasing t_end, got {[list(p) for p in pairs]}: "
+                                "sort the segments by their end time and merge any two that end together")
         kw["schedule"] = pairs
     return cls(**kw)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import functools
 import json
 import os
 import pathlib
@@ -284,9 +285,7 @@ def tune(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False, log=print,
 def evaluate_gains(cfg: TuneConfig, gains: Gains, states, horizon: float) -> dict:
     """Held-out figures with the exact ``sgn`` and the adaptive integrator."""
     params = cfg.base.params.replace(gains=gains, sign_eps=0.0)
-    run = jax.jit(jax.vmap(lambda s: mrmjax.rollout(params, s, horizon, integrator=mrmjax.Adaptive(),
-                                                    save=_save_eval)))
-    sols = run(states)
+    sols = _evaluation_program(horizon)(params, states)
     ts = np.asarray(sols.ts[0])
     e = np.asarray(sols.ys["emax"])
     e2 = np.asarray(sols.ys["e2"])
@@ -312,6 +311,14 @@ def evaluate_gains(cfg: TuneConfig, gains: Gains, states, horizon: float) -> dic
     }
 
 
+@functools.lru_cache(maxsize=None)
+def _evaluation_program(horizon: float):
+    """The jitted held-out rollout: one compilation serves the paper's and
+    the tuned gains (they are array leaves of ``params``)."""
+    run = lambda p, s: mrmjax.rollout(p, s, horizon, integrator=mrmjax.Adaptive(), save=_save_eval)
+    return jax.jit(jax.vmap(run, in_axes=(None, 0)))
+
+
 def _save_eval(params, state, t):
     x, _ = measure(params, state)
     x0 = params.leader.derivatives(t, 0)[0]
@@ -319,8 +326,13 @@ def _save_eval(params, state, t):
     return {"e2": jnp.mean(d2), "emax": jnp.sqrt(jnp.max(d2))}
 
 
-def _fragment(cfg: TuneConfig, gains: dict) -> str:
-    lines = [f"# Gains tuned by `mrmjax tune` around {cfg.source}.", f'extends = "{cfg.source}"',
+def _fragment(cfg: TuneConfig, gains: dict, out: pathlib.Path) -> str:
+    """``tuned.toml``: ``extends`` the base scenario (an embedded name, or its
+    file relative to ``out``, where ``extends`` is resolved), then ``[gains]``."""
+    parent = cfg.source
+    if parent not in mrmjax.BUILTIN:
+        parent = pathlib.Path(os.path.relpath(pathlib.Path(parent).resolve(), pathlib.Path(out).resolve())).as_posix()
+    lines = [f"# Gains tuned by `mrmjax tune` around {cfg.source}.", f'extends = "{parent}"',
              f'name = "{pathlib.Path(cfg.source).stem}_tuned"', "", "[gains]"]
     lines += [f"{k} = {v!r}" for k, v in gains.items()]
     return "\n".join(lines) + "\n"
@@ -380,7 +392,7 @@ def tune_main(argv: list[str]) -> int:
     if paper["ise_mean"] and tuned["ise_mean"]:
         report["ise_mean_ratio"] = tuned["ise_mean"] / paper["ise_mean"]
     (out / "evaluation.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / "tuned.toml").write_text(_fragment(cfg, tuned_gains))
+    (out / "tuned.toml").write_text(_fragment(cfg, tuned_gains, out))
     print(json.dumps({k: report[k] for k in ("paper_gains", "tuned_gains")}, indent=1))
     for k in ("ise_mean", "ise_max", "settle_time_median", "peak_torque_max", "nonfinite_fraction"):
         print(f"{k:>20}: paper {paper[k]}  tuned {tuned[k]}")

@@ -170,7 +170,9 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
         raise SweepError(f"integrator.schedule must be [[t_end, dt], ...], got {it['schedule']!r}") from None
     for t, h in sched:
         _require(t > 0 and h > 0, f"integrator.schedule entry [{t}, {h}]: t_end and dt must be > 0")
-    _require(sched == sorted(sched), "integrator.schedule must be in increasing t_end")
+    _require(all(b[0] > a[0] for a, b in zip(sched, sched[1:])),
+             f"integrator.schedule must be in strictly increasing t_end, got {[list(p) for p in sched]}: "
+             "sort the segments by their end time and merge any two that end together")
     it["schedule"] = [list(p) for p in sched]
 
     g = cfg["graph"]

@@ -22,7 +22,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from mrmjax._graph import complete, path, ring, star
+from mrmjax.robots import PlanarTwoLink
 from mrmjax.sweep._config import SweepError, SweepSpec
+
+
+#: The sweeps' arm (the paper's, without gravity): its parameter maps, not a copy of them.
+_ROBOT = PlanarTwoLink()
 
 
 @jax.tree_util.register_dataclass
@@ -162,8 +167,8 @@ def _draw(spec: SweepSpec, n: int, rand: _Uniforms) -> Draw:
     m1 = r["m1"] * (1 + rand.uniform(-ms, ms, (n,)))
     m2 = r["m2"] * (1 + rand.uniform(-ms, ms, (n,)))
     lg1, lg2 = l1 * (r["lg1"] / r["l1"]), l2 * (r["lg2"] / r["l2"])  # centres of mass scale with the links
-    a_k = jnp.stack([l1, l2], -1)
-    a_d = jnp.stack([m1 * lg1**2 + m2 * (l1**2 + lg2**2), m2 * l1 * lg2, m2 * lg2**2], -1)
+    body = {"l1": l1, "l2": l2, "m1": m1, "m2": m2, "lg1": lg1, "lg2": lg2}
+    a_k, a_d = _ROBOT.kinematic_params(body), _ROBOT.dynamic_params(body)
 
     q, ok_q = _posture(spec, l1, l2, rand)
     qd = rand.uniform(-ini["qd_max"], ini["qd_max"], (n, 2))
