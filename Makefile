@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= out/reproduce
 
-.PHONY: reproduce test test-fast bench bench-quick clean
+.PHONY: reproduce test test-fast bench bench-quick bench-sweep clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,13 +18,17 @@ reproduce: $(BIN)/.installed
 	$(BIN)/mrmjax reproduce --out $(OUT)
 
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 test-fast: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/sweep_small.py
+
+bench-sweep: $(BIN)/.installed
+	$(BIN)/python benchmarks/sweep_small.py
 
 bench-quick: $(BIN)/.installed
 	$(BIN)/python benchmarks/quick.py

@@ -1,9 +1,33 @@
-import jax
-import pytest
+"""Suite-wide set-up: float64, and a persistent compilation cache inside the
+checkout (``.jax_cache/``, ignored by git). The suite's cost is almost all XLA
+compilation; with the cache, a program compiled once (in either pytest-xdist
+worker, in a test's subprocess, or in another test that builds the same
+program) is loaded instead of compiled again, and a second run starts warm. A
+fresh clone starts cold and passes all the same (README, "Tests").
 
-import mrmjax  # noqa: F401  (enables float64)
+XLA's optimisation level is left alone: at ``--xla_backend_optimization_level=0``
+(a third less compile time) the reverse-mode gradient of controller (43)'s
+per-step peak torque comes out NaN where the default level gives the finite,
+finite-difference-checked value, so the suite runs at the level users get.
+"""
+
+import os
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+import mrmjax  # noqa: E402,F401  (enables float64)
 
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
 
 
 @pytest.fixture(scope="session")

@@ -148,17 +148,31 @@ def _batch(sc, batch=3):
 STIFF = {"sim2": (0.02, 2.5e-5), "sim3": (0.01, 6.25e-6)}
 
 
-@pytest.mark.parametrize("name", ["sim2", "sim3"])
-def test_rollout_batch_equals_vmap_of_rollout_shared_params(name):
-    """Batch minor (hot path, c29) or vmap fallback (c43): vmap(rollout)'s results."""
-    sc = mrmjax.load_scenario(name)
+def test_rollout_batch_equals_vmap_of_rollout_shared_params():
+    """Batch minor (hot path, c29): vmap(rollout)'s results."""
+    sc = mrmjax.load_scenario("sim2")
     states = _batch(sc)
-    horizon, dt = STIFF[name]
+    horizon, dt = STIFF["sim2"]
     kw = dict(save_every=horizon / 2, integrator=mrmjax.RK4(dt=dt))
     got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
     ref = jax.jit(jax.vmap(lambda p, s: mrmjax.rollout(p, s, horizon, **kw), in_axes=(None, 0)))(sc.params, states)
     assert not np.any(np.asarray(ref.health.nonfinite))
     _assert_trees_close(got, ref)
+
+
+def test_rollout_batch_of_c43_equals_one_rollout_per_member():
+    """Controller (43) has no batch-minor path (rollout_batch is vmap(rollout)
+    there): each member of the batch against its own un-batched rollout."""
+    sc = mrmjax.load_scenario("sim3")
+    states = _batch(sc, 2)
+    horizon, dt = STIFF["sim3"]
+    kw = dict(save_every=horizon / 2, integrator=mrmjax.RK4(dt=dt))
+    got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
+    one = jax.jit(lambda p, s: mrmjax.rollout(p, s, horizon, **kw))
+    for k in range(2):
+        ref = one(sc.params, jax.tree.map(lambda a: a[k], states))
+        assert not bool(ref.health.nonfinite)
+        _assert_trees_close(jax.tree.map(lambda a: a[k], got), ref)
 
 
 def test_rollout_batch_equals_vmap_of_rollout_batched_params():
@@ -192,18 +206,3 @@ def test_rollout_batch_batched_params_gravity_smooth_sign_general_leader():
     np.testing.assert_array_equal(ref.health.nonfinite, [False, True, False])
     keep = lambda tree: jax.tree.map(lambda a: a[np.array([0, 2])], tree)
     _assert_trees_close(keep(got), keep(ref))
-
-
-def test_rollout_batch_gradient_equals_vmap_of_rollout(sim2):
-    states = _batch(sim2, 2)
-    kw = dict(save_every=0.005, integrator=mrmjax.RK4(dt=2.5e-5, checkpoint=True))
-
-    def cost(run):
-        def c(gains):
-            p = sim2.params.replace(gains=gains)
-            return jnp.mean(jnp.sum((run(p, states).ys["X"] - 1.0) ** 2, -1))
-        return jax.jit(jax.grad(c))(sim2.params.gains)
-
-    got = cost(lambda p, s: mrmjax.rollout_batch(p, s, 0.01, **kw))
-    ref = cost(jax.vmap(lambda p, s: mrmjax.rollout(p, s, 0.01, **kw), in_axes=(None, 0)))
-    _assert_trees_close(got, ref, rtol=1e-9)

@@ -79,11 +79,17 @@ def test_observer_field_by_hand(sim2):
         np.testing.assert_allclose(d.xi[i], 8.0 * vbar + 5.0 * np.sign(vbar), atol=1e-12)
 
 
-def test_filtered_controller_equations(sim3):
+#: Controller (43)'s gains, all distinct (Simulation 3 has λ1 = k5 = k6 = 10 and
+#: Γ3 = Γ4 = 1, where a swap or a lost factor would not show).
+C43_GAINS = {"k5": 7.0, "k6": 13.0, "lambda1": 11.0, "gamma1": 3.5, "gamma3": 1.7, "gamma4": 0.6, "alpha": 23.0}
+
+
+def test_filtered_controller_equations():
     """Controller (43): the filters (40)-(41), the adaptation (44) and the
     modified reference (42) against the vector field, away from the singularity."""
     q = [[-0.785398, 0.785398], [0.0, 1.570796], [0.785398, -0.785398], [0.785398, 1.2]]
-    sc = mrmjax.load_scenario("sim3", overrides={"initial": {"q": q}})
+    sc = mrmjax.load_scenario("sim3", overrides={"initial": {"q": q}, "gains": C43_GAINS})
+    k5, k6, lam, g1, g3, g4, alpha = (C43_GAINS[k] for k in ("k5", "k6", "lambda1", "gamma1", "gamma3", "gamma4", "alpha"))
     p, s0 = sc.params, sc.state0
     rng = np.random.default_rng(3)
     s = s0.replace(W=jnp.asarray(rng.normal(size=(4, 2, 2))), z=s0.z + 0.05, qd_mr=s0.qd_mr + 0.1)
@@ -96,19 +102,19 @@ def test_filtered_controller_equations(sim3):
     jh = jax.vmap(robot.jacobian)(s.q, s.ahat_k)
     ehd = mrmjax.consensus_error(p.graph, jnp.einsum("nij,nj->ni", jh, s.qd), lead[1])
     for i in range(4):
-        y = 10.0 * (x[i] - s.z[i])
+        y = lam * (x[i] - s.z[i])
         np.testing.assert_allclose(d.z[i], y, atol=1e-12)
-        np.testing.assert_allclose(d.W[i], 10.0 * (robot.kinematic_regressor(s.q[i], s.qd[i]) - s.W[i]), atol=1e-12)
-        np.testing.assert_allclose(d.ahat_k[i], -s.W[i].T @ (s.W[i] @ s.ahat_k[i] - y), atol=1e-12)
+        np.testing.assert_allclose(d.W[i], lam * (robot.kinematic_regressor(s.q[i], s.qd[i]) - s.W[i]), atol=1e-12)
+        np.testing.assert_allclose(d.ahat_k[i], -g3 * g4 * s.W[i].T @ (s.W[i] @ s.ahat_k[i] - y), atol=1e-12)
         _, djh = jax.jvp(robot.jacobian, (s.q[i], s.ahat_k[i]), (s.qd[i], d.ahat_k[i]))
         # (42) multiplied through by Ĵ: Ĵ (q̈_mr + k6 q̇_mr) = dv̂ + k6 v̂ − k5 ė̂ − dĴ q̇_mr − k5 k6 e
-        lhs = jh[i] @ (d.qd_mr[i] + 10.0 * s.qd_mr[i])
-        rhs = d.vhat[i] + 10.0 * s.vhat[i] - 10.0 * ehd[i] - djh @ s.qd_mr[i] - 100.0 * e[i]
+        lhs = jh[i] @ (d.qd_mr[i] + k6 * s.qd_mr[i])
+        rhs = d.vhat[i] + k6 * s.vhat[i] - k5 * ehd[i] - djh @ s.qd_mr[i] - k5 * k6 * e[i]
         np.testing.assert_allclose(lhs, rhs, rtol=1e-10, atol=1e-10)
         r = s.qd[i] - s.qd_mr[i]
         yd = robot.dynamic_regressor(s.q[i], s.qd[i], s.qd_mr[i], d.qd_mr[i])
-        np.testing.assert_allclose(d.ahat_d[i], -3.0 * yd.T @ r, atol=1e-10)
-        tau = yd @ s.ahat_d[i] - 20.0 * r
+        np.testing.assert_allclose(d.ahat_d[i], -g1 * yd.T @ r, atol=1e-10)
+        tau = yd @ s.ahat_d[i] - alpha * r
         qdd = np.linalg.solve(robot.inertia(s.q[i], p.a_d[i]), tau - robot.coriolis(s.q[i], s.qd[i], p.a_d[i]) @ s.qd[i])
         np.testing.assert_allclose(d.qd[i], qdd, rtol=1e-10, atol=1e-10)
 

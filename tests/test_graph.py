@@ -7,14 +7,29 @@ import mrmjax
 from mrmjax import GraphError
 
 
+#: H = L + diag(b) of the paper's graphs written by hand (spec section 8: (a) the
+#: ring 1-2-3-4-1 with the leader at agents 3 and 4; (b) the path 1-…-5 with the
+#: leader at agent 5), and their eigenvalues in closed form: (a) (3 ∓ √5)/2 and
+#: (7 ∓ √5)/2; (b) the grounded path, 2 − 2 cos((2k − 1)π/11), k = 1..5.
+PAPER_H = {
+    "a": (np.array([[2, -1, 0, -1], [-1, 2, -1, 0], [0, -1, 3, -1], [-1, 0, -1, 3]], float),
+          np.sort([(3 - 5**0.5) / 2, (3 + 5**0.5) / 2, (7 - 5**0.5) / 2, (7 + 5**0.5) / 2])),
+    "b": (np.array([[1, -1, 0, 0, 0], [-1, 2, -1, 0, 0], [0, -1, 2, -1, 0], [0, 0, -1, 2, -1], [0, 0, 0, -1, 2]], float),
+          2 - 2 * np.cos((2 * np.arange(1, 6) - 1) * np.pi / 11)),
+}
+
+
 @pytest.mark.parametrize("name", ["a", "b"])
 def test_lemma2_paper_graphs(name):
+    """H of each paper graph is the hand-written matrix, and λmin(H) is the
+    closed form (Lemma 2: positive, so H is positive definite)."""
+    h_hand, eig = PAPER_H[name]
     a, b = mrmjax.paper_graph(name)
     g = mrmjax.make_graph(a, b)
-    h = np.asarray(mrmjax.h_matrix(g))
-    np.testing.assert_allclose(h, h.T)
-    assert np.linalg.eigvalsh(h)[0] > 0
-    assert float(mrmjax.lambda_min_h(g)) == pytest.approx(np.linalg.eigvalsh(h)[0])
+    np.testing.assert_array_equal(np.asarray(mrmjax.h_matrix(g)), h_hand)
+    assert float(mrmjax.lambda_min_h(g)) == pytest.approx(eig[0], rel=1e-12)
+    assert eig[0] > 0
+    np.testing.assert_allclose(np.linalg.eigvalsh(h_hand), eig, rtol=1e-12)  # the closed forms themselves
 
 
 def test_lemma2_fails_without_leader_or_connectivity():

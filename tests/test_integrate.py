@@ -59,7 +59,7 @@ def test_adaptive_agrees_with_fixed_schedule(name):
 def test_fixed_rk4_at_1e3_diverges_and_is_reported(sim2):
     """Spec section 7: plain RK4 at 1e-3 diverges within a few steps; the
     rollout says so as a value."""
-    sol = mrmjax.simulate(sim2.params, sim2.state0, 0.1, integrator=mrmjax.RK4(dt=1e-3))
+    sol = mrmjax.simulate(sim2.params, sim2.state0, 0.05, save_every=0.01, integrator=mrmjax.RK4(dt=1e-3))
     assert bool(sol.health.nonfinite)
     assert bool(sol.health.damping_active[3]) and float(sol.health.min_w[3]) < 1e-12
 
@@ -71,7 +71,8 @@ def test_adaptive_stall_is_reported(sim3):
     sol = mrmjax.simulate(sim3.params, sim3.state0, 0.05, integrator=opts)
     assert bool(sol.health.stalled) and bool(sol.health.nonfinite)
     assert np.all(np.isnan(np.asarray(sol.final.q)))
-    ok = mrmjax.simulate(sim3.params, sim3.state0, 0.05, integrator=mrmjax.Adaptive())
+    # 1.5 s, the program of test_adaptive_agrees_with_fixed_schedule[sim3].
+    ok = mrmjax.simulate(sim3.params, sim3.state0, 1.5, integrator=mrmjax.Adaptive())
     assert not bool(ok.health.stalled) and float(ok.health.min_step) < 2e-5
 
 
@@ -79,8 +80,9 @@ def test_adaptive_float32(sim2):
     """float32 through the stiff start with the default integrator: finite, and
     about as many steps as float64 (the tolerance floor keeps it from collapsing)."""
     sc32 = mrmjax.load_scenario("sim2", dtype=jnp.float32)
-    a = mrmjax.simulate(sim2.params, sim2.state0, 0.3, integrator=sim2.integrator)
-    b = mrmjax.simulate(sc32.params, sc32.state0, 0.3, integrator=sc32.integrator)
+    # 0.05 s (the singular start's stiffest stretch), the program tests/test_cli.py simulates.
+    a = mrmjax.simulate(sim2.params, sim2.state0, 0.05, save_every=0.01, integrator=sim2.integrator)
+    b = mrmjax.simulate(sc32.params, sc32.state0, 0.05, save_every=0.01, integrator=sc32.integrator)
     assert not bool(b.health.nonfinite) and not bool(b.health.stalled)
     assert int(b.health.accepted_steps) < 2 * int(a.health.accepted_steps)
     assert np.abs(np.asarray(a.ys["X"]) - np.asarray(b.ys["X"], np.float64)).max() < 1e-2

@@ -1,35 +1,83 @@
-"""The paper's scenarios end to end at the spec's defaults (slow: full 20 s)."""
+"""The paper's scenarios end to end: ``mrmjax reproduce`` (the README's main
+job) run once, its files, and the figures it reports pinned to what the
+integrator's accuracy supports (slow: four 20 s scenarios)."""
 
+import json
+
+import numpy as np
 import pytest
 
-import mrmjax
-from mrmjax.quantity import observer_error, scenario_metrics, tracking_error
+from mrmjax import cli
+from mrmjax.quantity import observer_error, tracking_error
+
+#: What ``mrmjax reproduce`` reports (metrics.json, float64, default integrators),
+#: at 2 s (before the observer's non-unique window, spec section 11) and at
+#: 20 s (after it), with how far apart two accurate integrations may put them:
+#: the default integrator's measured deviation from a converged reference
+#: outside 3-10 s (README, "Integration"), doubled. At 20 s the observer error
+#: is the sliding observer's chattering floor, which depends on the step: only
+#: its size is pinned.
+PINNED = {
+    "sim1a": ("observer_error", {"2": 0.349586}, 4e-3),
+    "sim1b": ("observer_error", {"2": 0.628239}, 2e-3),
+    "sim2": ("tracking_error", {"2": 0.188397, "20": 0.040553}, 3e-4),
+    "sim3": ("tracking_error", {"2": 0.132157, "20": 0.014804}, 3.5e-4),
+}
+FIGURES = {"sim1a": ["fig03_sim1a_observed_x.png", "fig04_sim1a_observed_y.png"],
+           "sim1b": ["fig05_sim1b_observed_x.png", "fig06_sim1b_observed_y.png"],
+           "sim2": ["fig08_sim2_paths.png", "fig09_sim2_error_x.png", "fig10_sim2_error_y.png",
+                    "fig11_sim2_torque_1.png", "fig12_sim2_torque_2.png"],
+           "sim3": ["fig13_sim3_paths.png", "fig14_sim3_error_x.png", "fig15_sim3_error_y.png",
+                    "fig16_sim3_torque_1.png", "fig17_sim3_torque_2.png"]}
 
 
-def _run(name, horizon=None):
-    sc = mrmjax.load_scenario(name, overrides={"horizon": horizon} if horizon else None)
-    sol = mrmjax.simulate(sc.params, sc.state0, sc.horizon, integrator=sc.integrator)
-    return sc, sol
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert cli.main(["reproduce", "--out", str(out)]) == 0
+    return out, json.loads((out / "metrics.json").read_text())
+
+
+@pytest.mark.slow
+def test_reproduce_writes_every_file(reproduced):
+    out, metrics = reproduced
+    assert sorted(metrics) == ["sim1a", "sim1b", "sim2", "sim3"]
+    for name, figs in FIGURES.items():
+        assert metrics[name]["figures"] == figs
+        for f in figs:
+            assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / f).stat().st_size > 10_000, f
+        data = np.load(out / f"{name}.npz")
+        n = 5 if name == "sim1b" else 4
+        assert data["t"].shape == (2001,) and data["X"].shape == (2001, n, 2)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["sim1a", "sim1b"])
-def test_simulation1_observer_converges(name):
-    sc, sol = _run(name, horizon=10.0)
-    err = observer_error(sol.ys)
-    assert err[-1] <= 1e-3
-    assert err[0] > 1.0
+def test_simulation1_observer_converges(reproduced, name):
+    out, metrics = reproduced
+    m = metrics[name]
+    data = dict(np.load(out / f"{name}.npz"))
+    err = observer_error(data)
+    assert err[0] > 1.0 and m["observer_error"]["10"] <= 1e-3 and m["observer_error"]["20"] <= 2e-4
+    assert m["observer_error"]["end"] == pytest.approx(err[-1])
+    key, pins, tol = PINNED[name]
+    for t, v in pins.items():
+        assert abs(m[key][t] - v) <= tol, (t, m[key][t], v)
+    assert not m["nonfinite"] and not m["stalled"]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["sim2", "sim3"])
-def test_controllers_converge_from_singular_start(name):
-    sc, sol = _run(name)
-    h = sol.health
-    assert not bool(h.nonfinite) and not bool(h.stalled)
-    assert bool(h.damping_active[3]) and float(h.min_w[3]) < 1e-12
-    err = tracking_error(sol.ys)
-    assert err[0] > 1.5 and err[-1] <= 0.1
-    m = scenario_metrics(sol.ts, sol.ys, h, sc.horizon)
+def test_controllers_converge_from_singular_start(reproduced, name):
+    out, metrics = reproduced
+    m = metrics[name]
+    assert not m["nonfinite"] and not m["stalled"]
+    assert m["damping_active"] and m["min_det_jhat"] < 1e-12
+    data = dict(np.load(out / f"{name}.npz"))
+    err = tracking_error(data)
+    assert err[0] > 1.5
     assert m["tracking_error"]["20"] == pytest.approx(err[-1])
     assert m["observer_error"]["10"] <= 1e-3
+    key, pins, tol = PINNED[name]
+    for t, v in pins.items():
+        assert abs(m[key][t] - v) <= tol, (t, m[key][t], v)

@@ -51,8 +51,11 @@ def test_one_compile_serves_two_graphs(sim2):
 
 
 @pytest.mark.parametrize("name", ["sim2", "sim3"])
-def test_grad_every_gain_finite(name):
-    """jax.grad of a tracking cost reaches every gain and is finite (smoothed sign)."""
+def test_grad_every_gain(name):
+    """jax.grad of a tracking cost through the checkpointed rollout: finite
+    for every gain, non-zero for each gain the controller uses and exactly
+    zero for the others (no cross-wiring; smoothed sign); for (29), α and k4
+    against central differences of the same cost."""
     sc = mrmjax.load_scenario(name, overrides={"observer": {"sign_eps": 0.05}})
 
     def cost(gains):
@@ -60,29 +63,20 @@ def test_grad_every_gain_finite(name):
         sol = mrmjax.rollout(p, sc.state0, 0.002, save_every=0.001, integrator=mrmjax.RK4(dt=2e-5, checkpoint=True))
         return jnp.mean(jnp.sum((sol.ys["X"] - sol.ys["X0"][:, None]) ** 2, -1)) + 1e-8 * jnp.mean(sol.ys["tau"] ** 2)
 
-    grads = jax.jit(jax.grad(cost))(sc.params.gains)
+    g0 = sc.params.gains
+    grads = jax.jit(jax.grad(cost))(g0)
     for k in mrmjax.GAIN_NAMES:
         assert np.isfinite(float(getattr(grads, k))), k
     used = {"sim2": ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"],
             "sim3": ["k1", "k2", "k3", "k5", "k6", "alpha", "gamma1", "gamma3", "gamma4", "lambda1"]}[name]
-    for k in used:
-        assert float(getattr(grads, k)) != 0.0, k
-
-
-def test_gradient_matches_finite_differences(sim2):
-    sc = mrmjax.load_scenario("sim2", overrides={"observer": {"sign_eps": 0.05}})
-
-    def cost(alpha, k4):
-        p = sc.params.replace(gains=sc.params.gains.replace(alpha=alpha, k4=k4))
-        sol = mrmjax.rollout(p, sc.state0, 0.002, save_every=0.001, integrator=mrmjax.RK4(dt=2e-5))
-        return jnp.sum((sol.final.q - 1.0) ** 2)
-
-    g = jax.jit(jax.grad(cost, argnums=(0, 1)))(sc.params.gains.alpha, sc.params.gains.k4)
-    f = jax.jit(cost)
-    for i, (a, k) in enumerate([(1e-4, 0.0), (0.0, 1e-4)]):
-        a0, k0 = sc.params.gains.alpha, sc.params.gains.k4
-        fd = (f(a0 + a, k0 + k) - f(a0 - a, k0 - k)) / 2e-4
-        assert float(g[i]) == pytest.approx(float(fd), rel=1e-5)
+    for k in mrmjax.GAIN_NAMES:  # the gains the controller uses, and only those, reach the cost
+        assert (float(getattr(grads, k)) != 0.0) == (k in used), (k, float(getattr(grads, k)))
+    if name == "sim2":
+        f = jax.jit(cost)
+        for k in ("alpha", "k4"):
+            d = 1e-4 * float(getattr(g0, k))
+            fd = (f(g0.replace(**{k: getattr(g0, k) + d})) - f(g0.replace(**{k: getattr(g0, k) - d}))) / (2 * d)
+            assert float(getattr(grads, k)) == pytest.approx(float(fd), rel=1e-5), k
 
 
 def test_float32_runs_and_is_close_to_float64():

@@ -24,14 +24,16 @@ def test_sim3_extends_sim2():
     np.testing.assert_allclose(s2.params.a_d, [[1.61, 0.6, 0.36]] * 4)
 
 
-def test_initial_modified_reference(sim3):
-    """q̇_mr(0) = Ĵ⁻¹(v̂ − k5 e) (spec section 5), and z(0) = X(0)."""
-    p, s = sim3.params, sim3.state0
+def test_initial_modified_reference():
+    """q̇_mr(0) = Ĵ⁻¹(v̂ − k5 e) (spec section 5), and z(0) = X(0); k5 distinct
+    from k6 and λ1 so that a swap shows."""
+    sc = mrmjax.load_scenario("sim3", overrides={"gains": {"k5": 7.0, "k6": 13.0, "lambda1": 11.0}})
+    p, s = sc.params, sc.state0
     x, _ = mrmjax.measure(p, s)
     np.testing.assert_allclose(s.z, x)
     e = mrmjax.consensus_error(p.graph, x, p.leader.derivatives(0.0, 0)[0])
     for i in range(3):  # agents 1-3 are away from the singularity
-        expected = np.linalg.solve(p.robot.jacobian(s.q[i], s.ahat_k[i]), s.vhat[i] - 10.0 * e[i])
+        expected = np.linalg.solve(p.robot.jacobian(s.q[i], s.ahat_k[i]), s.vhat[i] - 7.0 * e[i])
         np.testing.assert_allclose(s.qd_mr[i], expected, rtol=1e-10)
 
 
@@ -114,3 +116,42 @@ def test_relative_extends(tmp_path):
 def test_missing_file():
     with pytest.raises(ScenarioError, match="neither an embedded name"):
         mrmjax.load_scenario("no_such_scenario")
+
+
+def test_extends_cycle_is_named(tmp_path):
+    (tmp_path / "a.toml").write_text('extends = "b.toml"\nname = "a"\n')
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\nname = "b"\n')
+    with pytest.raises(ScenarioError, match="cycle"):
+        mrmjax.load_scenario(str(tmp_path / "a.toml"))
+
+
+def test_bad_toml_names_the_file(tmp_path):
+    f = tmp_path / "broken.toml"
+    f.write_text('extends = "sim2"\n[gains\nk4 = 5.0\n')
+    with pytest.raises(ScenarioError, match=r"broken.toml: not valid TOML"):
+        mrmjax.load_scenario(str(f))
+
+
+def test_edges_and_adjacency_together_rejected():
+    adj = (np.asarray(mrmjax.ring(4))).tolist()
+    with pytest.raises(ScenarioError, match="exactly one of 'edges'"):
+        mrmjax.load_scenario("sim2", overrides={"graph": {"adjacency": adj}})
+
+
+@pytest.mark.parametrize("schedule", [[[1.0, 2.5e-5], [0.5, 1e-4]], [[1.0, 2.5e-5], [1.0, 1e-4]]])
+def test_unsorted_schedule_rejected(schedule):
+    with pytest.raises(ScenarioError, match="increasing t_end"):
+        mrmjax.load_scenario("sim2", overrides={"integrator": {"method": "rk4", "schedule": schedule}})
+
+
+def test_leader_weight_enters_h_and_the_consensus_term():
+    """leader_weight = 2.5: b = 2.5 on the agents with access (3 and 4), so
+    H = L + diag(0, 0, 2.5, 2.5) and the leader term of (9) is 2.5 (v̂_i − Ẋ0)."""
+    sc = mrmjax.load_scenario("sim2", overrides={"graph": {"leader_weight": 2.5}})
+    lap = np.array([[2, -1, 0, -1], [-1, 2, -1, 0], [0, -1, 2, -1], [-1, 0, -1, 2]], float)
+    np.testing.assert_array_equal(mrmjax.h_matrix(sc.params.graph), lap + np.diag([0, 0, 2.5, 2.5]))
+    z, z0 = np.arange(8.0).reshape(4, 2), np.array([0.5, -1.0])
+    expected = lap @ z + np.array([0, 0, 2.5, 2.5])[:, None] * (z - z0)
+    np.testing.assert_allclose(mrmjax.consensus_error(sc.params.graph, z, z0), expected, atol=1e-13)
+    with pytest.raises(ScenarioError, match=r"leader_weight.*> 0"):
+        mrmjax.load_scenario("sim2", overrides={"graph": {"leader_weight": -1.0}})

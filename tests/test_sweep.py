@@ -118,6 +118,8 @@ def reference(tmp_path_factory):
     ("horizon", 0.23, "save_every"),
     ("controller", "observer", "controller"),
     ("device_batch", 3, "device_batch"),
+    ("integrator.schedule", [[0.1, 1e-4], [0.05, 1e-5]], "strictly increasing t_end"),
+    ("integrator.schedule", [[0.1, 1e-4], [0.1, 1e-5]], "strictly increasing t_end"),
     ("trajectories.indices", [3, 12], "trajectories.indices"),
     ("trajectories.every", 0.07, "trajectories.every"),
 ])
@@ -279,6 +281,28 @@ def test_summaries_match_the_recorded_trajectories(reference):
         assert cols["ahat_k_error"][i] == pytest.approx(rel, rel=1e-10)
 
 
+def test_controller_43_over_two_team_sizes(tmp_path):
+    """A c43 sweep over teams of 3 and 4 (``large.toml``'s shape, tiny): one
+    group of chunks per size, every scenario complete, and the summaries of the
+    recorded trajectories (``mrmjax.rollout``, a separate program) match."""
+    cfg = copy.deepcopy(BASE)
+    cfg.update(name="c43_sizes", controller="c43", n_agents=[3, 4], n_scenarios=4, chunk_size=2,
+               trajectories={"indices": [1, 2], "every": 0.05})
+    cfg["gains"] = {"alpha": 20.0, "k5": [8.0, 12.0], "lambda1": 10.0}
+    spec = parse_sweep(cfg)
+    assert spec.sizes == (3, 4)
+    body = sweep.run_sweep(spec, tmp_path / "run", progress=False)
+    assert sorted(_store.read_manifest(tmp_path / "run")["chunks"]) == ["n03_00000", "n04_00000"]
+    cols = sweep.load_columns(tmp_path / "run")
+    assert cols["n_agents"].tolist() == [3, 3, 4, 4] and not cols["nonfinite"].any()
+    assert body["n_complete"] == 4 and set(body["by_n_agents"]) == {"3", "4"}
+    for i, tr in sweep.load_trajectories(tmp_path / "run").items():
+        assert tr["X"].shape == (5, cols["n_agents"][i], 2)
+        worst = np.linalg.norm(tr["X"] - tr["X0"][:, None], axis=-1).max(-1)
+        assert cols["final_error"][i] == pytest.approx(worst[-1], rel=1e-10)
+        assert cols["peak_error"][i] == pytest.approx(worst.max(), rel=1e-10)
+
+
 def test_existing_results_need_resume_and_the_same_file(reference, tmp_path):
     with pytest.raises(SweepError, match="--resume"):
         sweep.run_sweep(reference["spec"], reference["out"], progress=False)
@@ -388,8 +412,7 @@ def test_four_devices_give_the_one_device_results(reference, tmp_path):
             "p = s.program(s.parse_sweep(sys.argv[1]), 3)\n"
             "assert p.mesh.devices.size == 4 and p.batch == 4 * p.spec.device_batch\n"
             "assert p.n_compiles == 1 and len(p.compiled) == 4\n")
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    env.pop("XLA_FLAGS", None)
+    env = dict(os.environ, PYTHONPATH=str(REPO))  # the suite's XLA flags and compilation cache too
     r = subprocess.run([sys.executable, "-c", code, str(toml), str(tmp_path / "a")], cwd=REPO,
                        env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
@@ -427,14 +450,3 @@ def test_importing_sweep_does_not_import_matplotlib():
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-
-
-@pytest.mark.slow
-def test_small_example_runs_under_three_minutes(tmp_path):
-    t0 = time.perf_counter()
-    rc = sweep.sweep_main([str(REPO / "experiments" / "sweeps" / "small.toml"), "--out", str(tmp_path / "small")])
-    wall = time.perf_counter() - t0
-    assert rc == 0
-    body = json.loads((tmp_path / "small" / "summary.json").read_text())
-    assert body["n_complete"] == 512 and body["n_nonfinite"] == 0
-    assert wall < 180, f"small sweep took {wall:.0f} s"

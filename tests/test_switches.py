@@ -148,6 +148,12 @@ def test_located_rk4_on_simulation_2_window(warm):
     assert err_loc < 1e-4
     assert err_plain > 10 * err_loc
     assert not np.any(np.asarray(loc.health.nonfinite))
+    # float32 (what sweeps run): the switches located too, within float32's reach.
+    as32 = lambda tree: jax.tree.map(lambda a: a.astype(jnp.float32) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+    loc32 = _batch(as32(params), as32(states), 2.5e-3, True)
+    assert loc32.ys.dtype == jnp.float32 and not np.any(np.asarray(loc32.health.nonfinite))
+    err_32 = np.max(np.abs(np.asarray(loc32.ys, np.float64) - ref))
+    assert err_32 < 2e-4 and err_plain > 5 * err_32, (err_32, err_loc, err_plain)
 
 
 def test_located_rollout_batch_equals_vmap_of_rollout_and_generic(warm, monkeypatch):
@@ -169,10 +175,22 @@ def test_located_rollout_batch_equals_vmap_of_rollout_and_generic(warm, monkeypa
     assert np.max(np.abs(np.asarray(plain.ys) - np.asarray(batch.ys))) > 1e-7
 
 
-def test_located_ignored_with_the_smooth_sign(warm):
+def test_located_ignored_with_the_smooth_sign(warm, monkeypatch):
+    """The gate: with the exact sgn the located step is taken; with the smooth
+    sign (nothing to locate) the rollout takes plain RK4 steps, and its result
+    is plain RK4's."""
+    from mrmjax import _rollout
+
     params, states = warm
+    calls = []
+    located = _rollout.switched_rk4_step
+    monkeypatch.setattr(_rollout, "switched_rk4_step", lambda *a, **k: calls.append(1) or located(*a, **k))
+    _batch(params, states, 1e-3, True, 0.05)  # each call below jits a new function: traced afresh
+    assert calls, "the exact sgn did not take the located step"
+    calls.clear()
     p = params.replace(sign_eps=0.05)
     a = _batch(p, states, 1e-3, True, 0.2)
+    assert not calls, "the smooth sign took the located step"
     b = _batch(p, states, 1e-3, False, 0.2)
     np.testing.assert_array_equal(np.asarray(a.ys), np.asarray(b.ys))
 

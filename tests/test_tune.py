@@ -1,5 +1,7 @@
 """Gain tuning: gradients against central finite differences per gain (float64),
-forward against reverse mode, the tuner's back-off and resume, bad files."""
+the tuner's back-off and resume, the objective's terms, bad files."""
+
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -14,30 +16,47 @@ USED = {"c29": ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"],
 
 
 def _cfg(scenario="sim2", **kw):
-    raw = {"scenario": scenario, "tune": USED["c29" if scenario == "sim2" else "c43"], "horizon": 0.002, "save_every": 0.001,
+    raw = {"scenario": scenario, "tune": USED["c43" if "sim3" in scenario else "c29"], "horizon": 0.002, "save_every": 0.001,
            "integrator": {"dt": 2e-5, "schedule": []},
            "objective": {"ise": 1.0, "effort": 1e-9, "terminal": 1.0, "itse": 1.0, "lemma3": 1.0},
            "optimizer": {"steps": 2, "batch": 2}}
     return tune.load_config(tune._merge(raw, kw))
 
 
+DATA = pathlib.Path(__file__).parent / "data"
+
+
+def gentle_cfg(scenario="sim2", path=None, **kw):
+    """Tuning around a gentle start (tests/data/gentle_*.toml): RK4 at 1 ms is
+    stable from t = 0, so 0.3 s, where every gain has acted, is cheap. Every
+    objective term is on. tests/test_cli.py runs ``mrmjax tune`` on the same
+    configuration, so its gradient program is this one (compiled once: the
+    suite's compilation cache)."""
+    return _cfg(str(path or DATA / f"gentle_{scenario}.toml"), horizon=0.3, save_every=0.01,
+                integrator={"dt": 1e-3, "schedule": []},
+                objective={"ise": 1.0, "effort": 1e-4, "terminal": 1.0, "itse": 1.0, "lemma3": 1.0,
+                           "torque_excess": 1.0, "torque_limit": 100.0}, **kw)
+
+
 @pytest.mark.parametrize("scenario", ["sim2", "sim3"])
 def test_gradient_matches_finite_differences_per_gain(scenario):
-    cfg = _cfg(scenario)
-    loss = tune.make_loss(cfg, cfg.horizon, cfg.integrator, save_every=0.001)
+    """The tuner's gradient (reverse mode through the checkpointed batch
+    rollout: for (29) the batch-minor hot path) against central differences,
+    gain by gain, over 0.3 s from a gentle start; the smallest gradient, k2's,
+    is 1e-4 of the largest, and each must match to 1e-6."""
+    cfg = gentle_cfg(scenario)
+    loss = tune.make_loss(cfg, cfg.horizon, cfg.integrator, save_every=cfg.save_every)
     f = jax.jit(lambda th, s: loss(th, s)[0])
     states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 2)
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
-    grad = jax.jit(jax.grad(f))(theta, states)
-    fwd = jax.jit(jax.jacfwd(f))(theta, states) if scenario == "sim3" else grad
-    scale = max(abs(float(g)) for g in grad.values())
+    (value, _), grad = tune.make_grad(cfg)(theta, states)
+    assert float(value) == pytest.approx(float(f(theta, states)), rel=1e-12)
     for k in cfg.tune:
         d = 1e-5
         fd = (f({**theta, k: theta[k] + d}, states) - f({**theta, k: theta[k] - d}, states)) / (2 * d)
         g = float(grad[k])
-        assert g == pytest.approx(float(fwd[k]), rel=1e-9, abs=1e-12 * scale), k
-        if abs(g) > 1e-3 * scale:  # below that, FD roundoff (eps·|f|/d) dominates
-            assert abs(g - float(fd)) <= 1e-4 * abs(g), (k, g, float(fd))
+        assert g != 0.0 and np.isfinite(g), k
+        assert abs(g - float(fd)) <= 1e-6 * abs(g), (k, g, float(fd))
 
 
 def test_lemma3_penalty():
@@ -51,15 +70,20 @@ def test_lemma3_penalty():
     assert float(tune.lemma3_violation(g.replace(k1=jnp.asarray(13.0)), 0.382, c12)) == pytest.approx((13 - 4 * 8 * 0.382) ** 2)
 
 
-def test_resume_matches_uninterrupted(tmp_path):
-    """Forward against reverse mode is checked on sim3 above; here a run stopped
-    after 2 of 3 steps and resumed from its checkpoint ends bit-identical."""
+@pytest.fixture(scope="module")
+def tiny_grad():
+    """One compiled gradient for the tuner-logic tests below."""
+    return tune.make_grad(_cfg(optimizer={"steps": 3, "batch": 2}))
+
+
+def test_resume_matches_uninterrupted(tmp_path, tiny_grad):
+    """A run stopped after 2 of 3 steps and resumed from its checkpoint ends
+    bit-identical to the uninterrupted one."""
     cfg3 = _cfg(optimizer={"steps": 3, "batch": 2})
-    g = tune.make_grad(cfg3)
-    full = tune.tune(cfg3, tmp_path / "full", log=lambda s: None, grad_fn=g)
+    full = tune.tune(cfg3, tmp_path / "full", log=lambda s: None, grad_fn=tiny_grad)
     cfg2 = _cfg(optimizer={"steps": 2, "batch": 2})
-    tune.tune(cfg2, tmp_path / "part", log=lambda s: None, grad_fn=g)
-    resumed = tune.tune(cfg3, tmp_path / "part", resume=True, log=lambda s: None, grad_fn=g)
+    tune.tune(cfg2, tmp_path / "part", log=lambda s: None, grad_fn=tiny_grad)
+    resumed = tune.tune(cfg3, tmp_path / "part", resume=True, log=lambda s: None, grad_fn=tiny_grad)
     assert len(resumed["history"]) == 3 and all(h["finite"] for h in resumed["history"])
     for k in cfg3.tune:
         assert float(resumed["theta"][k]) == float(full["theta"][k])
@@ -67,14 +91,22 @@ def test_resume_matches_uninterrupted(tmp_path):
     assert any(resumed["history"][-1]["gains"][k] != base[k] for k in cfg3.tune)
 
 
-def test_back_off_on_non_finite(tmp_path):
-    """An integrator step the stiff start cannot take gives a non-finite loss:
-    the tuner halves its learning rate and keeps the gains."""
-    cfg = _cfg(integrator={"dt": 1e-3, "schedule": []}, horizon=0.05, save_every=0.01)
-    res = tune.tune(cfg, tmp_path, log=lambda s: None)
+def test_back_off_on_non_finite(tmp_path, tiny_grad):
+    """A non-finite loss (here every mini-batch's state is NaN, through the
+    real rollout) at every step: the tuner halves its learning rate each time,
+    starting from the configured one, and never moves a gain."""
+    cfg = _cfg(optimizer={"steps": 3, "batch": 2, "learning_rate": 0.07})
+    poisoned = lambda theta, states: tiny_grad(theta, states.replace(qd=states.qd * jnp.nan))
+    res = tune.tune(cfg, tmp_path, log=lambda s: None, grad_fn=poisoned)
     h = res["history"]
-    assert not h[0]["finite"] and h[1]["learning_rate"] == pytest.approx(h[0]["learning_rate"] / 2)
-    assert h[0]["gains"]["k4"] == pytest.approx(5.0)
+    assert len(h) == 3 and not any(x["finite"] for x in h)
+    # Each record holds the rate after its step: halved from the configured 0.07 at the first.
+    assert [x["learning_rate"] for x in h] == pytest.approx([0.035, 0.0175, 0.00875], rel=1e-12)
+    base = {k: float(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
+    for x in h:
+        assert x["gains"] == pytest.approx(base)
+    for k in cfg.tune:
+        assert float(jnp.exp(res["theta"][k])) == pytest.approx(base[k], rel=1e-14)
 
 
 def test_torque_excess_is_the_hinge_on_peak_torque():
