@@ -289,6 +289,7 @@ def test_controller_43_over_two_team_sizes(tmp_path):
     cfg.update(name="c43_sizes", controller="c43", n_agents=[3, 4], n_scenarios=4, chunk_size=2,
                trajectories={"indices": [1, 2], "every": 0.05})
     cfg["gains"] = {"alpha": 20.0, "k5": [8.0, 12.0], "lambda1": 10.0}
+    cfg["integrator"] = {"dt": 1e-4}  # (43)'s start: scenario 2 peaks at 4.7e4 N·m and diverges at 2.5e-4
     spec = parse_sweep(cfg)
     assert spec.sizes == (3, 4)
     body = sweep.run_sweep(spec, tmp_path / "run", progress=False)
