@@ -83,6 +83,45 @@ class Progress:
         self.stream.flush()
 
 
+def _open_store(spec: SweepSpec, out: pathlib.Path, steps: list[dict], resume: bool) -> dict:
+    """Process 0: the manifest of ``out`` (checked against ``spec``, or new),
+    written back, with the temporary files of an interrupted run removed."""
+    manifest = _store.read_manifest(out)
+    if manifest is not None and not resume:
+        raise SweepError(f"{out} already holds a sweep ({_store.MANIFEST}); pass --resume to continue it, "
+                         "or choose another --out")
+    if manifest is not None and manifest["digest"] != spec.digest:
+        raise SweepError(f"{out} holds a sweep of a different file (digest {manifest['digest'][:12]}, this file "
+                         f"{spec.digest[:12]}); --resume needs the same sweep file, or choose another --out")
+    if manifest is None:
+        manifest = _store.new_manifest(spec, steps)
+    (out / _store.CHUNK_DIR).mkdir(parents=True, exist_ok=True)
+    _store.remove_partials(out)
+    _store.write_manifest(out, manifest)
+    return manifest
+
+
+def _from_process_0(spec: SweepSpec, done: np.ndarray, error: str | None) -> np.ndarray:
+    """Process 0's list of complete chunks, on every process of a multi-process run.
+
+    Every chunk is a collective (the results are gathered to process 0), so
+    every process must run the same chunks: the ones process 0 found missing
+    in the store (the only process that reads it; the others may not even see
+    the same filesystem). Also checks that every process runs the same sweep
+    file, and stops them all if process 0 could not open the store."""
+    from jax.experimental import multihost_utils
+
+    mine = np.frombuffer(bytes.fromhex(spec.digest), np.uint8).astype(np.int32)
+    head = multihost_utils.broadcast_one_to_all(np.concatenate([[int(error is not None)], mine]).astype(np.int32))
+    if head[0]:
+        raise SweepError(error if error is not None else "process 0 could not open --out (its error says why)")
+    if not np.array_equal(head[1:], mine):
+        raise SweepError(f"process {jax.process_index()} runs a different sweep file than process 0 (digest "
+                         f"{spec.digest[:12]}, process 0: {bytes(head[1:].astype(np.uint8)).hex()[:12]}); give every "
+                         "process the same file")
+    return multihost_utils.broadcast_one_to_all(done.astype(np.int32)).astype(bool)
+
+
 def run_sweep(spec: SweepSpec, out: str | pathlib.Path, *, resume: bool = False, devices: tuple | None = None,
               progress: bool = True, on_chunk: Callable[[dict], None] | None = None) -> dict:
     """Run (or continue) a sweep into ``out``; returns the ``summary.json`` body.
@@ -99,21 +138,18 @@ def run_sweep(spec: SweepSpec, out: str | pathlib.Path, *, resume: bool = False,
     out = pathlib.Path(out)
     writer = jax.process_index() == 0
     steps = plan(spec)
-    manifest = _store.read_manifest(out)
-    if manifest is not None and not resume:
-        raise SweepError(f"{out} already holds a sweep ({_store.MANIFEST}); pass --resume to continue it, "
-                         "or choose another --out")
-    if manifest is not None and manifest["digest"] != spec.digest:
-        raise SweepError(f"{out} holds a sweep of a different file (digest {manifest['digest'][:12]}, this file "
-                         f"{spec.digest[:12]}); --resume needs the same sweep file, or choose another --out")
-    if manifest is None:
-        manifest = _store.new_manifest(spec, steps)
-    if writer:
-        (out / _store.CHUNK_DIR).mkdir(parents=True, exist_ok=True)
-        _store.remove_partials(out)
-        _store.write_manifest(out, manifest)
-
-    todo = [s for s in steps if not _store.chunk_complete(out, manifest, s["name"])]
+    manifest, done, error = None, np.zeros(len(steps), bool), None
+    if writer:  # only process 0 reads or writes the store
+        try:
+            manifest = _open_store(spec, out, steps, resume)
+            done = np.array([_store.chunk_complete(out, manifest, s["name"]) for s in steps], bool)
+        except SweepError as err:
+            error = str(err)
+    if jax.process_count() > 1:
+        done = _from_process_0(spec, done, error)
+    elif error is not None:
+        raise SweepError(error)
+    todo = [s for s, d in zip(steps, done) if not d]
     bar = Progress(spec.n_scenarios, spec.n_scenarios - sum(s["stop"] - s["start"] for s in todo), enabled=progress)
     n_steps = steps_per_scenario(spec)
     t_start, compile_total, run_total, agent_steps = time.perf_counter(), 0.0, 0.0, 0
