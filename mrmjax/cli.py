@@ -156,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("check", help="Lemma 2 and Lemma 3's conditions for a scenario")
     c.add_argument("scenario")
     c.set_defaults(fn=cmd_check)
-    sub.add_parser("sweep", help="Monte Carlo sweep: mrmjax sweep SWEEP.toml --out DIR [--resume] [--cpu-devices N]")
+    sub.add_parser("sweep", help="Monte Carlo sweep: mrmjax sweep SWEEP.toml --out DIR [--resume] [--cpu-devices N] "
+                   "[--coordinator HOST:PORT --num-processes N --process-id I]")
     sub.add_parser("report", help="plots and summary of a sweep: mrmjax report DIR")
     sub.add_parser("tune", help="gain tuning with optax: mrmjax tune TUNE.toml --out DIR [--resume]")
     args = ap.parse_args(argv)

@@ -1,5 +1,5 @@
-"""``mrmjax sweep SWEEP.toml --out DIR [--resume] [--cpu-devices N]`` and
-``mrmjax report DIR``.
+"""``mrmjax sweep SWEEP.toml --out DIR [--resume] [--cpu-devices N]
+[--coordinator HOST:PORT --num-processes N --process-id I]`` and ``mrmjax report DIR``.
 
 Both take ``argv`` (the words after the subcommand) and return an exit status;
 errors in the sweep file are reported as one line naming the entry, before
@@ -21,8 +21,50 @@ from mrmjax.sweep._config import SweepError, parse_sweep
 from mrmjax.sweep._stats import healthy, summary
 
 
+#: ``jax.distributed.initialize`` arguments: flag, environment variable, meaning.
+DISTRIBUTED_FLAGS = (
+    ("--coordinator", "MRMJAX_COORDINATOR", "HOST:PORT",
+     "address of process 0's coordinator service (every process gives the same)"),
+    ("--num-processes", "MRMJAX_NUM_PROCESSES", "N", "how many processes take part"),
+    ("--process-id", "MRMJAX_PROCESS_ID", "I", "this process's rank, 0 .. N-1 (process 0 writes the results)"),
+)
+
+
+def _distributed_args(args) -> dict | None:
+    """The ``jax.distributed.initialize`` keywords the flags and environment
+    ask for, or None for a one-process run. A value not given (None) is left to
+    JAX, which detects it on SLURM and Open MPI (``JAX_COORDINATOR_ADDRESS``
+    also names the coordinator)."""
+    kw = {"coordinator_address": args.coordinator, "num_processes": args.num_processes, "process_id": args.process_id}
+    for (flag, env, _, _), key in zip(DISTRIBUTED_FLAGS, kw):
+        if kw[key] is None and os.environ.get(env, "") != "":
+            kw[key] = os.environ[env]
+    for flag, key in (("--num-processes", "num_processes"), ("--process-id", "process_id")):
+        if isinstance(kw[key], str):
+            try:
+                kw[key] = int(kw[key])
+            except ValueError:
+                raise SweepError(f"{flag} (or MRMJAX_{key.upper()}) must be an integer, got {kw[key]!r}") from None
+    if not (args.distributed or os.environ.get("MRMJAX_DISTRIBUTED") == "1"
+            or any(v is not None for v in kw.values())):
+        return None
+    n, i = kw["num_processes"], kw["process_id"]
+    if n is not None and n < 1:
+        raise SweepError(f"--num-processes must be >= 1, got {n}")
+    if i is not None and (i < 0 or (n is not None and i >= n)):
+        raise SweepError(f"--process-id must be in 0 .. N-1 (--num-processes N = {n}), got {i}")
+    return kw
+
+
 def sweep_main(argv: list[str]) -> int:
-    """``mrmjax sweep SWEEP.toml --out DIR [--resume] [--quiet] [--cpu-devices N]``."""
+    """``mrmjax sweep SWEEP.toml --out DIR [--resume] [--quiet] [--cpu-devices N]
+    [--distributed] [--coordinator HOST:PORT] [--num-processes N] [--process-id I]``.
+
+    With any of the last four (or ``MRMJAX_COORDINATOR``,
+    ``MRMJAX_NUM_PROCESSES``, ``MRMJAX_PROCESS_ID``, ``MRMJAX_DISTRIBUTED=1``,
+    or ``distributed = true`` in the file), ``jax.distributed.initialize`` is
+    called first and the batch is sharded over every process's devices;
+    process 0 reads and writes ``--out``, which the others never touch."""
     ap = argparse.ArgumentParser(prog="mrmjax sweep", description="Run a Monte Carlo sweep of scenarios.")
     ap.add_argument("sweep", help="the sweep file (TOML)")
     ap.add_argument("--out", required=True, help="result directory (chunks, manifest.json, summary.json)")
@@ -31,11 +73,18 @@ def sweep_main(argv: list[str]) -> int:
     ap.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                     help="split the CPU into N XLA devices, the batch sharded over them (XLA runs each on its "
                          "own thread: N = the number of cores uses the whole CPU; results are the same bits)")
+    ap.add_argument("--distributed", action="store_true",
+                    help="run as one process of several (jax.distributed); what the flags below leave out is "
+                         "detected from SLURM or Open MPI")
+    for flag, env, metavar, text in DISTRIBUTED_FLAGS:
+        ap.add_argument(flag, default=None, metavar=metavar, type=int if metavar in ("N", "I") else str,
+                        help=f"{text} (default: ${env})")
     args = ap.parse_args(argv)
     if args.cpu_devices is not None and args.cpu_devices < 1:
         print(f"mrmjax sweep: error: --cpu-devices must be >= 1, got {args.cpu_devices}", file=sys.stderr)
         return 2
     try:
+        dist = _distributed_args(args)
         if args.cpu_devices is not None:
             import jax
             try:
@@ -44,9 +93,15 @@ def sweep_main(argv: list[str]) -> int:
                 raise SweepError(f"--cpu-devices {args.cpu_devices}: {err}; pass it before JAX touches a device "
                                  "(from the command line, or jax.config.update('jax_num_cpu_devices', N) first)") from None
         spec = parse_sweep(args.sweep)
-        if spec["distributed"] or os.environ.get("MRMJAX_DISTRIBUTED") == "1":
+        if dist is None and spec["distributed"]:
+            dist = {"coordinator_address": None, "num_processes": None, "process_id": None}
+        if dist is not None:
             import jax
-            jax.distributed.initialize()  # coordinator and process ids from the environment
+            try:
+                jax.distributed.initialize(**dist)  # before any device is touched
+            except (RuntimeError, ValueError) as err:
+                raise SweepError(f"jax.distributed.initialize({', '.join(f'{k}={v!r}' for k, v in dist.items())}): "
+                                 f"{err}") from None
         from mrmjax.sweep._run import run_sweep
         body = run_sweep(spec, args.out, resume=args.resume, progress=not args.quiet)
     except SweepError as err:

@@ -250,6 +250,7 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     # A key added after sweeps were run counts in the digest only when set
     # off its default, so those sweeps still resume.
     hashed = copy.deepcopy(cfg)
+    hashed["distributed"] = False  # how the sweep is launched, not what it computes: one digest either way
     if not hashed["integrator"]["locate_switches"]:
         del hashed["integrator"]["locate_switches"]
     canon = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
