@@ -9,11 +9,11 @@ compilation cache (``JAX_COMPILATION_CACHE_DIR`` in the test's temporary
 directory) for what process 0 compiles (JAX writes the cache from process 0
 only; process 1 compiles its device's program in every launch).
 
-Wall time: four launches (one process, then three of two) cost about 45 s of
-CPU, most of it XLA compiling the sweep program (5 to 6 s in each process 1)
-and importing JAX; on this 2-core machine shared with other jobs (load 7 to
-9) the module took 77 to 104 s, hence ``slow`` (deselected by ``make
-test-fast``, run by ``make test``).
+Wall time: four sweep launches (one process, then three of two) cost about
+45 s of CPU, most of it XLA compiling the sweep program (5 to 6 s in each
+process 1) and importing JAX; on this 2-core machine shared with other jobs
+(load 7 to 10) they took 90 to 108 s, and the bad-start test 12 s more; hence
+``slow`` (deselected by ``make test-fast``, run by ``make test``).
 """
 
 import mrmjax  # noqa: F401  (first: enables float64)
@@ -99,17 +99,18 @@ class _Launch:
     """``mrmjax sweep`` as ``n`` processes (``n = 1``: no distributed flags),
     each one's stdout and stderr in ``log/p<i>.out``, ``.err``."""
 
-    def __init__(self, toml: pathlib.Path, out: pathlib.Path, n: int, log: pathlib.Path, *extra: str):
+    def __init__(self, toml: pathlib.Path | list, out: pathlib.Path, n: int, log: pathlib.Path, *extra: str):
+        tomls = toml if isinstance(toml, list) else [toml] * n  # a list: one file per process
         log.mkdir(parents=True)
         self.log, self.procs, self.files = log, [], []
         port = _free_port()
         try:
             for i in range(n):
-                argv = [sys.executable, "-m", "mrmjax.cli", "sweep", str(toml), "--out", str(out), "--quiet", *extra]
+                argv = [sys.executable, "-m", "mrmjax.cli", "sweep", str(tomls[i]), "--out", str(out), "--quiet", *extra]
                 if n > 1:
                     argv += ["--coordinator", f"127.0.0.1:{port}", "--num-processes", str(n), "--process-id", str(i)]
                 self.files += [open(log / f"p{i}.out", "w"), open(log / f"p{i}.err", "w")]
-                self.procs.append(subprocess.Popen(argv, cwd=REPO, env=_env(toml.parent / "cache"),
+                self.procs.append(subprocess.Popen(argv, cwd=REPO, env=_env(tomls[0].parent / "cache"),
                                                    stdout=self.files[-2], stderr=self.files[-1]))
         except BaseException:
             self.kill()
@@ -241,3 +242,28 @@ def test_a_process_killed_mid_sweep_then_both_resumed(runs):
     assert timing["scenarios_run"] == 16 - 2 * len(listed)  # the chunks already listed were not run again
     _chunks_equal(root / "one", out)
     assert _summary_without_timing(root / "one") == _summary_without_timing(out)
+
+
+@pytest.mark.slow  # runs in `make test`
+def test_a_bad_start_stops_every_process(runs):
+    """Process 1 given another sweep file, or process 0 unable to open --out
+    (a sweep is there and --resume is missing): every process exits with
+    status 2 and says why, before anything compiles; none is left waiting."""
+    root = runs["root"]
+    (root / "other.toml").write_text(TOML.replace("seed = 3", "seed = 4"))
+    mixed = _Launch([root / "tiny.toml", root / "other.toml"], root / "mixed", 2, root / "log-mixed")
+    try:
+        taken = _Launch(root / "tiny.toml", root / "two", 2, root / "log-taken")
+    except BaseException:
+        mixed.kill()
+        raise
+    try:
+        rcs = [mixed.wait(60), taken.wait(60)]
+    finally:
+        mixed.kill()
+        taken.kill()
+    assert rcs == [[2, 2], [2, 2]], f"{rcs}\n{mixed.tails()}\n{taken.tails()}"
+    for i in (0, 1):
+        assert "processes [1] run a different sweep file than process 0" in mixed.text(i), mixed.tails()
+    assert "already holds a sweep" in taken.text(0) and "process 0 could not open --out" in taken.text(1)
+    assert not (root / "mixed" / _store.MANIFEST).exists() or sorted(_store.read_manifest(root / "mixed")["chunks"]) == []

@@ -112,13 +112,16 @@ def _from_process_0(spec: SweepSpec, done: np.ndarray, error: str | None) -> np.
     from jax.experimental import multihost_utils
 
     mine = np.frombuffer(bytes.fromhex(spec.digest), np.uint8).astype(np.int32)
-    head = multihost_utils.broadcast_one_to_all(np.concatenate([[int(error is not None)], mine]).astype(np.int32))
-    if head[0]:
+    # Every process's [error flag, digest], on every process: each one stops
+    # for the same reason, none is left waiting in a collective.
+    rows = multihost_utils.process_allgather(np.concatenate([[int(error is not None)], mine]).astype(np.int32))
+    if rows[0, 0]:
         raise SweepError(error if error is not None else "process 0 could not open --out (its error says why)")
-    if not np.array_equal(head[1:], mine):
-        raise SweepError(f"process {jax.process_index()} runs a different sweep file than process 0 (digest "
-                         f"{spec.digest[:12]}, process 0: {bytes(head[1:].astype(np.uint8)).hex()[:12]}); give every "
-                         "process the same file")
+    other = [i for i in range(rows.shape[0]) if not np.array_equal(rows[i, 1:], rows[0, 1:])]
+    if other:
+        raise SweepError(f"processes {other} run a different sweep file than process 0 (digest "
+                         f"{bytes(rows[other[0], 1:].astype(np.uint8)).hex()[:12]}, process 0: "
+                         f"{bytes(rows[0, 1:].astype(np.uint8)).hex()[:12]}); give every process the same file")
     return multihost_utils.broadcast_one_to_all(done.astype(np.int32)).astype(bool)
 
 
