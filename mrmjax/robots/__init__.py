@@ -1,8 +1,14 @@
 """Robot models. Each is a module with one frozen dataclass implementing
-:class:`mrmjax.robots.Robot`; :func:`get` looks one up by its scenario name."""
+:class:`mrmjax.robots.Robot`; :func:`get` looks one up by its scenario name.
+
+Any serial arm with revolute joints: :func:`from_dh` (a DH table) and
+:func:`from_urdf` (a URDF chain) build a :class:`SerialArm` (spec section 9).
+"""
 
 from mrmjax.robots._base import Robot
 from mrmjax.robots.planar2 import PlanarTwoLink
+from mrmjax.robots.serial import ModelError, SerialArm, base_parameters, from_dh
+from mrmjax.robots.urdf import from_urdf
 
 MODELS = {"planar2": PlanarTwoLink}
 
@@ -14,4 +20,5 @@ def get(name: str, **options) -> Robot:
     return MODELS[name](**options)
 
 
-__all__ = ["Robot", "PlanarTwoLink", "MODELS", "get"]
+__all__ = ["Robot", "PlanarTwoLink", "SerialArm", "ModelError", "MODELS", "base_parameters", "from_dh", "from_urdf",
+           "get"]
