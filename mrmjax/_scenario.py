@@ -25,7 +25,7 @@ from mrmjax._integrate import RK4, Adaptive
 from mrmjax._leader import Circle
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
 
-BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")
+BUILTIN = ("sim1a", "sim1b", "sim2", "sim3", "planar2_generic")
 
 #: Defaults for what a file may omit: the paper's gains and arm, spec section 8.
 DEFAULTS: dict[str, Any] = {
@@ -50,8 +50,11 @@ SCHEMA: dict[str, Any] = {
     "graph": {"n_agents": _INT, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST,
               "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "note": _STR},
     "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
-    "robot": {"model": _STR, "gravity": _BOOL, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
-              "lg1": ANY, "lg2": ANY, "base": _LIST},
+    "robot": {"model": _STR, "gravity": ANY, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
+              "lg1": ANY, "lg2": ANY, "base": _LIST,
+              # serial arms (model = "dh" or "urdf"), spec section 9
+              "convention": _STR, "table": _LIST, "file": _STR, "base_link": _STR, "tip_link": _STR, "tool": _LIST,
+              "parameters": _STR, "base_map": _LIST, "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL},
     "gains": {k: _NUM for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
@@ -109,6 +112,10 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
         except tomllib.TOMLDecodeError as err:
             raise ScenarioError(f"{where}: not valid TOML: {err}") from None
     _check_keys(cfg, SCHEMA, "")
+    rob = cfg.get("robot", {})
+    if "file" in rob and not isinstance(source, dict):  # a robot file is relative to the scenario file
+        rob["file"] = str(pathlib.Path(where).parent / rob["file"]) if where not in BUILTIN else str(
+            importlib.resources.files("mrmjax.scenarios").joinpath(rob["file"]))
     parent = cfg.pop("extends", None)
     if parent is not None and parent not in BUILTIN and not isinstance(source, dict):
         sibling = pathlib.Path(where).parent / parent  # a relative path is relative to the extending file
@@ -116,8 +123,14 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
     if parent is not None:
         base = read_config(parent, _depth + 1)
         base.pop("name", None)
+        if _model(cfg) is not None and _model(cfg) != (_model(base) or "planar2"):
+            base.pop("robot", None)  # another robot model replaces the parent's [robot] table
         cfg = _merge(base, cfg)
     return cfg
+
+
+def _model(cfg: dict) -> str | None:
+    return cfg.get("robot", {}).get("model")
 
 
 def _check_keys(cfg: dict, schema: dict, prefix: str) -> None:
@@ -166,7 +179,10 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     if overrides:
         _check_keys(overrides, SCHEMA, "")
         cfg = _merge(cfg, overrides)
-    cfg = _merge(DEFAULTS, cfg)
+    defaults = DEFAULTS
+    if (_model(cfg) or "planar2") != "planar2":  # the paper arm's defaults are not a serial arm's
+        defaults = {**DEFAULTS, "robot": {"gravity": False}}
+    cfg = _merge(defaults, cfg)
     name = cfg.get("name", pathlib.Path(str(source)).stem if not isinstance(source, dict) else "scenario")
 
     controller = cfg["controller"]
@@ -209,23 +225,37 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
 
     # Robot, true parameters per agent.
     r = cfg["robot"]
-    try:
-        robot = robots.get(r["model"], gravity=r["gravity"], g=float(r["g"]))
-    except ValueError as err:
-        raise ScenarioError(str(err)) from None
-    body = {}
-    for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
-        arr = _array(r[key], (n,), f"robot.{key}", broadcast_from=())
-        if np.any(arr <= 0):
-            raise ScenarioError(f"robot.{key} must be > 0 for every agent, got {arr.tolist()}")
-        body[key] = arr
-    base = _array(r["base"], (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
+    if r["model"] in SERIAL_MODELS:
+        robot = serial_robot(r)
+        ak_nom, ad_nom = (np.asarray(x) for x in robot.nominal_params())
+        body = {"a_k": [ak_nom] * n, "a_d": [ad_nom] * n}
+    else:
+        extra = sorted(set(r) & set(SERIAL_KEYS["dh"] + SERIAL_KEYS["urdf"]) - {"model", "gravity", "g", "base"})
+        if r["model"] == "planar2" and extra:
+            raise ScenarioError(f"robot.{extra[0]} applies to model = 'dh' or 'urdf', not 'planar2'")
+        if not isinstance(r["gravity"], bool):
+            raise ScenarioError(f"'robot.gravity' must be a boolean for model 'planar2', got {r['gravity']!r}")
+        try:
+            robot = robots.get(r["model"], gravity=r["gravity"], g=float(r["g"]))
+        except ValueError as err:
+            raise ScenarioError(f"{err}, or a serial arm: {', '.join(SERIAL_MODELS)}") from None
+        body = {}
+        for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
+            arr = _array(r[key], (n,), f"robot.{key}", broadcast_from=())
+            if np.any(arr <= 0):
+                raise ScenarioError(f"robot.{key} must be > 0 for every agent, got {arr.tolist()}")
+            body[key] = arr
+    base = _array(r.get("base", [0.0] * robot.n_x), (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
 
     # Leader.
     lead = cfg["leader"]
     if lead.get("kind", "circle") != "circle":
         raise ScenarioError(f"leader.kind = {lead['kind']!r}: TOML scenarios support 'circle'; "
                             "pass a mrmjax.LeaderFunction in Python for any other trajectory")
+    if robot.n_x != 2:
+        raise ScenarioError(f"robot: a spatial arm has a {robot.n_x}-D task, and TOML scenarios offer only the planar "
+                            "circle leader; build Params in Python with a mrmjax.LeaderFunction of dimension "
+                            f"{robot.n_x}")
     center = _array(lead["center"], (2,), "leader.center")
     radius = _positive(lead["radius"], "leader.radius", strict=False)
     omega, phase = float(lead["omega"]), float(lead.get("phase", 0.0))
@@ -241,9 +271,11 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     need = ("vhat",) if controller == "observer" else ("q", "qd", "vhat")
     for key in need:
         if key not in init:
-            raise ScenarioError(f"initial.{key} is missing: give one row per agent, shape ({n}, 2)")
-    q = _array(init.get("q", [[0.0, math.pi / 2]] * n), (n, robot.n_q), "initial.q")
-    qd = _array(init.get("qd", [[0.0, 0.0]] * n), (n, robot.n_q), "initial.qd")
+            width = robot.n_x if key == "vhat" else robot.n_q
+            raise ScenarioError(f"initial.{key} is missing: give one row per agent, shape ({n}, {width})")
+    q0 = [[0.0, math.pi / 2]] * n if robot.n_q == 2 else [[0.0] * robot.n_q] * n
+    q = _array(init.get("q", q0), (n, robot.n_q), "initial.q")
+    qd = _array(init.get("qd", [[0.0] * robot.n_q] * n), (n, robot.n_q), "initial.qd")
     vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat")
     a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
     a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
@@ -270,6 +302,50 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)
+
+
+SERIAL_MODELS = ("dh", "urdf")
+_COMMON = ("model", "tool", "gravity", "g", "base", "parameters", "base_map", "known_zeros", "armature", "friction")
+SERIAL_KEYS = {"dh": _COMMON + ("convention", "table"), "urdf": _COMMON + ("file", "base_link", "tip_link")}
+
+
+def serial_robot(r: dict) -> robots.SerialArm:
+    """A :class:`~mrmjax.robots.SerialArm` from a ``[robot]`` table with
+    ``model = "dh"`` (``table``, ``convention``) or ``"urdf"`` (``file``, relative
+    to the scenario file, ``base_link``, ``tip_link``); both take ``tool``,
+    ``gravity`` (false, true for ``[0, 0, -g]``, or a 3-vector), ``parameters``
+    (``"base"``/``"full"``), ``base_map`` (rows of ``K``: numbers, or tables of
+    parameter name to coefficient), ``known_zeros``, ``armature``, ``friction``."""
+    model = r["model"]
+    allowed = SERIAL_KEYS[model]
+    extra = sorted(set(r) - set(allowed))
+    if extra:
+        raise ScenarioError(f"robot.{extra[0]} does not apply to model = {model!r}; its keys are {', '.join(allowed)}")
+    grav = r.get("gravity", False)
+    if isinstance(grav, bool):
+        grav = [0.0, 0.0, -float(r.get("g", 9.81))] if grav else [0.0, 0.0, 0.0]
+    elif "g" in r:
+        raise ScenarioError("robot.g applies with gravity = true; with a gravity vector, drop robot.g")
+    grav = _array(grav, (3,), "robot.gravity")
+    tool = _array(r.get("tool", [0.0, 0.0, 0.0]), (3,), "robot.tool")
+    kw = dict(tool=tuple(tool), gravity=tuple(grav), parameters=r.get("parameters", "base"),
+              base_map=r.get("base_map"), known_zeros=r.get("known_zeros", False),
+              armature=r.get("armature", False), friction=r.get("friction", False))
+    if kw["parameters"] not in ("base", "full"):
+        raise ScenarioError(f"robot.parameters = {kw['parameters']!r}; use 'base' (minimal set, default) or 'full'")
+    try:
+        if model == "dh":
+            if "table" not in r:
+                raise ScenarioError("robot.table is missing: one table per joint, e.g. "
+                                    "{a = 1.0, alpha = 0.0, d = 0.0, mass = 1.0, com = [0.5, 0, 0]}")
+            return robots.from_dh(r["table"], convention=r.get("convention", "standard"), name="robot.table", **kw)
+        for key in ("file", "base_link", "tip_link"):
+            if key not in r:
+                raise ScenarioError(f"robot.{key} is missing: model = 'urdf' needs file (relative to the scenario "
+                                    "file), base_link and tip_link")
+        return robots.from_urdf(r["file"], r["base_link"], r["tip_link"], **kw)
+    except robots.ModelError as err:
+        raise ScenarioError(f"robot: {err}") from None
 
 
 def _integrator(c: dict) -> RK4 | Adaptive:

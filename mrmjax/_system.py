@@ -209,9 +209,18 @@ def initial_state(params: Params, q, qd, vhat, ahat_k, ahat_d, t0: float = 0.0) 
     n, robot = q.shape[0], params.robot
     s = State(q=q, qd=qd, vhat=vhat, xi=jnp.zeros_like(vhat), ahat_d=ahat_d, ahat_k=ahat_k,
               z=jnp.zeros_like(vhat), W=jnp.zeros((n, robot.n_x, robot.n_k), dtype), qd_mr=jnp.zeros_like(q))
+    return _filters_at_start(params, s, jnp.asarray(t0, dtype))
+
+
+@jax.jit
+def _filters_at_start(params: Params, s: State, t0: jax.Array) -> State:
+    """``z(0) = X(0)`` and ``q̇_mr(0)`` of :func:`initial_state`; jitted, since
+    eager evaluation compiles every primitive of a general robot model apart
+    (10 s for a serial arm's first scenario)."""
+    robot = params.robot
     x, _ = measure(params, s)
-    x0 = params.leader.derivatives(jnp.asarray(t0, dtype), 0)[0]
+    x0 = params.leader.derivatives(t0, 0)[0]
     e = consensus_error(params.graph, x, x0)
     qd_mr = jax.vmap(lambda q_, ak, v, e_: reference_velocity(robot, q_, ak, v, e_, params.gains.k5, params.w0, params.mu0)[0])(
-        q, ahat_k, vhat, e)
+        s.q, s.ahat_k, s.vhat, e)
     return s.replace(z=x, qd_mr=qd_mr)

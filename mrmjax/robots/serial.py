@@ -209,52 +209,62 @@ class SerialArm:
         return jax.jacfwd(jqd)(jnp.zeros(self.n_k, q.dtype))
 
     # -- dynamics, Eqs. (1) and (3) --------------------------------------------------
-    def _links(self, pi):
-        for b in range(self.n_q):
-            x = pi[10 * b:10 * b + 10]
-            inertia = jnp.stack([jnp.stack([x[4], x[5], x[6]]), jnp.stack([x[5], x[7], x[8]]),
-                                 jnp.stack([x[6], x[8], x[9]])])
-            yield x[0], x[1:4], inertia
-
-    def _extra(self, pi, which: int):
-        """Rotor inertias (which = 0) or frictions (1), or None."""
-        start = 10 * self.n_q
-        if which == 1 and self.armature:
-            start += self.n_q
-        return pi[start:start + self.n_q]
-
-    def _mass_matrix(self, q, pi):
-        """``M(q) = Σ_b [m J_vᵀJ_v + J_ωᵀ I J_ω + J_ωᵀ S(h) J_v − J_vᵀ S(h) J_ω] + diag(I_a)``,
-        ``h = m c``, from each link's kinetic energy ``½ m |v|² − vᵀ S(h) ω + ½ ωᵀ I ω``
-        (``v, ω`` of the link frame's origin in link coordinates, ``J_v, J_ω`` the
-        geometric Jacobian rotated into them)."""
+    # Everything is linear in π, so the model computes the basis once per q:
+    # M(q; π) = Σ_p π_p M_p(q), U(q; π) = Σ_p π_p U_p(q), and their q-derivatives
+    # by one jacfwd; M, C, G and Y_d are contractions of those (no nested AD).
+    def _energy_basis(self, q):
+        """``(M_p(q), U_p(q))``: (n, n, n_π) and (n_π,). Link b's kinetic energy
+        ``½ m |v|² − vᵀ S(h) ω + ½ ωᵀ I ω`` (``v, ω`` of its frame's origin, link
+        coordinates, ``= J_v q̇, J_ω q̇``, the geometric Jacobian rotated into the
+        link frame) gives ``M = Σ_b m J_vᵀJ_v + J_ωᵀ S(h) J_v − J_vᵀ S(h) J_ω + J_ωᵀ I J_ω``
+        (+ ``diag(I_a)``); ``U = −Σ_b gᵀ(m o_b + R_b h_b)``."""
         _, bodies, joints = self._walk(q, self._t_nominal)
-        n = self.n_q
-        m_q = jnp.zeros((n, n), q.dtype)
+        n, g = self.n_q, np.asarray(self.gravity)
         zero = jnp.zeros(3, q.dtype)
-        for b, ((rot, o), (m, h, inertia)) in enumerate(zip(bodies, self._links(pi))):
+        m_cols, u_cols = [], []
+        pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+        for b, (rot, o) in enumerate(bodies):
             jw = jnp.stack([joints[k][0] if k <= b else zero for k in range(n)], 1)
             jv = jnp.stack([jnp.cross(joints[k][0], o - joints[k][1]) if k <= b else zero for k in range(n)], 1)
             jv, jw = rot.T @ jv, rot.T @ jw
-            s = _jskew(h)
-            m_q = m_q + m * jv.T @ jv + jw.T @ inertia @ jw + jw.T @ s @ jv - jv.T @ s @ jw
+            m_cols.append(jv.T @ jv)
+            for a in range(3):
+                s_a = _skew(np.eye(3)[a])
+                m_cols.append(jw.T @ s_a @ jv - jv.T @ s_a @ jw)
+            for i, j in pairs:
+                outer = jnp.outer(jw[i], jw[j])
+                m_cols.append(outer if i == j else outer + outer.T)
+            rg = rot.T @ g
+            u_cols += [-(g @ o)] + [-rg[a] for a in range(3)] + [jnp.zeros((), q.dtype)] * 6
+        eye = jnp.eye(n, dtype=q.dtype)
         if self.armature:
-            m_q = m_q + jnp.diag(self._extra(pi, 0))
-        return m_q
+            m_cols += [jnp.outer(eye[j], eye[j]) for j in range(n)]
+            u_cols += [jnp.zeros((), q.dtype)] * n
+        if self.friction:
+            m_cols += [jnp.zeros((n, n), q.dtype)] * n
+            u_cols += [jnp.zeros((), q.dtype)] * n
+        return jnp.stack(m_cols, -1), jnp.stack(u_cols)
 
-    def _potential(self, q, pi):
-        """``U = −Σ_b gᵀ (m o_b + R_b h_b)``."""
-        _, bodies, _ = self._walk(q, self._t_nominal)
-        g = np.asarray(self.gravity)
-        return -sum(g @ (m * o + rot @ h) for (rot, o), (m, h, _) in zip(bodies, self._links(pi)))
+    def _basis(self, q):
+        """``(M_p, ∂M_p/∂q, ∂U_p/∂q)``: (n, n, n_π), (n, n, n_π, n), (n_π, n)."""
+        dmb, dub = jax.jacfwd(self._energy_basis)(q)
+        return self._energy_basis(q)[0], dmb, dub
 
-    def _coriolis_times(self, q, qd, x, pi):
-        """``C(q, q̇) x = ½[(∂M/∂q·q̇) x + (∂M/∂q·x) q̇ − ∇_q(q̇ᵀ M x)]`` (Christoffel form)."""
-        mass = lambda q_: self._mass_matrix(q_, pi)
-        dm_qd = jax.jvp(mass, (q,), (qd,))[1]
-        dm_x = jax.jvp(mass, (q,), (x,))[1]
-        grad = jax.grad(lambda q_: qd @ mass(q_) @ x)(q)
-        return 0.5 * (dm_qd @ x + dm_x @ qd - grad)
+    def _friction_basis(self, x):
+        """(n, n_π): ``F_v x`` as a map of ``π`` (zero without friction)."""
+        y = jnp.zeros((self.n_q, self.n_pi), x.dtype)
+        return y.at[:, self.n_pi - self.n_q:].set(jnp.diag(x)) if self.friction else y
+
+    def _regressor_basis(self, q, qd, qd_r, qdd_r):
+        """``Y_π`` (n, n_π): ``M q̈_r + C(q, q̇) q̇_r (+ F_v q̇_r) + G`` per parameter,
+        ``C(q, q̇) x = ½[(∂M/∂q·q̇) x + (∂M/∂q·x) q̇ − ∇_q(q̇ᵀ M x)]`` (Christoffel)."""
+        mb, dmb, dub = self._basis(q)
+        c = 0.5 * (jnp.einsum("ijpk,k,j->ip", dmb, qd, qd_r) + jnp.einsum("ijpk,k,j->ip", dmb, qd_r, qd)
+                   - jnp.einsum("jkpi,j,k->ip", dmb, qd, qd_r))
+        return jnp.einsum("ijp,j->ip", mb, qdd_r) + c + self._friction_basis(qd_r) + dub.T
+
+    def _mass_matrix(self, q, pi):
+        return self._energy_basis(q)[0] @ pi
 
     def inertia(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         """``M(q)`` of Eq. (1) at ``π = P a_d``."""
@@ -272,30 +282,24 @@ class SerialArm:
         with viscous friction (then ``Ṁ − 2(C + F_v)`` is skew minus ``2F_v ≥ 0``,
         which keeps the passivity the proofs use)."""
         c = self.christoffel(q, qd, a_d)
-        return c + jnp.diag(self._extra(self.full_params(a_d), 1)) if self.friction else c
+        return c + jnp.diag(self.full_params(a_d)[self.n_pi - self.n_q:]) if self.friction else c
 
     def gravity_torque(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         """``G(q) = ∂U/∂q``, ``U = −Σ_b m_b gᵀ p_cb(q)``."""
-        return jax.grad(self._potential)(q, self.full_params(a_d))
+        return jax.jacfwd(lambda q_: self._energy_basis(q_)[1])(q).T @ self.full_params(a_d)
 
     def inverse_dynamics(self, q, qd, qd_r, qdd_r, pi):
         """``M q̈_r + C(q, q̇) q̇_r (+ F_v q̇_r) + G`` at full parameters ``π``."""
-        out = self._mass_matrix(q, pi) @ qdd_r + self._coriolis_times(q, qd, qd_r, pi)
-        if self.friction:
-            out = out + self._extra(pi, 1) * qd_r
-        if any(self.gravity):
-            out = out + jax.grad(self._potential)(q, pi)
-        return out
+        return self._regressor_basis(q, qd, qd_r, qdd_r) @ pi
 
     def full_regressor(self, q, qd, qd_r, qdd_r) -> jax.Array:
         """``Y_π`` with ``Y_π π`` = :meth:`inverse_dynamics` (n_q × n_π)."""
-        return jax.jacfwd(lambda pi: self.inverse_dynamics(q, qd, qd_r, qdd_r, pi))(jnp.zeros(self.n_pi, q.dtype))
+        return self._regressor_basis(q, qd, qd_r, qdd_r)
 
     def dynamic_regressor(self, q: jax.Array, qd: jax.Array, qd_r: jax.Array, qdd_r: jax.Array) -> jax.Array:
-        """Eq. (3): ``Y_d = ∂/∂a_d [M q̈_r + C(q, q̇) q̇_r + G]`` at ``π = P a_d``, by
-        ``jacfwd`` (exact: linear in ``a_d``)."""
-        f = lambda a_d: self.inverse_dynamics(q, qd, qd_r, qdd_r, self.full_params(a_d))
-        return jax.jacfwd(f)(jnp.zeros(self.n_d, q.dtype))
+        """Eq. (3): ``Y_d = ∂/∂a_d [M q̈_r + C(q, q̇) q̇_r + G] = Y_π P`` (exact: the
+        bracket is linear in ``π = P a_d``; Property 2)."""
+        return self._regressor_basis(q, qd, qd_r, qdd_r) @ jnp.asarray(np.asarray(self.param_map))
 
 
 # -- building --------------------------------------------------------------------------
@@ -419,7 +423,7 @@ def build(name: str, chain: list, bodies: list, tool, gravity, *, armature=None,
         raise ModelError(f"{where}: parameters = {parameters!r}; use 'base' (the minimal set) or 'full'")
     free = np.asarray(pi_nominal) != 0.0 if known_zeros else np.ones(arm.n_pi, bool)
     if base_map is not None:
-        k = np.asarray(base_map, float)
+        k = _base_map_matrix(base_map, arm.pi_names, where)
         if k.ndim != 2 or k.shape[1] != arm.n_pi:
             raise ModelError(f"{where}: base_map must be a matrix with {arm.n_pi} columns (one per inertial "
                              f"parameter: {', '.join(arm.pi_names)}), got shape {k.shape}")
@@ -442,14 +446,36 @@ def build(name: str, chain: list, bodies: list, tool, gravity, *, armature=None,
     return dataclasses.replace(arm, n_d=k.shape[0], d_names=tuple(names), base_map=_tup(k), param_map=_tup(p))
 
 
+def _base_map_matrix(rows, pi_names, where) -> np.ndarray:
+    """``K`` from rows that are either ``n_π`` numbers or ``{parameter name: coefficient}``."""
+    if isinstance(rows, np.ndarray) or not any(isinstance(r, dict) for r in rows):
+        return np.asarray(rows, float)
+    k = np.zeros((len(rows), len(pi_names)))
+    for i, row in enumerate(rows):
+        if not isinstance(row, dict):
+            raise ModelError(f"{where}: base_map row {i + 1}: give every row as numbers or every row as a table")
+        for name, coef in row.items():
+            if name not in pi_names:
+                raise ModelError(f"{where}: base_map row {i + 1} names {name!r}, not an inertial parameter; "
+                                 f"they are {', '.join(pi_names)}")
+            k[i, pi_names.index(name)] = float(coef)
+    return k
+
+
 # -- base parameters ------------------------------------------------------------------
 def stacked_regressor(arm: SerialArm, n_samples: int = 200, seed: int = 0) -> np.ndarray:
     """``Y_π`` at ``n_samples`` random ``(q, q̇, q̇_r, q̈_r)``, stacked ((n_samples·n_q) × n_π)."""
     rng = np.random.default_rng(seed)
     q = rng.uniform(-np.pi, np.pi, (n_samples, arm.n_q))
     rest = [rng.normal(size=(n_samples, arm.n_q)) for _ in range(3)]
-    y = jax.jit(jax.vmap(arm.full_regressor))(q, *rest)
+    y = _stacked(arm, jnp.asarray(q), *(jnp.asarray(r) for r in rest))
     return np.asarray(y).reshape(-1, arm.n_pi)
+
+
+@jax.jit(static_argnums=0)
+def _stacked(arm, q, qd, qd_r, qdd_r):
+    # Module level, so an equal description (a hashable arm) reuses the compiled program.
+    return jax.vmap(arm.full_regressor)(q, qd, qd_r, qdd_r)
 
 
 def pivoted_qr(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

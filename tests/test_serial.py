@@ -1,0 +1,358 @@
+"""The general serial arm (spec section 9): against hand derivations (the
+paper's arm, an independent Lagrangian), Pinocchio and MuJoCo, Properties 1-2,
+base parameters, and every description it rejects."""
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrmjax
+from mrmjax.robots import ModelError, from_dh, from_urdf
+from mrmjax.robots.planar2 import PlanarTwoLink
+
+DATA = pathlib.Path(__file__).parent / "data"
+# The paper's arm with every value distinct, so that a swap shows.
+L1, L2, M1, M2, LG1, LG2, G = 1.0, 1.2, 1.3, 0.7, 0.45, 0.65, 9.81
+BODY = dict(l1=L1, l2=L2, m1=M1, m2=M2, lg1=LG1, lg2=LG2)
+rng = np.random.default_rng(7)
+
+
+def paper_dh(convention, gravity, **kw):
+    if convention == "standard":  # frame i at the end of link i
+        table = [dict(a=L1, mass=M1, com=[LG1 - L1, 0, 0]), dict(a=L2, mass=M2, com=[LG2 - L2, 0, 0])]
+        tool = (0.0, 0.0, 0.0)
+    else:  # frame i on joint i
+        table = [dict(mass=M1, com=[LG1, 0, 0]), dict(a=L1, mass=M2, com=[LG2, 0, 0])]
+        tool = (L2, 0.0, 0.0)
+    return from_dh(table, convention=convention, tool=tool, gravity=(0.0, -G, 0.0) if gravity else (0, 0, 0), **kw)
+
+
+def rand(n, k=1, batch=4):
+    return [jnp.asarray(rng.normal(size=(batch, n))) for _ in range(k)]
+
+
+_EVALS = {}
+
+
+def evaluate(arm, q, qd, qdr, qddr, a_k=None, a_d=None):
+    """Every model quantity at a batch of arguments, one compiled program per arm
+    (eager evaluation would compile each primitive apart)."""
+    if arm not in _EVALS:
+        def f(q, qd, qdr, qddr, ak, ad):
+            return dict(M=arm.inertia(q, ad), C=arm.coriolis(q, qd, ad), Cs=arm.christoffel(q, qd, ad),
+                        G=arm.gravity_torque(q, ad), Mdot=jax.jacfwd(arm.inertia)(q, ad) @ qd,
+                        Y=arm.dynamic_regressor(q, qd, qdr, qddr), Ypi=arm.full_regressor(q, qd, qdr, qddr),
+                        X=arm.forward_kinematics(q, ak), J=arm.jacobian(q, ak), Yk=arm.kinematic_regressor(q, qd),
+                        p=arm.tool_position(q, ak))
+        _EVALS[arm] = jax.jit(jax.vmap(f, in_axes=(0, 0, 0, 0, None, None)))
+    ak0, ad0 = arm.nominal_params()
+    out = _EVALS[arm](q, qd, qdr, qddr, ak0 if a_k is None else a_k, ad0 if a_d is None else a_d)
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def rel(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+@pytest.fixture(scope="module")
+def arm3():
+    return from_urdf(DATA / "arm3.urdf", "world_base", "tool_link", tool=(0.05, -0.02, 0.03))
+
+
+@pytest.fixture(scope="module")
+def planar2r():
+    return from_urdf(DATA / "planar2r.urdf", "base", "hand", tool=(0.1, 0.02, 0.0), gravity=(0.0, -9.81, 0.0))
+
+
+# -- the paper's arm ------------------------------------------------------------------------
+@pytest.mark.parametrize("convention,gravity", [("standard", False), ("modified", True)])
+def test_paper_arm_matches_closed_form_and_lagrangian(convention, gravity):
+    """M, C, G, X, J, Y_k and Y_d a_d of the DH-built arm against planar2's closed
+    forms, and M, G against T, U of the two point masses summed by hand."""
+    arm = paper_dh(convention, gravity, known_zeros=True)
+    ref = PlanarTwoLink(gravity=gravity)
+    ak, ad = arm.nominal_params()
+    np.testing.assert_allclose(ak, [L1, L2], rtol=1e-15)
+    ak0, ad0 = ref.kinematic_params(BODY), ref.dynamic_params(BODY)
+
+    def lagrangian_m_g(q):
+        def pc(q_):  # centres of mass
+            c1 = jnp.array([jnp.cos(q_[0]), jnp.sin(q_[0])])
+            c12 = jnp.array([jnp.cos(q_[0] + q_[1]), jnp.sin(q_[0] + q_[1])])
+            return LG1 * c1, L1 * c1 + LG2 * c12
+        def kinetic(qd):
+            v1, v2 = jax.jvp(pc, (q,), (qd,))[1]
+            return 0.5 * (M1 * v1 @ v1 + M2 * v2 @ v2)
+        potential = lambda q_: (M1 * pc(q_)[0][1] + M2 * pc(q_)[1][1]) * (G if gravity else 0.0)
+        return jax.hessian(kinetic)(jnp.zeros(2)), jax.grad(potential)(q)
+
+    def closed(q, qd, qdr, qddr):
+        m_l, g_l = lagrangian_m_g(q)
+        return dict(ML=m_l, GL=g_l, M=ref.inertia(q, ad0), C=ref.coriolis(q, qd, ad0), X=ref.forward_kinematics(q, ak0),
+                    J=ref.jacobian(q, ak0), Yk=ref.kinematic_regressor(q, qd),
+                    tau=ref.dynamic_regressor(q, qd, qdr, qddr) @ ad0)
+
+    args = rand(2, 4)
+    got = evaluate(arm, *args)
+    want = {k: np.asarray(v) for k, v in jax.jit(jax.vmap(closed))(*args).items()}
+    assert rel(got["M"], want["ML"]) < 1e-13
+    assert np.max(np.abs(got["G"] - want["GL"])) < 1e-12 * (1 + np.max(np.abs(want["GL"])))
+    assert rel(got["M"], want["M"]) < 1e-13
+    assert rel(got["Cs"], want["C"]) < 1e-13
+    for key in ("X", "J", "Yk"):
+        assert rel(got[key], want[key]) < 1e-14, key
+    assert rel(np.einsum("bij,j->bi", got["Y"], ad), want["tau"]) < 1e-13
+
+
+def _theta_rows(arm, gravity):
+    """The paper's θ1..θ5 as rows over the modified-DH arm's π (link frames on the joints)."""
+    k = np.zeros((5 if gravity else 3, arm.n_pi))
+    ix = arm.pi_names.index
+    k[0, [ix("link1.Izz"), ix("link2.Izz"), ix("link2.m")]] = [1.0, 1.0, L1**2]
+    k[1, ix("link2.mcx")] = L1
+    k[2, ix("link2.Izz")] = 1.0
+    if gravity:
+        k[3, [ix("link1.mcx"), ix("link2.m")]] = [G, G * L1]
+        k[4, ix("link2.mcx")] = G
+    return k
+
+
+@pytest.mark.parametrize("gravity", [False, True], ids=["no-gravity", "gravity"])
+def test_paper_arm_base_parameters(gravity):
+    """Base sets: the full 10-per-link model of a planar 2R has the classical
+    4 (no gravity: ZZ1R, ZZ2, MX2, MY2) or 6 (+ MX1R, MY1); with the point
+    masses' zero entries known, 3 or 4, spanning exactly what θ1..θ5 span (θ5 = g θ2 / l1)."""
+    full = paper_dh("modified", gravity)
+    assert full.n_d == (6 if gravity else 4)
+    arm = paper_dh("modified", gravity, known_zeros=True)
+    assert arm.n_d == (4 if gravity else 3)
+    k, theta = np.asarray(arm.base_map), _theta_rows(arm, gravity)
+    assert np.linalg.matrix_rank(theta, tol=1e-10) == arm.n_d
+    assert np.linalg.matrix_rank(np.vstack([k, theta]), tol=1e-10) == arm.n_d
+    # The paper's coordinates as an explicit base map: a_d = θ exactly.
+    if not gravity:
+        user = paper_dh("modified", gravity, known_zeros=True, base_map=theta)
+        np.testing.assert_allclose(user.nominal_params()[1], PlanarTwoLink().dynamic_params(BODY), rtol=1e-14)
+
+
+def test_base_map_that_misses_the_identifiable_space_is_rejected():
+    arm = paper_dh("modified", False, known_zeros=True)
+    theta = _theta_rows(arm, False)
+    with pytest.raises(ModelError, match="do not span"):
+        paper_dh("modified", False, known_zeros=True, base_map=np.vstack([theta[:2], np.eye(arm.n_pi)[0]]))
+    with pytest.raises(ModelError, match="independent rows"):
+        paper_dh("modified", False, known_zeros=True, base_map=theta[:2])
+    with pytest.raises(ModelError, match="not an inertial parameter"):
+        paper_dh("modified", False, known_zeros=True, base_map=[{"link3.m": 1.0}] * 3)
+
+
+# -- any arm: invariants --------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["arm3", "planar2r"])
+def test_properties_1_and_2(name, request):
+    """Property 1: ξᵀ(Ṁ − 2C)ξ = 0 with Ṁ by jax.jacfwd; Property 2:
+    Y_d a_d = M q̈_r + C q̇_r + G; J q̇ = Y_k a_k (Eq. (6)) at a random a_k; and
+    the base set reproduces the full π: Y_d β = Y_π π."""
+    arm = request.getfixturevalue(name)
+    q, qd, qdr, qddr, xi = rand(arm.n_q, 5)
+    ak_r = jnp.asarray(rng.normal(size=arm.n_k))
+    out = evaluate(arm, q, qd, qdr, qddr, a_k=ak_r)
+    _, ad = arm.nominal_params()
+    skew = out["Mdot"] - 2 * out["C"]
+    assert np.max(np.abs(np.einsum("bi,bij,bj->b", xi, skew, xi))) < 1e-12 * np.max(np.abs(out["Mdot"]))
+    lhs = out["Y"] @ np.asarray(ad)
+    rhs = (np.einsum("bij,bj->bi", out["M"], qddr) + np.einsum("bij,bj->bi", out["C"], qdr) + out["G"])
+    assert rel(lhs, rhs) < 1e-12
+    assert rel(np.einsum("bij,bj->bi", out["J"], qd), out["Yk"] @ np.asarray(ak_r)) < 1e-13
+    assert rel(lhs, out["Ypi"] @ np.asarray(arm.pi_nominal)) < 1e-12
+
+
+def test_base_set_size_is_the_rank_of_pinocchios_regressor(arm3):
+    pin = pytest.importorskip("pinocchio")
+    model = pin.buildModelFromUrdf(str(DATA / "arm3.urdf"))
+    data = model.createData()
+    rows = [pin.computeJointTorqueRegressor(model, data, _pin_q(model, q), v, a).copy()
+            for q, v, a in rng.normal(size=(40, 3, 3))]
+    sv = np.linalg.svd(np.vstack(rows), compute_uv=False)
+    assert arm3.n_d == int(np.sum(sv > 1e-10 * sv[0])) < arm3.n_pi
+
+
+# -- against Pinocchio and MuJoCo ---------------------------------------------------------
+def _pin_q(model, q):
+    """Pinocchio's configuration: (cos, sin) for a continuous joint."""
+    out = []
+    for j in model.joints[1:]:
+        out += [np.cos(q[j.idx_v]), np.sin(q[j.idx_v])] if j.nq == 2 else [q[j.idx_v]]
+    return np.array(out)
+
+
+def _pin_order(y):
+    """Pinocchio's per-link [m, mc, Ixx, Ixy, Iyy, Ixz, Iyz, Izz] columns to ours [.., Ixz, Iyy, ..]."""
+    n = y.shape[-1] // 10
+    perm = np.concatenate([10 * b + np.array([0, 1, 2, 3, 4, 5, 7, 6, 8, 9]) for b in range(n)])
+    return y[..., perm]
+
+
+CASES = [("arm3", "arm3.urdf", "tool_link", (0.05, -0.02, 0.03), (0.0, 0.0, -9.81)),
+         ("planar2r", "planar2r.urdf", "hand", (0.1, 0.02, 0.0), (0.0, -9.81, 0.0))]
+
+
+@pytest.mark.parametrize("name,file,tip,tool,gravity", CASES, ids=[c[0] for c in CASES])
+def test_against_pinocchio(name, file, tip, tool, gravity, request):
+    """M (crba, symmetrised), C(q, q̇) q̇ (computeCoriolisMatrix), G, rnea, the
+    tool position, and the Slotine–Li regressor from computeJointTorqueRegressor
+    (spec section 9), each to 1e-9 relative."""
+    pin = pytest.importorskip("pinocchio")
+    arm = request.getfixturevalue(name)
+    model = pin.buildModelFromUrdf(str(DATA / file))
+    model.gravity.linear = np.asarray(gravity)
+    data = model.createData()
+    pi = np.asarray(arm.pi_nominal)
+    pin_pi = np.concatenate([model.inertias[i].toDynamicParameters() for i in range(1, model.njoints)])
+    assert rel(pi, _pin_order(pin_pi)) < 1e-12
+    q, v, a, qr, qrr = (rng.normal(size=(4, arm.n_q)) for _ in range(5))
+    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, qr, qrr)))
+    tau = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)))["Ypi"] @ pi
+    worst = 0.0
+    for b in range(4):
+        pq = _pin_q(model, q[b])
+        m = pin.crba(model, data, pq)
+        m = np.triu(m) + np.triu(m, 1).T
+        z = np.zeros(arm.n_q)
+        reg = lambda vel, acc: _pin_order(pin.computeJointTorqueRegressor(model, data, pq, vel, acc).copy())
+        y_sl = reg(z, qrr[b]) + 0.5 * (reg(v[b] + qr[b], z) - reg(v[b], z) - reg(qr[b], z) + reg(z, z))
+        cv = pin.computeCoriolisMatrix(model, data, pq, v[b]) @ v[b]
+        g = pin.computeGeneralizedGravity(model, data, pq)
+        rnea = pin.rnea(model, data, pq, v[b], a[b])
+        pin.forwardKinematics(model, data, pq)
+        pin.updateFramePlacements(model, data)
+        tool_pos = data.oMf[model.getFrameId(tip)].act(np.asarray(tool))
+        errs = [rel(out["M"][b], m), rel(out["C"][b] @ v[b], cv), rel(out["G"][b], g), rel(tau[b], rnea),
+                rel(out["Ypi"][b], y_sl), rel(out["p"][b], tool_pos)]
+        worst = max(worst, *errs)
+        assert max(errs) < 1e-9, errs
+    print(f"{name}: Pinocchio max relative difference {worst:.1e}")
+
+
+@pytest.mark.parametrize("name,file,tip,tool,gravity", CASES, ids=[c[0] for c in CASES])
+def test_against_mujoco(name, file, tip, tool, gravity, request):
+    """M (mj_fullM), C q̇ + G (qfrc_bias) and inverse dynamics (mj_inverse), MuJoCo
+    loading the same URDF; armature, damping, limits and contacts off."""
+    mujoco = pytest.importorskip("mujoco")
+    arm = request.getfixturevalue(name)
+    mj = mujoco.MjModel.from_xml_path(str(DATA / file))
+    mj.opt.gravity[:] = gravity
+    mj.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    assert not np.any(mj.dof_armature) and not np.any(mj.dof_damping)
+    d = mujoco.MjData(mj)
+    _, ad = arm.nominal_params()
+    q, v, a = (rng.normal(size=(4, arm.n_q)) for _ in range(3))
+    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)))
+    worst = 0.0
+    for b in range(4):
+        d.qpos[:], d.qvel[:], d.qacc[:] = q[b], v[b], a[b]
+        mujoco.mj_forward(mj, d)
+        m = np.zeros((mj.nv, mj.nv))
+        mujoco.mj_fullM(mj, d, m)
+        bias = d.qfrc_bias.copy()
+        d.qacc[:] = a[b]
+        mujoco.mj_inverse(mj, d)
+        errs = [rel(out["M"][b], m), rel(out["C"][b] @ v[b] + out["G"][b], bias),
+                rel(out["Y"][b] @ np.asarray(ad), d.qfrc_inverse)]
+        worst = max(worst, *errs)
+        assert max(errs) < 1e-9, errs
+    print(f"{name}: MuJoCo max relative difference {worst:.1e}")
+
+
+def test_armature_and_friction():
+    """Rotor inertia adds I_a q̈_r (column q̈_r), viscous friction F_v q̇_r."""
+    table = [dict(a=0.8, alpha=0.0, d=0.1, mass=1.1, com=[-0.3, 0.02, 0.01], inertia=[0.02, 0.001, 0, 0.03, 0, 0.025],
+                  armature=0.05, damping=0.4),
+             dict(a=0.6, mass=0.7, com=[-0.25, 0.0, 0.03], inertia=[0.01, 0, 0.002, 0.02, 0, 0.018], armature=0.03,
+                  damping=0.2)]
+    plain = from_dh(table, gravity=(0, 0, -9.81), parameters="full")
+    arm = from_dh(table, gravity=(0, 0, -9.81), armature=True, friction=True, parameters="full")
+    assert (arm.n_x, arm.n_pi) == (2, 24)
+    args = rand(2, 4)
+    got, base = evaluate(arm, *args), evaluate(plain, *args)
+    q, qd, qdr, qddr = (np.asarray(x) for x in args)
+    want = base["Y"] @ np.asarray(plain.pi_nominal) + np.array([0.05, 0.03]) * qddr + np.array([0.4, 0.2]) * qdr
+    assert rel(got["Y"] @ np.asarray(arm.pi_nominal), want) < 1e-12
+    np.testing.assert_allclose(got["M"] - base["M"], np.broadcast_to(np.diag([0.05, 0.03]), got["M"].shape), atol=1e-14)
+    np.testing.assert_allclose(got["C"] - got["Cs"], np.broadcast_to(np.diag([0.4, 0.2]), got["M"].shape), atol=1e-14)
+
+
+# -- bad descriptions -----------------------------------------------------------------------
+LINK = '<link name="{0}"><inertial><mass value="{1}"/><inertia ixx="0.01" iyy="0.01" izz="0.01"/></inertial></link>'
+JOINT = ('<joint name="{0}" type="{1}"><parent link="{2}"/><child link="{3}"/><origin xyz="{4}"/>'
+         '<axis xyz="0 0 1"/></joint>')
+
+
+def _urdf(tmp_path, links, joints, name="bad.urdf"):
+    path = tmp_path / name
+    path.write_text("<robot name='r'>" + "".join(links) + "".join(joints) + "</robot>")
+    return path
+
+
+def _chain(kind2="revolute", mass2="1.0", extra_links=(), extra_joints=()):
+    links = [LINK.format("base", 1.0), LINK.format("l1", 1.0), LINK.format("l2", mass2), *extra_links]
+    joints = [JOINT.format("j1", "revolute", "base", "l1", "0 0 0.1"), JOINT.format("j2", kind2, "l1", "l2", "0.5 0 0"),
+              *extra_joints]
+    return links, joints
+
+
+@pytest.mark.parametrize("case,match", [
+    ("floating", "floating"), ("planar", "planar"), ("prismatic", "prismatic"), ("zero mass", "mass = 0.0"),
+    ("negative mass", "mass = -1.0"), ("not pd", "not positive definite"), ("triangle", "triangle"),
+    ("missing link", "'ghost'"), ("loop", "closed loop"), ("branching", "branches"), ("no base", "'nowhere'"),
+    ("redundant", "Assumption 2"), ("side branch", "branches off")])
+def test_bad_urdf(tmp_path, case, match):
+    base, tip = "base", "l2"
+    if case in ("floating", "planar", "prismatic"):
+        links, joints = _chain(kind2=case)
+    elif case == "zero mass":
+        links, joints = _chain(mass2="0.0")
+    elif case == "negative mass":
+        links, joints = _chain(mass2="-1.0")
+    elif case in ("not pd", "triangle"):
+        ixx = "-0.01" if case == "not pd" else "0.001"
+        bad = f'<link name="l3"><inertial><mass value="1"/><inertia ixx="{ixx}" iyy="0.001" izz="0.01"/></inertial></link>'
+        links, joints = _chain(extra_links=[bad], extra_joints=[JOINT.format("j3", "revolute", "l2", "l3", "0.4 0 0")])
+        tip = "l3"
+    elif case == "missing link":
+        links, joints = _chain(extra_joints=[JOINT.format("j3", "revolute", "l2", "ghost", "0.4 0 0")])
+    elif case == "loop":
+        links, joints = _chain(extra_joints=[JOINT.format("j3", "revolute", "base", "l2", "0.4 0 0")])
+    elif case == "branching":
+        links, joints = _chain(extra_links=[LINK.format("l3", 1.0)],
+                               extra_joints=[JOINT.format("j3", "revolute", "l1", "l3", "0.4 0 0")])
+        tip = None
+    elif case == "no base":
+        links, joints = _chain()
+        base = "nowhere"
+    elif case == "redundant":
+        links, joints = _chain(extra_links=[LINK.format("l3", 1.0)],
+                               extra_joints=[JOINT.format("j3", "revolute", "l2", "l3", "0.4 0 0")])
+        tip = "l3"
+    else:  # a moving joint hanging off the chain
+        links, joints = _chain(extra_links=[LINK.format("l3", 1.0)],
+                               extra_joints=[JOINT.format("j3", "revolute", "l1", "l3", "0.4 0 0")])
+    path = _urdf(tmp_path, links, joints)
+    with pytest.raises(ModelError, match=match) as err:
+        from_urdf(path, base, tip, tool=(0.3, 0.0, 0.0))
+    assert "bad.urdf" in str(err.value)
+
+
+def test_good_small_urdf_and_bad_dh(tmp_path):
+    """The chain the bad cases start from loads (a planar 2R); DH rejects prismatic rows."""
+    arm = from_urdf(_urdf(tmp_path, *_chain()), "base", "l2", tool=(0.3, 0.0, 0.0), parameters="full")
+    assert (arm.n_q, arm.n_x, arm.k_names) == (2, 2, ("j2.x", "tool.x"))
+    with pytest.raises(ModelError, match="prismatic"):
+        from_dh([dict(a=1.0, mass=1.0, joint="prismatic"), dict(a=1.0, mass=1.0)])
+    with pytest.raises(ModelError, match="Assumption 2"):
+        from_dh([dict(a=1.0, mass=1.0), dict(a=1.0, mass=1.0), dict(a=1.0, mass=1.0)])
+    with pytest.raises(ModelError, match="mass = 0"):
+        from_dh([dict(a=1.0, mass=0.0), dict(a=1.0, mass=1.0)])
