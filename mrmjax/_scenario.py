@@ -25,7 +25,9 @@ from mrmjax._integrate import RK4, Adaptive
 from mrmjax._leader import Circle
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
 
-BUILTIN = ("sim1a", "sim1b", "sim2", "sim3", "planar2_generic")
+BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
+#: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model.
+EMBEDDED = BUILTIN + ("planar2_generic",)
 
 #: Defaults for what a file may omit: the paper's gains and arm, spec section 8.
 DEFAULTS: dict[str, Any] = {
@@ -100,12 +102,12 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
         cfg, where = copy.deepcopy(source), "<dict>"
     else:
         where = str(source)
-        if where in BUILTIN:
+        if where in EMBEDDED:
             text = _builtin_text(where)
         else:
             p = pathlib.Path(where)
             if not p.is_file():
-                raise ScenarioError(f"scenario {where!r} is neither an embedded name ({', '.join(BUILTIN)}) nor a file")
+                raise ScenarioError(f"scenario {where!r} is neither an embedded name ({', '.join(EMBEDDED)}) nor a file")
             text = p.read_text()
         try:
             cfg = tomllib.loads(text)
@@ -114,10 +116,10 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
     _check_keys(cfg, SCHEMA, "")
     rob = cfg.get("robot", {})
     if "file" in rob and not isinstance(source, dict):  # a robot file is relative to the scenario file
-        rob["file"] = str(pathlib.Path(where).parent / rob["file"]) if where not in BUILTIN else str(
+        rob["file"] = str(pathlib.Path(where).parent / rob["file"]) if where not in EMBEDDED else str(
             importlib.resources.files("mrmjax.scenarios").joinpath(rob["file"]))
     parent = cfg.pop("extends", None)
-    if parent is not None and parent not in BUILTIN and not isinstance(source, dict):
+    if parent is not None and parent not in EMBEDDED and not isinstance(source, dict):
         sibling = pathlib.Path(where).parent / parent  # a relative path is relative to the extending file
         parent = str(sibling) if sibling.is_file() else parent
     if parent is not None:
@@ -180,7 +182,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
         _check_keys(overrides, SCHEMA, "")
         cfg = _merge(cfg, overrides)
     defaults = DEFAULTS
-    if (_model(cfg) or "planar2") != "planar2":  # the paper arm's defaults are not a serial arm's
+    if _model(cfg) in SERIAL_MODELS:  # the paper arm's defaults are not a serial arm's
         defaults = {**DEFAULTS, "robot": {"gravity": False}}
     cfg = _merge(defaults, cfg)
     name = cfg.get("name", pathlib.Path(str(source)).stem if not isinstance(source, dict) else "scenario")

@@ -273,14 +273,15 @@ def test_armature_and_friction():
                   armature=0.05, damping=0.4),
              dict(a=0.6, mass=0.7, com=[-0.25, 0.0, 0.03], inertia=[0.01, 0, 0.002, 0.02, 0, 0.018], armature=0.03,
                   damping=0.2)]
-    plain = from_dh(table, gravity=(0, 0, -9.81), parameters="full")
     arm = from_dh(table, gravity=(0, 0, -9.81), armature=True, friction=True, parameters="full")
-    assert (arm.n_x, arm.n_pi) == (2, 24)
+    assert (arm.n_x, arm.n_pi) == (2, 24) and arm.pi_names[-4:] == ("joint1.Ia", "joint2.Ia", "joint1.Fv", "joint2.Fv")
+    pi = np.asarray(arm.pi_nominal)
+    rigid = jnp.asarray(np.concatenate([pi[:20], np.zeros(4)]))  # the same links without rotors and friction
     args = rand(2, 4)
-    got, base = evaluate(arm, *args), evaluate(plain, *args)
+    got, base = evaluate(arm, *args), evaluate(arm, *args, a_d=rigid)
     q, qd, qdr, qddr = (np.asarray(x) for x in args)
-    want = base["Y"] @ np.asarray(plain.pi_nominal) + np.array([0.05, 0.03]) * qddr + np.array([0.4, 0.2]) * qdr
-    assert rel(got["Y"] @ np.asarray(arm.pi_nominal), want) < 1e-12
+    want = base["Y"] @ np.asarray(rigid) + np.array([0.05, 0.03]) * qddr + np.array([0.4, 0.2]) * qdr
+    assert rel(got["Y"] @ pi, want) < 1e-12
     np.testing.assert_allclose(got["M"] - base["M"], np.broadcast_to(np.diag([0.05, 0.03]), got["M"].shape), atol=1e-14)
     np.testing.assert_allclose(got["C"] - got["Cs"], np.broadcast_to(np.diag([0.4, 0.2]), got["M"].shape), atol=1e-14)
 
@@ -356,3 +357,73 @@ def test_good_small_urdf_and_bad_dh(tmp_path):
         from_dh([dict(a=1.0, mass=1.0), dict(a=1.0, mass=1.0), dict(a=1.0, mass=1.0)])
     with pytest.raises(ModelError, match="mass = 0"):
         from_dh([dict(a=1.0, mass=0.0), dict(a=1.0, mass=1.0)])
+
+
+# -- scenarios --------------------------------------------------------------------------------
+def test_planar2_generic_field_equals_sim2():
+    """The embedded planar2_generic (DH arm, θ1..θ3 through its base map) has
+    sim2's parameters and vector field: at t = 0 (agent 4 singular, damped) and
+    at a random state, through the generic path (closed form not applicable)."""
+    from mrmjax import _closed_form
+    gen, ref = mrmjax.load_scenario("planar2_generic"), mrmjax.load_scenario("sim2")
+    assert not _closed_form.applies(gen.params) and _closed_form.applies(ref.params)
+    np.testing.assert_allclose(gen.params.a_d, ref.params.a_d, rtol=1e-15)
+    np.testing.assert_allclose(gen.params.a_k, ref.params.a_k, rtol=1e-15)
+    field = lambda p, y, t: mrmjax.evaluate(p, y, t)[0]
+    states = [gen.state0, gen.state0.replace(q=gen.state0.q + 0.3, qd=-gen.state0.qd, ahat_d=gen.state0.ahat_d * 1.7)]
+    for y in states:
+        a = jax.jit(field)(gen.params, y, jnp.asarray(0.4))
+        b = jax.jit(field)(ref.params, y, jnp.asarray(0.4))
+        for x, z in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+            assert np.max(np.abs(x - z)) <= 1e-11 * (1 + np.max(np.abs(z)))
+
+
+@pytest.mark.slow
+def test_planar2_generic_rollout_equals_sim2():
+    """X of planar2_generic and sim2 over the stiff start (0.05 s, RK4 at 2.5e-5)
+    to 1e-9 m. Slow: the generic field's rollout compiles for ≈ 40 s here."""
+    gen, ref = mrmjax.load_scenario("planar2_generic"), mrmjax.load_scenario("sim2")
+    run = lambda sc: mrmjax.simulate(sc.params, sc.state0, 0.05, save_every=0.01, integrator=mrmjax.RK4(dt=2.5e-5))
+    assert np.max(np.abs(run(gen).ys["X"] - run(ref).ys["X"])) < 1e-9
+
+
+def test_scenario_keys(tmp_path):
+    """model = "urdf" with a file relative to the scenario; bad keys and models named."""
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text((DATA / "planar2r.urdf").read_text())
+    sub = tmp_path / "runs"
+    sub.mkdir()
+    (sub / "s.toml").write_text('extends = "sim2"\n[robot]\nmodel = "urdf"\nfile = "../arm.urdf"\n'
+                                'base_link = "base"\ntip_link = "hand"\ntool = [0.1, 0.02, 0.0]\n'
+                                'parameters = "full"\n[initial]\nahat_d = %s\nahat_k = %s\n'
+                                % ([0.0] * 20, [0.9, 0.1, 0.0, 0.1, 0.0]))
+    sc = mrmjax.load_scenario(sub / "s.toml")
+    assert sc.params.robot.n_d == 20 and sc.params.a_k.shape == (4, 5)
+    cases = [({"robot": {"model": "scara"}}, "robot.model = 'scara' is unknown"),
+             ({"robot": {"model": "dh"}}, "robot.table is missing"),
+             ({"robot": {"model": "urdf", "file": "nope.urdf", "base_link": "a", "tip_link": "b"}}, "nope.urdf"),
+             ({"robot": {"model": "dh", "table": [{"a": 1.0, "mass": 1.0}] * 2, "l1": 2.0}}, "robot.l1"),
+             ({"robot": {"model": "dh", "table": [{"a": 1.0, "mass": 1.0, "colour": 1}] * 2}}, "colour"),
+             ({"robot": {"model": "planar2", "tool": [0, 0, 0]}}, "robot.tool applies"),
+             ({"robot": {"model": "dh", "table": [{"a": 1.0, "mass": 1.0}] * 2, "parameters": "all"}}, "parameters")]
+    for over, match in cases:
+        with pytest.raises(mrmjax.ScenarioError, match=match):
+            mrmjax.load_scenario(over | {"extends": "sim2"})
+
+
+def test_spatial_team_generic_field_is_finite(arm3):
+    """A 3-arm team of the 3-D arm with a 3-D leader through evaluate_generic:
+    nothing in the pipeline assumes a 2-D task."""
+    from mrmjax._system import Gains, Params, evaluate_generic, initial_state
+    n = 3
+    ak, ad = arm3.nominal_params()
+    lead = mrmjax.LeaderFunction(lambda t: jnp.array([0.5 + 0.1 * jnp.cos(t), 0.1 * jnp.sin(t), 0.6 + 0.05 * t]))
+    gains = Gains(**{k: jnp.asarray(v) for k, v in mrmjax.load_scenario("sim2").config["gains"].items()
+                     if k in mrmjax.GAIN_NAMES})
+    params = Params(graph=mrmjax.make_graph(mrmjax.ring(n), [1.0, 0.0, 0.0]), gains=gains, leader=lead, a_k=jnp.tile(ak, (n, 1)), a_d=jnp.tile(ad, (n, 1)),
+                    base=jnp.zeros((n, 3)), w0=jnp.asarray(1e-3), mu0=jnp.asarray(1e-2), robot=arm3, controller="c29")
+    q = jnp.asarray(rng.uniform(-1, 1, (n, 3)))
+    y = initial_state(params, q, jnp.zeros((n, 3)), jnp.zeros((n, 3)), 1.1 * params.a_k, 0.8 * params.a_d)
+    d, aux = jax.jit(evaluate_generic)(params, y, jnp.asarray(0.0))
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves((d, aux)))
+    assert d.qd.shape == (n, 3) and d.vhat.shape == (n, 3)

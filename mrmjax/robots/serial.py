@@ -32,6 +32,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+#: ``S(e_a)_xy`` (skew matrices of the unit vectors) and the symmetric unit
+#: matrices of ``I_xx, I_xy, I_xz, I_yy, I_yz, I_zz``: the inertia's basis.
+_LEVI = np.stack([np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]]) for e in np.eye(3)])
+_SYM = np.stack([np.outer(np.eye(3)[i], np.eye(3)[j]) + (np.outer(np.eye(3)[j], np.eye(3)[i]) if i != j else 0)
+                 for i, j in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]])
+
 #: Per-link inertial parameter names, in the order of spec section 9.
 INERTIAL_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
 
@@ -220,30 +226,30 @@ class SerialArm:
         (+ ``diag(I_a)``); ``U = −Σ_b gᵀ(m o_b + R_b h_b)``."""
         _, bodies, joints = self._walk(q, self._t_nominal)
         n, g = self.n_q, np.asarray(self.gravity)
-        zero = jnp.zeros(3, q.dtype)
-        m_cols, u_cols = [], []
-        pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
-        for b, (rot, o) in enumerate(bodies):
-            jw = jnp.stack([joints[k][0] if k <= b else zero for k in range(n)], 1)
-            jv = jnp.stack([jnp.cross(joints[k][0], o - joints[k][1]) if k <= b else zero for k in range(n)], 1)
-            jv, jw = rot.T @ jv, rot.T @ jw
-            m_cols.append(jv.T @ jv)
-            for a in range(3):
-                s_a = _skew(np.eye(3)[a])
-                m_cols.append(jw.T @ s_a @ jv - jv.T @ s_a @ jw)
-            for i, j in pairs:
-                outer = jnp.outer(jw[i], jw[j])
-                m_cols.append(outer if i == j else outer + outer.T)
-            rg = rot.T @ g
-            u_cols += [-(g @ o)] + [-rg[a] for a in range(3)] + [jnp.zeros((), q.dtype)] * 6
-        eye = jnp.eye(n, dtype=q.dtype)
-        if self.armature:
-            m_cols += [jnp.outer(eye[j], eye[j]) for j in range(n)]
-            u_cols += [jnp.zeros((), q.dtype)] * n
-        if self.friction:
-            m_cols += [jnp.zeros((n, n), q.dtype)] * n
-            u_cols += [jnp.zeros((), q.dtype)] * n
-        return jnp.stack(m_cols, -1), jnp.stack(u_cols)
+        rot = jnp.stack([jnp.asarray(r, q.dtype) for r, _ in bodies])  # (B, 3, 3)
+        org = jnp.stack([o for _, o in bodies])  # (B, 3)
+        axis = jnp.stack([jnp.asarray(z, q.dtype) for z, _ in joints])  # (n, 3)
+        pos = jnp.stack([p for _, p in joints])  # (n, 3)
+        moves = np.tril(np.ones((n, n)))[:, :, None]  # body b moves with joints k ≤ b
+        jw = moves * axis[None]  # (B, n, 3), base frame
+        jv = moves * jnp.cross(axis[None], org[:, None] - pos[None])
+        jw, jv = jnp.einsum("bxy,bkx->bky", rot, jw), jnp.einsum("bxy,bkx->bky", rot, jv)  # link frames
+        m_mass = jnp.einsum("bix,bjx->bij", jv, jv)[..., None]
+        m_first = jnp.einsum("bix,axy,bjy->bija", jw, _LEVI, jv)
+        m_first = m_first + jnp.swapaxes(m_first, 1, 2)  # J_ωᵀ S(e_a) J_v − J_vᵀ S(e_a) J_ω
+        m_second = jnp.einsum("bix,pxy,bjy->bijp", jw, _SYM, jw)
+        cols = jnp.concatenate([m_mass, m_first, m_second], -1)  # (B, n, n, 10)
+        m_cols = jnp.moveaxis(cols, 0, 2).reshape(n, n, 10 * n)
+        u = jnp.concatenate([-(org @ g)[:, None], -jnp.einsum("bxa,x->ba", rot, g), jnp.zeros((n, 6), q.dtype)], 1)
+        u_cols = u.reshape(10 * n)
+        extra = (self.armature + self.friction) * n
+        if extra:
+            eye = np.eye(n)
+            m_x = [np.einsum("ij,jk->ijk", eye, eye)] if self.armature else []
+            m_x += [np.zeros((n, n, n))] if self.friction else []
+            m_cols = jnp.concatenate([m_cols, jnp.asarray(np.concatenate(m_x, -1), q.dtype)], -1)
+            u_cols = jnp.concatenate([u_cols, jnp.zeros(extra, q.dtype)])
+        return m_cols, u_cols
 
     def _basis(self, q):
         """``(M_p, ∂M_p/∂q, ∂U_p/∂q)``: (n, n, n_π), (n, n, n_π, n), (n_π, n)."""
