@@ -65,11 +65,6 @@ def _skew(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def _jskew(v):
-    z = jnp.zeros_like(v[0])
-    return jnp.stack([jnp.stack([z, -v[2], v[1]]), jnp.stack([v[2], z, -v[0]]), jnp.stack([-v[1], v[0], z])])
-
-
 def _rot(axis, angle):
     """Rodrigues: ``I + sin θ K + (1 − cos θ) K²``, ``K = S(axis)`` (a constant)."""
     k = _skew(np.asarray(axis))
