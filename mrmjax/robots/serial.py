@@ -201,8 +201,11 @@ class SerialArm:
         return p if self.plane is None else jnp.asarray(np.asarray(self.plane)) @ p
 
     def jacobian(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
-        """Eq. (5): ``J = ∂X/∂q`` (forward-mode AD)."""
-        return jax.jacfwd(self.forward_kinematics)(q, a_k)
+        """Eq. (5): ``J = ∂X/∂q``, geometrically: column k is ``z_k × (p − p_k)``
+        (joint k's base-frame axis ``z_k`` through ``p_k``), projected when planar."""
+        p, _, joints = self._walk(q, self._t_param(a_k))
+        j = jnp.stack([jnp.cross(jnp.asarray(z, q.dtype), p - pk) for z, pk in joints], 1)
+        return j if self.plane is None else jnp.asarray(np.asarray(self.plane)) @ j
 
     def kinematic_regressor(self, q: jax.Array, qd: jax.Array) -> jax.Array:
         """Eq. (6): ``Y_k = ∂(J q̇)/∂a_k``, exact (``J q̇`` is linear in ``a_k``)."""
@@ -211,23 +214,45 @@ class SerialArm:
 
     # -- dynamics, Eqs. (1) and (3) --------------------------------------------------
     # Everything is linear in π, so the model computes the basis once per q:
-    # M(q; π) = Σ_p π_p M_p(q), U(q; π) = Σ_p π_p U_p(q), and their q-derivatives
-    # by one jacfwd; M, C, G and Y_d are contractions of those (no nested AD).
+    # M(q; π) = Σ_p π_p M_p(q) and G(q; π) = Σ_p π_p G_p(q); ∂M_p/∂q by one
+    # jacfwd; M, C, G and Y_d are contractions of those (no nested AD).
+    def _link_jacobians(self, q):
+        """Per link b: rotation ``R_b``, origin ``o_b``, and the geometric
+        Jacobian of its frame's origin (columns ``z_k × (o_b − p_k)``, ``z_k``, k ≤ b),
+        in the base frame: (B, 3, 3), (B, 3), (B, n, 3), (B, n, 3)."""
+        _, bodies, joints = self._walk(q, self._t_nominal)
+        n = self.n_q
+        rot = jnp.stack([jnp.asarray(r, q.dtype) for r, _ in bodies])
+        org = jnp.stack([o for _, o in bodies])
+        axis = jnp.stack([jnp.asarray(z, q.dtype) for z, _ in joints])
+        pos = jnp.stack([p for _, p in joints])
+        moves = np.tril(np.ones((n, n)))[:, :, None]  # body b moves with joints k ≤ b
+        jw = moves * axis[None]
+        jv = moves * jnp.cross(axis[None], org[:, None] - pos[None])
+        return rot, org, jv, jw
+
+    def _gravity_basis(self, q):
+        """``G_p(q)`` (n, n_π): ``G = ∂U/∂q``, ``U = −Σ_b gᵀ(m o_b + R_b h_b)``, so
+        ``∂U/∂q_k = −gᵀ[m J_v,k + z_k × R_b h]``: per link, ``−J_vᵀ g`` for ``m`` and
+        ``−(z_k × R_b e_a)ᵀ g`` for ``h_a``."""
+        n, g = self.n_q, np.asarray(self.gravity)
+        rot, _, jv, jw = self._link_jacobians(q)
+        g_m = -jnp.einsum("bkx,x->bk", jv, g)[..., None]  # (B, n, 1)
+        cols_r = jnp.swapaxes(rot, 1, 2)[:, None]  # (B, 1, 3, 3): [b, ., a, x] = (R_b e_a)_x
+        g_h = -jnp.einsum("bkax,x->bka", jnp.cross(jw[:, :, None, :], cols_r), g)  # (B, n, 3)
+        cols = jnp.concatenate([g_m, g_h, jnp.zeros((n, n, 6), q.dtype)], -1)  # (B, n, 10)
+        out = jnp.moveaxis(cols, 0, 1).reshape(n, 10 * n)
+        extra = (self.armature + self.friction) * n
+        return jnp.concatenate([out, jnp.zeros((n, extra), q.dtype)], 1) if extra else out
+
     def _energy_basis(self, q):
-        """``(M_p(q), U_p(q))``: (n, n, n_π) and (n_π,). Link b's kinetic energy
+        """``M_p(q)`` (n, n, n_π). Link b's kinetic energy
         ``½ m |v|² − vᵀ S(h) ω + ½ ωᵀ I ω`` (``v, ω`` of its frame's origin, link
         coordinates, ``= J_v q̇, J_ω q̇``, the geometric Jacobian rotated into the
         link frame) gives ``M = Σ_b m J_vᵀJ_v + J_ωᵀ S(h) J_v − J_vᵀ S(h) J_ω + J_ωᵀ I J_ω``
-        (+ ``diag(I_a)``); ``U = −Σ_b gᵀ(m o_b + R_b h_b)``."""
-        _, bodies, joints = self._walk(q, self._t_nominal)
-        n, g = self.n_q, np.asarray(self.gravity)
-        rot = jnp.stack([jnp.asarray(r, q.dtype) for r, _ in bodies])  # (B, 3, 3)
-        org = jnp.stack([o for _, o in bodies])  # (B, 3)
-        axis = jnp.stack([jnp.asarray(z, q.dtype) for z, _ in joints])  # (n, 3)
-        pos = jnp.stack([p for _, p in joints])  # (n, 3)
-        moves = np.tril(np.ones((n, n)))[:, :, None]  # body b moves with joints k ≤ b
-        jw = moves * axis[None]  # (B, n, 3), base frame
-        jv = moves * jnp.cross(axis[None], org[:, None] - pos[None])
+        (+ ``diag(I_a)``)."""
+        n = self.n_q
+        rot, _, jv, jw = self._link_jacobians(q)
         jw, jv = jnp.einsum("bxy,bkx->bky", rot, jw), jnp.einsum("bxy,bkx->bky", rot, jv)  # link frames
         m_mass = jnp.einsum("bix,bjx->bij", jv, jv)[..., None]
         m_first = jnp.einsum("bix,axy,bjy->bija", jw, _LEVI, jv)
@@ -235,21 +260,17 @@ class SerialArm:
         m_second = jnp.einsum("bix,pxy,bjy->bijp", jw, _SYM, jw)
         cols = jnp.concatenate([m_mass, m_first, m_second], -1)  # (B, n, n, 10)
         m_cols = jnp.moveaxis(cols, 0, 2).reshape(n, n, 10 * n)
-        u = jnp.concatenate([-(org @ g)[:, None], -jnp.einsum("bxa,x->ba", rot, g), jnp.zeros((n, 6), q.dtype)], 1)
-        u_cols = u.reshape(10 * n)
         extra = (self.armature + self.friction) * n
         if extra:
             eye = np.eye(n)
             m_x = [np.einsum("ij,jk->ijk", eye, eye)] if self.armature else []
             m_x += [np.zeros((n, n, n))] if self.friction else []
             m_cols = jnp.concatenate([m_cols, jnp.asarray(np.concatenate(m_x, -1), q.dtype)], -1)
-            u_cols = jnp.concatenate([u_cols, jnp.zeros(extra, q.dtype)])
-        return m_cols, u_cols
+        return m_cols
 
     def _basis(self, q):
-        """``(M_p, ∂M_p/∂q, ∂U_p/∂q)``: (n, n, n_π), (n, n, n_π, n), (n_π, n)."""
-        dmb, dub = jax.jacfwd(self._energy_basis)(q)
-        return self._energy_basis(q)[0], dmb, dub
+        """``(M_p, ∂M_p/∂q, G_p)``: (n, n, n_π), (n, n, n_π, n), (n, n_π)."""
+        return self._energy_basis(q), jax.jacfwd(self._energy_basis)(q), self._gravity_basis(q)
 
     def _friction_basis(self, x):
         """(n, n_π): ``F_v x`` as a map of ``π`` (zero without friction)."""
@@ -259,13 +280,13 @@ class SerialArm:
     def _regressor_basis(self, q, qd, qd_r, qdd_r):
         """``Y_π`` (n, n_π): ``M q̈_r + C(q, q̇) q̇_r (+ F_v q̇_r) + G`` per parameter,
         ``C(q, q̇) x = ½[(∂M/∂q·q̇) x + (∂M/∂q·x) q̇ − ∇_q(q̇ᵀ M x)]`` (Christoffel)."""
-        mb, dmb, dub = self._basis(q)
+        mb, dmb, gb = self._basis(q)
         c = 0.5 * (jnp.einsum("ijpk,k,j->ip", dmb, qd, qd_r) + jnp.einsum("ijpk,k,j->ip", dmb, qd_r, qd)
                    - jnp.einsum("jkpi,j,k->ip", dmb, qd, qd_r))
-        return jnp.einsum("ijp,j->ip", mb, qdd_r) + c + self._friction_basis(qd_r) + dub.T
+        return jnp.einsum("ijp,j->ip", mb, qdd_r) + c + self._friction_basis(qd_r) + gb
 
     def _mass_matrix(self, q, pi):
-        return self._energy_basis(q)[0] @ pi
+        return self._energy_basis(q) @ pi
 
     def inertia(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         """``M(q)`` of Eq. (1) at ``π = P a_d``."""
@@ -287,7 +308,7 @@ class SerialArm:
 
     def gravity_torque(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         """``G(q) = ∂U/∂q``, ``U = −Σ_b m_b gᵀ p_cb(q)``."""
-        return jax.jacfwd(lambda q_: self._energy_basis(q_)[1])(q).T @ self.full_params(a_d)
+        return self._gravity_basis(q) @ self.full_params(a_d)
 
     def inverse_dynamics(self, q, qd, qd_r, qdd_r, pi):
         """``M q̈_r + C(q, q̇) q̇_r (+ F_v q̇_r) + G`` at full parameters ``π``."""
