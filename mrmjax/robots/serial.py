@@ -15,8 +15,10 @@ one set of functions serves every arm:
   frame's origin, ``[m, m c_x, m c_y, m c_z, I_xx, I_xy, I_xz, I_yy, I_yz, I_zz]``,
   then optional rotor inertias ``I_a`` and viscous frictions ``F_v`` per joint):
   ``M(q) = Σ_b J_bᵀ Λ_b J_b``, ``G = ∂U/∂q``, ``C`` in the Christoffel form
-  (Property 1), and ``Y_d = ∂/∂a_d [M q̈_r + C q̇_r + G]`` by ``jacfwd`` (Eq. (3),
-  exact: the bracket is linear in ``a_d``; Property 2).
+  built from ``∂M/∂q`` (Property 1), and ``Y_d = ∂/∂a_d [M q̈_r + C q̇_r + G]``
+  (Eq. (3)). All are linear in ``π``, so the model computes their parameter
+  basis once (``M_p(q)``, ``∂M_p/∂q`` by one ``jacfwd``, ``G_p(q)``) and every
+  term is a contraction of it: ``Y_d`` is exact (Property 2), with no nested AD.
 - the controller's ``a_d`` are base (minimal) parameters ``β = K π`` by default
   (:func:`base_parameters`), or any user map ``K`` whose rows span the
   identifiable space; the dynamics are evaluated at ``π = P β`` with ``K P = I``,
