@@ -306,9 +306,10 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
                     integrator=integrator, params=params, state0=state0, config=cfg)
 
 
-SERIAL_MODELS = ("dh", "urdf")
+SERIAL_MODELS = ("dh", "urdf", "mjcf")
 _COMMON = ("model", "tool", "gravity", "g", "base", "parameters", "base_map", "known_zeros", "armature", "friction")
-SERIAL_KEYS = {"dh": _COMMON + ("convention", "table"), "urdf": _COMMON + ("file", "base_link", "tip_link")}
+SERIAL_KEYS = {"dh": _COMMON + ("convention", "table"), "urdf": _COMMON + ("file", "base_link", "tip_link"),
+               "mjcf": tuple(k for k in _COMMON if k not in ("armature", "friction")) + ("file", "base_link", "tip_link")}
 
 
 def serial_robot(r: dict) -> robots.SerialArm:
@@ -343,8 +344,11 @@ def serial_robot(r: dict) -> robots.SerialArm:
             return robots.from_dh(r["table"], convention=r.get("convention", "standard"), name="robot.table", **kw)
         for key in ("file", "base_link", "tip_link"):
             if key not in r:
-                raise ScenarioError(f"robot.{key} is missing: model = 'urdf' needs file (relative to the scenario "
-                                    "file), base_link and tip_link")
+                raise ScenarioError(f"robot.{key} is missing: model = {model!r} needs file (relative to the scenario "
+                                    "file), base_link and tip_link (body names for MJCF)")
+        if model == "mjcf":
+            kw = {k: v for k, v in kw.items() if k not in ("armature", "friction")}
+            return robots.from_mjcf(r["file"], r["base_link"], r["tip_link"], **kw)
         return robots.from_urdf(r["file"], r["base_link"], r["tip_link"], **kw)
     except robots.ModelError as err:
         raise ScenarioError(f"robot: {err}") from None

@@ -427,3 +427,50 @@ def test_spatial_team_generic_field_is_finite(arm3):
     d, aux = jax.jit(evaluate_generic)(params, y, jnp.asarray(0.0))
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves((d, aux)))
     assert d.qd.shape == (n, 3) and d.vhat.shape == (n, 3)
+
+
+# -- MJCF -------------------------------------------------------------------------------------
+def test_mjcf_against_mujoco():
+    """The MJCF reader on arm3.xml (MuJoCo's own compile of arm3.urdf: frames,
+    quaternions, the tool link merged): the same π as the URDF reader (to the
+    file's 6 digits), and M, C q̇ + G, inverse dynamics as MuJoCo's to 1e-9."""
+    mujoco = pytest.importorskip("mujoco")
+    from mrmjax.robots import from_mjcf
+    arm = from_mjcf(DATA / "arm3.xml", "world", "link3", tool=(0.1, 0.02, -0.03), parameters="full")
+    urdf = from_urdf(DATA / "arm3.urdf", "world_base", "tool_link", parameters="full")
+    assert (arm.n_q, arm.n_x) == (3, 3)
+    np.testing.assert_allclose(arm.pi_nominal, urdf.pi_nominal, atol=1e-6)
+    mj = mujoco.MjModel.from_xml_path(str(DATA / "arm3.xml"))
+    d = mujoco.MjData(mj)
+    q, v, a = (rng.normal(size=(3, 3)) for _ in range(3))
+    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)))
+    _, ad = arm.nominal_params()
+    for b in range(3):
+        d.qpos[:], d.qvel[:], d.qacc[:] = q[b], v[b], a[b]
+        mujoco.mj_forward(mj, d)
+        m = np.zeros((3, 3))
+        mujoco.mj_fullM(mj, d, m)
+        bias = d.qfrc_bias.copy()
+        d.qacc[:] = a[b]  # mj_forward overwrote it
+        mujoco.mj_inverse(mj, d)
+        assert rel(out["M"][b], m) < 1e-9
+        assert rel(out["C"][b] @ v[b] + out["G"][b], bias) < 1e-9
+        assert rel(out["Y"][b] @ np.asarray(ad), d.qfrc_inverse) < 1e-9
+
+
+@pytest.mark.parametrize("body,match", [
+    ('<freejoint/>', "free joint"), ('<joint type="slide"/>', "slide"), ('<joint pos="0.1 0 0"/>', "off the body"),
+    ('<joint/><joint/>', "2 joints"), ('<joint/>', "no <inertial>")])
+def test_bad_mjcf(tmp_path, body, match):
+    inertial = "" if match == "no <inertial>" else '<inertial pos="0.2 0 0" mass="1" diaginertia="0.01 0.02 0.02"/>'
+    text = (f'<mujoco><worldbody><body name="a" pos="0 0 0.1">{inertial}{body}'
+            f'<body name="b" pos="0.5 0 0"><inertial pos="0.2 0 0" mass="1" diaginertia="0.01 0.02 0.02"/>'
+            f'<joint/></body></body></worldbody></mujoco>')
+    path = tmp_path / "bad.xml"
+    path.write_text(text)
+    from mrmjax.robots import from_mjcf
+    with pytest.raises(ModelError, match=match) as err:
+        from_mjcf(path, "world", "b", tool=(0.3, 0, 0))
+    assert "bad.xml" in str(err.value)
+    with pytest.raises(ModelError, match="'c' is not in the file"):
+        from_mjcf(path, "world", "c")

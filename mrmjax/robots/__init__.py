@@ -2,13 +2,14 @@
 :class:`mrmjax.robots.Robot`; :func:`get` looks one up by its scenario name.
 
 Any serial arm with revolute joints: :func:`from_dh` (a DH table) and
-:func:`from_urdf` (a URDF chain) build a :class:`SerialArm` (spec section 9).
+:func:`from_urdf` (a URDF chain), :func:`from_mjcf` (an MJCF chain, a subset) build a :class:`SerialArm` (spec section 9).
 """
 
 from mrmjax.robots._base import Robot
 from mrmjax.robots.planar2 import PlanarTwoLink
 from mrmjax.robots.serial import ModelError, SerialArm, base_parameters, from_dh
 from mrmjax.robots.urdf import from_urdf
+from mrmjax.robots.mjcf import from_mjcf
 
 MODELS = {"planar2": PlanarTwoLink}
 
@@ -20,5 +21,5 @@ def get(name: str, **options) -> Robot:
     return MODELS[name](**options)
 
 
-__all__ = ["Robot", "PlanarTwoLink", "SerialArm", "ModelError", "MODELS", "base_parameters", "from_dh", "from_urdf",
+__all__ = ["Robot", "PlanarTwoLink", "SerialArm", "ModelError", "MODELS", "base_parameters", "from_dh", "from_mjcf", "from_urdf",
            "get"]
