@@ -298,15 +298,16 @@ def _urdf(tmp_path, links, joints, name="bad.urdf"):
     return path
 
 
-def _chain(kind2="revolute", mass2="1.0", extra_links=(), extra_joints=()):
+def _chain(kind2="revolute", mass2="1.0", extra_links=(), extra_joints=(), kind1="revolute"):
     links = [LINK.format("base", 1.0), LINK.format("l1", 1.0), LINK.format("l2", mass2), *extra_links]
-    joints = [JOINT.format("j1", "revolute", "base", "l1", "0 0 0.1"), JOINT.format("j2", kind2, "l1", "l2", "0.5 0 0"),
+    joints = [JOINT.format("j1", kind1, "base", "l1", "0 0 0.1"), JOINT.format("j2", kind2, "l1", "l2", "0.5 0 0"),
               *extra_joints]
     return links, joints
 
 
 @pytest.mark.parametrize("case,match", [
-    ("floating", "floating"), ("planar", "planar"), ("prismatic", "prismatic"), ("zero mass", "mass = 0.0"),
+    ("floating", "floating"), ("planar", "planar"), ("floating root", "'j1' is of type 'floating'"),
+    ("planar root", "'j1' is of type 'planar'"), ("prismatic", "prismatic"), ("zero mass", "mass = 0.0"),
     ("negative mass", "mass = -1.0"), ("not pd", "not positive definite"), ("triangle", "triangle"),
     ("missing link", "'ghost'"), ("loop", "closed loop"), ("branching", "branches"), ("no base", "'nowhere'"),
     ("redundant", "Assumption 2"), ("side branch", "branches off")])
@@ -314,6 +315,8 @@ def test_bad_urdf(tmp_path, case, match):
     base, tip = "base", "l2"
     if case in ("floating", "planar", "prismatic"):
         links, joints = _chain(kind2=case)
+    elif case.endswith("root"):
+        links, joints = _chain(kind1=case.split()[0])
     elif case == "zero mass":
         links, joints = _chain(mass2="0.0")
     elif case == "negative mass":
