@@ -89,11 +89,13 @@ class Adaptive:
     rtol: float = 1e-7
     atol: float = 1e-7
     safety: float = 0.5
-    h_max: float = 5e-4
+    h_max: float = 1e-3
     h_min: float = 1e-11
     n_power: int = 2
     n_power_init: int = 20
     max_steps: int = 1_000_000
+    locate_switches: bool = True
+    h_switch_min: float = 1e-4
 
     def refined(self, factor: float) -> "Adaptive":
         """A ``factor`` times tighter run: tolerances, safety and ``h_max`` divided by it."""
@@ -119,17 +121,104 @@ _DP_E = tuple(b - b4 for b, b4 in zip(_DP_B, (5179 / 57600, 0.0, 7571 / 16695, 3
 
 def dp5_step(f, y, t, h):
     """One Dormand–Prince step: ``(y5, y5 − y4, aux at (y, t))``."""
-    ks, aux = [], None
-    for i, (c, row) in enumerate(zip(_DP_C, _DP_A)):
+    k1, aux = f(y, t)
+    y1, e = _dp5_from(f, y, t, h, k1)
+    return y1, e, aux
+
+
+def _dp5_from(f, y, t, h, k1):
+    """Dormand–Prince over ``h`` from ``y`` at ``t`` whose first stage ``k1`` is
+    known: ``(y5, y5 − y4)``."""
+    ks = [k1]
+    for c, row in zip(_DP_C[1:], _DP_A[1:]):
         yi = y
         for a, k in zip(row, ks):
             if a != 0.0:
                 yi = _axpy(h * a, k, yi)
-        k, a_ = f(yi, t + c * h)
-        aux = a_ if i == 0 else aux
-        ks.append(k)
+        ks.append(f(yi, t + c * h)[0])
     comb = lambda w: jax.tree.map(lambda *kk: sum(wi * ki for wi, ki in zip(w, kk) if wi != 0.0), *ks)
-    return _axpy(h, comb(_DP_B), y), jax.tree.map(lambda e: h * e, comb(_DP_E)), aux
+    return _axpy(h, comb(_DP_B), y), jax.tree.map(lambda e: h * e, comb(_DP_E))
+
+
+def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_floor=0.0):
+    """One Dormand–Prince step that ends at the observer's first sign switch
+    inside it and holds every sign over the step, or its Filippov value where
+    the observer slides (the adaptive counterpart of :func:`switched_rk4_step`).
+
+    Each switching function ``v̄`` is predicted over ``[0, h]`` from its value
+    and one-sided first two derivatives at the start (``switching(y, t,
+    signs) -> (σ, σ̇, σ̈)``, exact for the signs held; the observer alone, so
+    it costs far less than ``f``); the step is shortened to the
+    earliest zero, so the field is smooth over it and DP5 keeps its order,
+    and the components that cross at its end are *pending*: the next step
+    holds their new sign from its start (even where ``σ`` there is a
+    round-off away from zero on the old side). Each switch ends its own step,
+    so no step holds two.
+
+    A pending component that would come straight back (its return closer than
+    ``h_switch_min``) has reached the end of a chain of ever faster switches:
+    it *slides* (``σ = σ̇ = 0``). From then on it holds, instead of ±1, the
+    value ``u`` of its sign that keeps ``σ̈`` at ``−ω² σ − 2ω σ̇`` (``ω =
+    0.5/h``: ≈ 0, the Filippov sliding value, with a correction that keeps the
+    discrete ``σ`` on its surface), solved jointly for all sliding components
+    from ``sign_gain = ∂σ̈/∂u`` (``(n, n)`` over the flattened ``σ``; ``σ̈``
+    is affine in the signs). A component whose ``|u|`` would exceed 1 cannot
+    slide: it holds ``sgn u`` and leaves. A zero closer than ``h_floor`` (the
+    resolution of ``t``) is not located but sampled at the stages.
+
+    ``f(y, t, signs)`` holds the sign at the values of ``signs`` (shaped like
+    ``σ``) that are not NaN. ``mode = (pending, sliding)``: the held values
+    (NaN: none) and the sliding mask, both shaped like ``σ``. One trajectory:
+    vmap it for a batch.
+
+    Returns ``(y5, y5 − y4, aux at (y, t), h_taken, mode)``; ``h_taken ≤ h``.
+    """
+    pending, sliding = mode
+    s0, s1, s2 = switching(y, t, pending)
+    leaves, tdef = jax.tree.flatten(s0)
+    flat = lambda tree: jnp.concatenate([jnp.ravel(a) for a in tdef.flatten_up_to(tree)])
+    sizes = [a.size for a in leaves]
+
+    def unflat(vec):
+        parts = jnp.split(vec, list(jnp.cumsum(jnp.asarray(sizes))[:-1])) if len(sizes) > 1 else [vec]
+        return jax.tree.unflatten(tdef, [p.reshape(a.shape) for p, a in zip(parts, leaves)])
+
+    s0, s1, s2, pend, slide = flat(s0), flat(s1), flat(s2), flat(pending), flat(sliding)
+    dtype = jnp.result_type(s0)
+    tiny = jnp.finfo(dtype).tiny
+    on_surface = ~jnp.isnan(pend) & ~slide
+    u0 = jnp.where(jnp.isnan(pend), jnp.sign(s0), pend)  # the signs s2 was evaluated with
+    # A pending component starts on its surface, on the side of its new sign.
+    r, c = _first_crossing(jnp.where(on_surface, u0 * tiny, s0), s1, s2, h)
+    slide = slide | (on_surface & c & (r < h_switch_min))
+
+    def filippov(b):
+        # σ̈ = s2 + b (u − u0); for the sliding set S: σ̈_S = −ω² σ_S − 2ω σ̇_S, the others held.
+        omega = 0.5 / h
+        both = slide[:, None] & slide[None, :]
+        m = jnp.where(both, b, jnp.eye(b.shape[0], dtype=dtype))
+        du = jnp.linalg.solve(m, jnp.where(slide, -omega**2 * s0 - 2 * omega * s1 - s2, 0.0))
+        u = u0 + jnp.where(slide, du, 0.0)
+        u_held = jnp.clip(u, -1.0, 1.0)
+        return s2 + b @ (u_held - u0), u_held, slide & (jnp.abs(u) <= 1.0)
+
+    s2, u, still = jax.lax.cond(jnp.any(slide), filippov, lambda _: (s2, u0, slide), sign_gain)
+    released = slide & ~still
+    # Where each non-sliding component next crosses zero, with the signs now held.
+    r, c = _first_crossing(jnp.where(on_surface | released, u * tiny, s0), s1, s2, h)
+    c = c & ~still
+    located = c & (r >= jnp.where(on_surface | released, h_switch_min, h_floor))
+    h_sw = jnp.min(jnp.where(located, r, jnp.inf))
+    h_taken = jnp.minimum(h, h_sw)
+    # Not located, or a sign 0 held (v̄ = 0 with nowhere to go): sampled at the stages.
+    signs = unflat(jnp.where((c & ~located & (r < h_taken)) | ((u == 0) & ~still), jnp.nan, u))
+    k1, aux = f(y, t, signs)
+    y1, e = _dp5_from(lambda y_, t_: f(y_, t_, signs), y, t, h_taken, k1)
+    # Every component whose zero is the step's end (to round-off: symmetric teams switch together) flips.
+    tie = 64 * jnp.finfo(dtype).eps * h_taken
+    ends = located & (r <= h_taken + tie) & (h_sw <= h)
+    pending = jnp.where(still, u, jnp.where(ends, -u, jnp.nan))
+    return y1, e, aux, h_taken, (unflat(pending), unflat(still))
 
 
 def _axpy(a, x, y):

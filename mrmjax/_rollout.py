@@ -16,9 +16,9 @@ import jax
 import jax.numpy as jnp
 
 from mrmjax import _closed_form as closed_form
-from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, rk4_step, segments, spectral_radius,
-                               switched_rk4_step, tree_finite, tree_norm)
-from mrmjax._system import Params, State, evaluate, measure, switching
+from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, located_dp5_step, rk4_step, segments,
+                               spectral_radius, switched_rk4_step, tree_finite, tree_norm)
+from mrmjax._system import Params, State, evaluate, measure, observer_switching, switching, switching_gain
 
 
 @jax.tree_util.register_dataclass
@@ -124,7 +124,10 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
                                                      _switches(params, integrator, sw, one))
         y = as_state(y)
     elif isinstance(integrator, Adaptive):
-        y, min_w, peak, saved, counts = _spectral(f, params, state0, n_int, save_every, integrator, save, first, dtype)
+        f = lambda y, t, signs=None: evaluate(params, y, t, signs)
+        located = integrator.locate_switches and params.sign_eps == 0.0
+        sw = (lambda y, t, signs: observer_switching(params, y, t, signs)) if located else None
+        y, min_w, peak, saved, counts = _spectral(f, sw, params, state0, n_int, save_every, integrator, save, first, dtype)
     else:
         raise TypeError(f"integrator must be RK4 or Adaptive, got {type(integrator).__name__}")
 
@@ -240,9 +243,14 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     return Solution(ts=ts, ys=saved, final=final, health=health)
 
 
-def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
-    """Adaptive stepping inside the scan: a ``while_loop`` per save interval."""
+def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
+    """Adaptive stepping inside the scan: a ``while_loop`` per save interval.
+
+    ``f(y, t, signs=None)``; with ``switches(y, t, signs) -> (σ, σ̇, σ̈)`` every step
+    is a :func:`located_dp5_step` (it ends at the observer's first sign
+    switch), else a :func:`dp5_step`."""
     n = params.n_agents
+    horizon = n_int * save_every
     c = jnp.asarray(STABILITY_LIMIT, dtype)
     leaves, tdef = jax.tree.flatten(state0)
     keys = jax.random.split(jax.random.PRNGKey(0), len(leaves))
@@ -253,6 +261,24 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
     # tighter than the dtype resolves (float32: 50 eps ≈ 6e-6).
     eps = float(jnp.finfo(dtype).eps)
     atol, rtol = max(opts.atol, 50 * eps), max(opts.rtol, 50 * eps)
+    if switches is None:
+        pending0 = jnp.zeros((), dtype)
+
+        def step(y, t, h, pending):
+            y1, e, aux = dp5_step(f, y, t, h)
+            return y1, e, aux, h, pending
+    else:
+        # A located step never shorter than t resolves (float32 at t = 20 s: 16 eps t ≈ 4e-5).
+        h_floor = 16 * eps * horizon
+        gain = switching_gain(params, state0)
+        step = lambda y, t, h, mode: located_dp5_step(f, switches, gain, y, t, h, mode,
+                                                      max(opts.h_switch_min, h_floor), h_floor)
+        # Where some v̄ starts exactly at 0, hold the sign it moves towards: that of σ̇ (which does not
+        # depend on the signs), or where σ̇ = 0 too, of σ̈ with sgn(0) = 0 (Simulation 1 (b), agent 4).
+        s0, s1, s2 = switches(state0, jnp.asarray(0.0, dtype), None)
+        towards = lambda a, b, c: jnp.where(a == 0, jnp.where(b != 0, jnp.sign(b), jnp.sign(c)), jnp.nan)
+        pending0 = (jax.tree.map(towards, s0, s1, s2),
+                    jax.tree.map(lambda a: jnp.zeros(a.shape, bool), s0))
 
     def err_norm(y, y1, e):
         skip = lambda s: s.replace(vhat=None, xi=None)
@@ -261,15 +287,15 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
         return jnp.max(jnp.stack(jax.tree.leaves(ratios)))
 
     def interval(carry, k):
-        y, v, rho, h_err, mw, pt, acc, rej, min_h, stalled = carry
+        y, pending, v, rho, h_err, mw, pt, acc, rej, min_h, stalled = carry
         t_end = (k + 1) * jnp.asarray(save_every, dtype)
         t_start = k * jnp.asarray(save_every, dtype)
 
         def cond(s):
-            return (s[1] < t_end) & ~s[11]
+            return (s[1] < t_end) & ~s[-1]
 
         def body(s):
-            y, t, v, rho, h_err, mw, pt, acc, rej, min_h, count, stop = s
+            y, t, pending, v, rho, h_err, mw, pt, acc, rej, min_h, count, stop = s
             remaining = t_end - t
             h_free = jnp.minimum(jnp.minimum(opts.h_max, opts.safety * c / rho), h_err)
             h_free = jnp.where(jnp.isfinite(h_free), h_free, 0.0)
@@ -278,36 +304,39 @@ def _spectral(f, params, state0, n_int, save_every, opts: Adaptive, save, first,
             # t ≈ 20 s: ~4e-5); never stretch a step by more than a tenth for it.
             sliver = jnp.minimum(1e-6 * save_every + 16 * eps * t_end, 0.1 * h_free)
             snap = h_free >= remaining - sliver
-            h = jnp.where(snap, remaining, h_free)
-            y1, e, aux = dp5_step(f, y, t, h)
+            h_plan = jnp.where(snap, remaining, h_free)
+            y1, e, aux, h, pending1 = step(y, t, h_plan, pending)
+            cut = h < h_plan  # shortened to end at a switch
             rho1, v1 = spectral_radius(f, y1, t + h, v, opts.n_power)
             err = err_norm(y, y1, e)
             finite = tree_finite(y1) & jnp.isfinite(rho1) & jnp.isfinite(err)
             accept = finite & (rho1 * h <= c) & (err <= 1.0)
             fac = jnp.clip(0.9 * jnp.where(err > 0, err, 1e-10) ** -0.2, 0.2, 5.0)
-            # A snapped (shortened) step says nothing about the step to come.
-            h_err = jnp.where(finite, jnp.where(snap & accept, jnp.maximum(h_err, h * fac), h * fac), h * 0.25)
-            t1 = jnp.where(snap, t_end, t + h)
+            # A snapped or cut (shortened) step says nothing about the step to come.
+            h_err = jnp.where(finite, jnp.where((snap | cut) & accept, jnp.maximum(h_err, h * fac), h * fac), h * 0.25)
+            t1 = jnp.where(snap & ~cut, t_end, t + h)
             no_progress = accept & (t1 <= t)  # h below the resolution of t
             y = jax.tree.map(lambda a, b: jnp.where(accept, a, b), y1, y)
+            pending = jax.tree.map(lambda a, b: jnp.where(accept, a, b), pending1, pending)
             v = jax.tree.map(lambda a, b: jnp.where(finite, a, b), v1, v)
             rho = jnp.where(accept | ~finite, jnp.where(finite, rho1, 4 * rho), jnp.maximum(rho1, rho))
             mw = jnp.fmin(mw, aux.w)
             pt = jnp.fmax(pt, _peak(aux))
-            min_h = jnp.where(accept & ~snap, jnp.minimum(min_h, h), min_h)
+            min_h = jnp.where(accept & ~snap & ~cut, jnp.minimum(min_h, h), min_h)
             count = count + 1
             stop = (h_free < opts.h_min) | (count >= opts.max_steps) | no_progress
-            return (y, jnp.where(accept, t1, t), v, rho, h_err, mw, pt, acc + accept, rej + (~accept), min_h, count, stop)
+            return (y, jnp.where(accept, t1, t), pending, v, rho, h_err, mw, pt, acc + accept, rej + (~accept), min_h,
+                    count, stop)
 
-        s = (y, t_start, v, rho, h_err, mw, pt, acc, rej, min_h, jnp.asarray(0), stalled)
-        y, t, v, rho, h_err, mw, pt, acc, rej, min_h, _, stop = jax.lax.while_loop(cond, body, s)
+        s = (y, t_start, pending, v, rho, h_err, mw, pt, acc, rej, min_h, jnp.asarray(0), stalled)
+        y, t, pending, v, rho, h_err, mw, pt, acc, rej, min_h, _, stop = jax.lax.while_loop(cond, body, s)
         y = jax.tree.map(lambda a, b: jnp.where(stop, a, b), _nan_like(y), y)
         stalled = stalled | stop
-        return (y, v, rho, h_err, mw, pt, acc, rej, min_h, stalled), save(params, y, t_end)
+        return (y, pending, v, rho, h_err, mw, pt, acc, rej, min_h, stalled), save(params, y, t_end)
 
-    init = (state0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.zeros((n,), dtype), jnp.asarray(0),
+    init = (state0, pending0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.zeros((n,), dtype), jnp.asarray(0),
             jnp.asarray(0), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
-    (y, _, _, _, mw, pt, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
+    (y, _, _, _, _, mw, pt, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
     saved = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)
     return y, mw, pt, saved, (acc, rej, min_h, stalled)
 

@@ -58,7 +58,7 @@ SCHEMA: dict[str, Any] = {
     "initial": {"q": _LIST, "qd": _LIST, "vhat": _LIST, "ahat_k": _LIST, "ahat_d": _LIST},
     "integrator": {"method": _STR, "rtol": _NUM, "atol": _NUM, "safety": _NUM, "h_max": _NUM, "h_min": _NUM, "n_power": _INT,
                    "n_power_init": _INT, "max_steps": _INT, "dt": _NUM, "schedule": _LIST, "checkpoint": _BOOL,
-                   "locate_switches": _BOOL},
+                   "locate_switches": _BOOL, "h_switch_min": _NUM},
 }
 
 
@@ -257,7 +257,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     ahat_d = _array(init.get("ahat_d", a_d), (n, robot.n_d), "initial.ahat_d", broadcast_from=(robot.n_d,))
 
     integrator = _integrator(cfg["integrator"])
-    if getattr(integrator, "locate_switches", False) and sign_eps > 0:
+    if cfg["integrator"].get("locate_switches", False) and sign_eps > 0:
         raise ScenarioError(f"integrator.locate_switches = true with observer.sign_eps = {sign_eps}: the smooth sign "
                             "has no switches to locate; drop one of the two")
 
@@ -275,7 +275,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
 def _integrator(c: dict) -> RK4 | Adaptive:
     method = c.get("method", "adaptive")
     if method == "adaptive":
-        allowed = {"method", "rtol", "atol", "safety", "h_max", "h_min", "n_power", "n_power_init", "max_steps"}
+        allowed = {"method", "rtol", "atol", "safety", "h_max", "h_min", "n_power", "n_power_init", "max_steps",
+                   "locate_switches", "h_switch_min"}
         cls = Adaptive
     elif method == "rk4":
         allowed = {"method", "dt", "schedule", "checkpoint", "locate_switches"}
@@ -287,7 +288,7 @@ def _integrator(c: dict) -> RK4 | Adaptive:
         raise ScenarioError(f"integrator.{sorted(extra)[0]} does not apply to method {method!r}; "
                             f"its keys are {', '.join(sorted(allowed - {'method'}))}")
     kw = {k: v for k, v in c.items() if k != "method"}
-    for k in ("rtol", "atol", "safety", "h_max", "h_min", "dt"):
+    for k in ("rtol", "atol", "safety", "h_max", "h_min", "h_switch_min", "dt"):
         if k in kw:
             kw[k] = _positive(kw[k], f"integrator.{k}", strict=True)
     for k in ("n_power", "n_power_init", "max_steps"):

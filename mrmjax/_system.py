@@ -19,7 +19,7 @@ from mrmjax import _closed_form as closed_form
 from mrmjax._controller import filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity
 from mrmjax._graph import Graph, consensus_error
 from mrmjax._linalg import sr_inverse
-from mrmjax._observer import observer, switching_rates
+from mrmjax._observer import observer, switching_gain as _switching_gain, switching_rates
 
 CONTROLLERS = ("observer", "c29", "c43")
 GAIN_NAMES = ("k1", "k2", "k3", "k4", "k5", "k6", "alpha", "gamma1", "gamma2", "gamma3", "gamma4", "lambda1")
@@ -156,6 +156,23 @@ def switching(params: Params, state: State, deriv: State, t: jax.Array):
     lead = params.leader.derivatives(t, 3)
     cons = lambda z, z0: consensus_error(params.graph, z, z0)
     return switching_rates(params.gains.k1, cons, lead, state.vhat, deriv.vhat, deriv.xi)
+
+
+def observer_switching(params: Params, state: State, t: jax.Array, signs=None):
+    """:func:`switching` with the observer's rates (8) computed here, with
+    ``signs`` held (NaN: evaluated): the observer alone, not the whole field."""
+    g = params.gains
+    lead = params.leader.derivatives(t, 3)
+    cons = lambda z, z0: consensus_error(params.graph, z, z0)
+    dvhat, dxi = observer(state.vhat, state.xi, cons(state.vhat, lead[1]), g.k1, g.k2, g.k3, params.sign_eps, signs)
+    return switching_rates(g.k1, cons, lead, state.vhat, dvhat, dxi)
+
+
+def switching_gain(params: Params, state: State) -> jax.Array:
+    """``∂σ̈/∂sgn`` of :func:`switching`'s ``σ̈``, ``(N n_x, N n_x)``, row-major
+    over ``(N, n_x)`` (:func:`mrmjax._observer.switching_gain`)."""
+    cons = lambda z, z0: consensus_error(params.graph, z, z0)
+    return _switching_gain(params.gains.k3, cons, state.vhat.shape)
 
 
 def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:

@@ -180,8 +180,15 @@ def test_located_ignored_with_the_smooth_sign(warm):
 def test_scenario_key():
     sc = mrmjax.load_scenario("sim2", overrides={"integrator": {"method": "rk4", "dt": 1e-3, "locate_switches": True}})
     assert sc.integrator == mrmjax.RK4(dt=1e-3, locate_switches=True)
-    with pytest.raises(mrmjax.ScenarioError, match="locate_switches"):
-        mrmjax.load_scenario("sim2", overrides={"integrator": {"locate_switches": True}})
+    # The adaptive default locates them too; a file may turn that off.
+    assert mrmjax.load_scenario("sim2").integrator.locate_switches
+    off = mrmjax.load_scenario("sim2", overrides={"integrator": {"locate_switches": False, "h_switch_min": 2e-4}})
+    assert off.integrator == mrmjax.Adaptive(locate_switches=False, h_switch_min=2e-4)
+    with pytest.raises(mrmjax.ScenarioError, match="h_switch_min"):
+        mrmjax.load_scenario("sim2", overrides={"integrator": {"h_switch_min": 0.0}})
+    with pytest.raises(mrmjax.ScenarioError, match="no switches to locate"):
+        mrmjax.load_scenario("sim2", overrides={"integrator": {"locate_switches": True}, "observer": {"sign_eps": 0.05}})
+    assert mrmjax.load_scenario("sim2", overrides={"observer": {"sign_eps": 0.05}}).integrator == mrmjax.Adaptive()
     with pytest.raises(mrmjax.ScenarioError, match="must be a boolean"):
         mrmjax.load_scenario("sim2", overrides={"integrator": {"method": "rk4", "locate_switches": 1}})
     with pytest.raises(mrmjax.ScenarioError, match="no switches to locate"):
