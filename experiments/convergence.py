@@ -8,8 +8,9 @@ m) over the window's save times (every 0.01 s), all agents and components:
 * successive refinements of fixed-step RK4 (plain, and for Simulations 2 and 3
   also ``locate_switches=True``), each against the next finer one: this shows
   where the reference has converged, and by how much it moves;
-* the default integrator (the scenario's ``[integrator]``) against the finest
-  reference. Inside 3-10 s the spread between step sizes is a property of the
+* the default integrator (the scenario's ``[integrator]``), and the previous
+  default (:data:`PREVIOUS_DEFAULT`), against the reference (and the finest
+  run of the other family). Inside 3-10 s the spread between step sizes is a property of the
   observer (the Filippov solution is not unique there), not an error.
 
 Fixed-step runs are expensive and do not change with the code of the default
@@ -59,8 +60,15 @@ PLANS = {
     "sim2": {"plain": _ladder(_S2, (1, 4, 16, 64), False), "located": _ladder(_S2, (4, 16), True)},
     "sim3": {"plain": _ladder(_S3, (1, 4, 16), False), "located": _ladder(_S3, (4,), True)},
 }
-#: The reference of each scenario: the finest plain RK4 run.
+#: The reference of each scenario: the finest plain RK4 run; for Simulation 2
+#: the finest located one (plain RK4 does not converge there after 10 s:
+#: successive differences 2.4e-4, 1.3e-4, 1.9e-4; located: 7.4e-6).
 REFERENCE = {name: plan["plain"][-1][0] for name, plan in PLANS.items()} | {"sim2": PLANS["sim2"]["located"][-1][0]}
+
+
+#: The default before the switches were located (commit 7a1b340): the observer's
+#: signs sampled at the stages, its accuracy set by h_max = 5e-4.
+PREVIOUS_DEFAULT = mrmjax.Adaptive(locate_switches=False, h_max=5e-4)
 
 
 def _key(sc) -> str:
@@ -143,11 +151,12 @@ def main() -> None:
                     rows.append(dict(run=lb, vs=other, windows=windows(runs[lb][1], runs[other][1]),
                                      steps=int(runs[lb][1]["steps"]), wall_s=float(runs[lb][1]["wall_s"])))
         if not args.refs_only:
-            r = run(sc, sc.integrator)
-            label = f"default {type(sc.integrator).__name__}"
-            row = dict(run=label, vs=ref_label, steps=r["steps"], rejected=r["rejected"], wall_s=r["wall_s"],
-                       windows=windows(r, ref) if ref_label in runs else None)
-            rows.append(row)
+            finest = {plan[-1][0] for plan in PLANS[name].values() if plan[-1][0] in runs}
+            for label, integ in (("default", sc.integrator), ("previous default", PREVIOUS_DEFAULT)):
+                r = run(sc, integ)
+                for other in [ref_label] + sorted(finest - {ref_label}):
+                    rows.append(dict(run=label, vs=other, steps=r["steps"], rejected=r["rejected"], wall_s=r["wall_s"],
+                                     windows=windows(r, runs[other][1]) if other in runs else None))
         report[name] = dict(compared=_key(sc), reference=ref_label, rows=rows)
         for row in rows:
             cells = " | ".join(f"{row['windows'][w]:.2g}" if row["windows"] else "—" for w in WINDOWS)

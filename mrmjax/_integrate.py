@@ -1,6 +1,7 @@
 """Integrators: fixed-step RK4 with a step schedule, and Dormand–Prince 5(4)
 whose step follows the vector field's own spectral radius and an error test
-that leaves the observer out (spec section 7).
+that leaves the observer out (spec section 7), and ends at the observer's
+sign switches.
 
 Both advance ``y`` over one save interval at a time and share :func:`rk4_step`.
 The vector field is ``f(y, t) -> (dy/dt, aux)`` with ``aux.w`` the per-agent
@@ -70,20 +71,39 @@ class Adaptive:
     * accuracy: the embedded error estimate of every component EXCEPT the
       observer's ``v̂, ξ`` must be ≤ ``atol + rtol |y|`` (max norm). The observer's
       ``sgn`` would otherwise collapse the step once it slides; its accuracy is
-      set by ``h_max`` instead.
+      set by ``h_max`` instead;
+    * switches (``locate_switches``, the default with the exact sign): every
+      step is a :func:`located_dp5_step`: it ends at the observer's first
+      sign switch, holds every sign over the step, and holds the Filippov
+      value of the sign for components that slide (switches that come back
+      within ``h_switch_min``). Before 3 s and after 10 s of the paper's
+      scenarios this puts the default within 2e-6 (``v̂``, Simulation 1) and
+      1e-5 m (``X``) of converged fixed-step references (README,
+      ``experiments/convergence.py``); sampling the sign at the stages at
+      ``h_max = 5e-4`` (``locate_switches=False``, the previous default) left
+      1.7e-3 and 1.4e-4.
 
     A step is rejected and retried when the error test fails, the new state's
-    ``ρ h`` leaves the stability region, or a value is non-finite. Forward mode
-    only (``while_loop``): use :class:`RK4` for reverse-mode gradients.
+    ``ρ h`` leaves the stability region, or a value is non-finite. A step cut
+    short by a switch (like one snapped to a save time) does not shrink the
+    next. Forward mode only (``while_loop``): use :class:`RK4` for
+    reverse-mode gradients. ``Health.min_step`` counts only steps that the
+    error and stability tests chose (not those ended by a switch).
 
     Attributes:
       rtol, atol: error tolerances of the non-observer components (raised to
         50 machine epsilons where the dtype cannot resolve them: float32).
       safety: fraction of the stability limit used.
-      h_max: largest step (sets the observer's accuracy).
+      h_max: largest step (sets the observer's accuracy between switches;
+        with ``locate_switches=False`` use 5e-4, the previous default).
       h_min: a step below this stalls the trajectory (reported, state NaN).
       n_power, n_power_init: power iterations per step / at the start.
       max_steps: steps per save interval before the trajectory is stalled.
+      locate_switches: end steps at the observer's sign switches and hold
+        the sliding sign (ignored with the smooth sign, ``sign_eps > 0``).
+      h_switch_min: a switched component whose return is closer than this
+        slides (its Filippov sign is held); also the shortest step a switch
+        may end (at least 16 machine epsilons of the horizon: float32).
     """
 
     rtol: float = 1e-7
@@ -159,7 +179,7 @@ def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_flo
     ``h_switch_min``) has reached the end of a chain of ever faster switches:
     it *slides* (``σ = σ̇ = 0``). From then on it holds, instead of ±1, the
     value ``u`` of its sign that keeps ``σ̈`` at ``−ω² σ − 2ω σ̇`` (``ω =
-    0.5/h``: ≈ 0, the Filippov sliding value, with a correction that keeps the
+    0.5/max(h, h_switch_min)``: ≈ 0, the Filippov sliding value, with a correction that keeps the
     discrete ``σ`` on its surface), solved jointly for all sliding components
     from ``sign_gain = ∂σ̈/∂u`` (``(n, n)`` over the flattened ``σ``; ``σ̈``
     is affine in the signs). A component whose ``|u|`` would exceed 1 cannot
@@ -194,7 +214,7 @@ def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_flo
 
     def filippov(b):
         # σ̈ = s2 + b (u − u0); for the sliding set S: σ̈_S = −ω² σ_S − 2ω σ̇_S, the others held.
-        omega = 0.5 / h
+        omega = 0.5 / jnp.maximum(h, h_switch_min)  # a round-off sliver of a step must not release it
         both = slide[:, None] & slide[None, :]
         m = jnp.where(both, b, jnp.eye(b.shape[0], dtype=dtype))
         du = jnp.linalg.solve(m, jnp.where(slide, -omega**2 * s0 - 2 * omega * s1 - s2, 0.0))

@@ -34,7 +34,8 @@ class Health:
       damping_active: (N,) the singularity-robust inverse damped at some step
         (``min_w < w0``).
       accepted_steps, rejected_steps: step counts (rejections: adaptive only).
-      min_step: smallest accepted step.
+      min_step: smallest accepted step (adaptive: that the error and stability
+        tests chose, not one ended by a switch or a save time).
       peak_torque: (N,) largest ``|τ|`` per agent at any step start (the
         start-up peak lasts a few ms, shorter than a save interval).
     """

@@ -1,5 +1,6 @@
 """Integrators: RK4 order, adaptive vs fixed on the paper scenarios, health."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -89,3 +90,93 @@ def test_adaptive_float32(sim2):
 def test_segments_plan():
     plan = mrmjax._integrate.segments(mrmjax.RK4(dt=1e-3, schedule=((1.0, 3e-5),)), 2.0, 0.01)
     assert plan == [(100, 334, 0.01 / 334), (100, 10, 0.01 / 10)]
+
+
+# -- the located adaptive step (Adaptive(locate_switches=True), the default) --------------------------------
+
+def _bang_bang_field(damping=0.0, drive=0.0):
+    """x'' = -sgn(x) - damping x' + drive as (f, switching, ∂σ̈/∂sgn) for :func:`located_dp5_step`."""
+    held = lambda x, signs: jnp.sign(x) if signs is None else jnp.where(jnp.isnan(signs), jnp.sign(x), signs)
+
+    def f(y, t, signs=None):
+        return jnp.stack([y[1], -held(y[0], None if signs is None else signs[0]) - damping * y[1] + drive]), None
+
+    def switching(y, t, signs):
+        s = held(y[0], None if signs is None else signs[0])
+        return y[:1], y[1:], (-s - damping * y[1] + drive)[None]
+
+    return f, switching, -jnp.eye(1)
+
+
+def _run_located(f, switching, gain, y0, t_end, h, h_switch_min=1e-4, mode=None):
+    from mrmjax._integrate import located_dp5_step
+
+    def body(c):
+        y, t, mode, n = c
+        y1, _, _, h_t, mode = located_dp5_step(f, switching, gain, y, t, jnp.minimum(h, t_end - t), mode, h_switch_min)
+        return y1, t + h_t, mode, n + 1
+
+    mode = (jnp.full((1,), jnp.nan), jnp.zeros((1,), bool)) if mode is None else mode
+    y, t, mode, n = jax.lax.while_loop(lambda c: c[1] < t_end, body, (y0, jnp.asarray(0.0), mode, 0))
+    return y, mode, n
+
+
+def test_located_dp5_is_exact_on_piecewise_quadratics():
+    """x'' = -sgn(x): every arc is a quadratic, which DP5 integrates exactly, and
+    so does the switch location (a quadratic's zero): seven crossings, none on
+    a step boundary, each ending its own step, exact to round-off; plain DP5 at
+    the same step is not."""
+    from mrmjax._integrate import dp5_step
+    from tests.test_switches import _bang_bang
+
+    f, switching, gain = _bang_bang_field()
+    h, t_end, x0 = 0.1, 20.0, 1.0
+    y, _, n = jax.jit(lambda y0: _run_located(f, switching, gain, y0, t_end, h))(jnp.array([x0, 0.0]))
+    np.testing.assert_allclose(np.asarray(y), _bang_bang(x0, t_end), atol=1e-11)
+    assert 200 < int(n) <= 200 + 7  # steps of 0.1 s, each of the 7 crossings ending one
+    plain = jax.lax.fori_loop(0, 200, lambda k, y: dp5_step(lambda y_, t_: f(y_, t_), y, k * h, h)[0],
+                              jnp.array([x0, 0.0]))
+    assert np.max(np.abs(np.asarray(plain) - _bang_bang(x0, t_end))) > 1e-4
+
+
+def test_located_dp5_slides_with_the_filippov_sign():
+    """x'' = -sgn(x) - 2x' + 0.5 from x = 0.2: ever faster switches (each
+    located, finitely many before t* ≈ 6 s) end on x = x' = 0, where the
+    Filippov solution slides with sgn = 0.5. The step then holds that value:
+    x stays at 0 to round-off at the full step, where sampling the sign
+    (plain DP5) chatters."""
+    from mrmjax._integrate import dp5_step
+
+    f, switching, gain = _bang_bang_field(damping=2.0, drive=0.5)
+    h = 0.01
+    run = jax.jit(lambda y0, mode: _run_located(f, switching, gain, y0, 10.0, h, mode=mode))
+    y, mode, _ = run(jnp.array([0.2, 0.0]), None)
+    held, sliding = mode
+    assert bool(sliding[0]) and float(held[0]) == pytest.approx(0.5, abs=1e-9)
+    assert np.max(np.abs(np.asarray(y))) < 1e-10
+    y, mode, n = run(y, mode)  # 10 s more, sliding: full steps (and a round-off sliver), no switch
+    assert int(n) <= 1001 and bool(mode[1][0]) and np.max(np.abs(np.asarray(y))) < 1e-10
+    plain = jax.lax.fori_loop(0, 1000, lambda k, y: dp5_step(lambda y_, t_: f(y_, t_), y, k * h, h)[0],
+                              jnp.array([0.2, 0.0]))
+    assert np.max(np.abs(np.asarray(plain))) > 1e-6
+
+
+def test_default_adaptive_converges_on_simulation_1_before_3_s():
+    """Simulation 1 (a) up to 1 s (before its non-unique window, spec section 11),
+    the team and a copy with v̂(0) moved, under vmap: the default integrator
+    is within 1e-5 of located RK4 at 5e-5 s (measured 3.5e-9 and 2.4e-6; at 6.25e-5 s
+    that RK4 is ≈ 2e-6 from plain RK4 at 1e-6 s before 3 s,
+    experiments/convergence.py). The adaptive step that samples the sign at
+    5e-4 s (the old default, ``Adaptive(locate_switches=False, h_max=5e-4)``)
+    is 2.4e-4 away."""
+    sc = mrmjax.load_scenario("sim1a")
+    states = jax.tree.map(lambda a: jnp.stack([a, a]), sc.state0)
+    states = states.replace(vhat=states.vhat.at[1].add(0.3))
+
+    def run(integ):
+        one = lambda s: mrmjax.rollout(sc.params, s, 1.0, save_every=0.05, integrator=integ,
+                                       save=lambda p, s, t: s.vhat).ys
+        return np.asarray(jax.jit(jax.vmap(one))(states))
+
+    ref = run(mrmjax.RK4(dt=5e-5, locate_switches=True))
+    assert np.abs(run(mrmjax.Adaptive()) - ref).max() < 1e-5
