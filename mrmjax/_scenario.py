@@ -296,7 +296,7 @@ def _integrator(c: dict) -> RK4 | Adaptive:
             raise ScenarioError(f"integrator.{k} = {kw[k]} must be ≥ 1")
     if kw.get("safety", 0.5) > 1.0:
         raise ScenarioError(f"integrator.safety = {kw['safety']} must be ≤ 1 (a fraction of the stability limit)")
-    if method == "adaptive" and kw.get("h_min", 1e-11) >= kw.get("h_max", 5e-4):
+    if method == "adaptive" and kw.get("h_min", Adaptive.h_min) >= kw.get("h_max", Adaptive.h_max):
         raise ScenarioError("integrator.h_min must be below integrator.h_max")
     if "schedule" in kw:
         sched = kw["schedule"]
