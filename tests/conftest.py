@@ -30,6 +30,19 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
 
 
+#: Modules in the order the two workers should start them (``make test`` runs
+#: pytest-xdist with ``--dist loadscope``: a module's tests, and so its
+#: module-scoped fixtures, stay on one worker): the longest first, so that
+#: neither worker is left with a long module at the end.
+LONGEST_FIRST = ("test_paper.py", "test_switches.py", "test_sweep_multiprocess.py", "test_tune.py", "test_closed_form.py",
+                 "test_integrate.py", "test_sweep.py", "test_serial.py", "test_cli.py", "test_rollout.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 @pytest.fixture(scope="session")
 def sim2():
     return mrmjax.load_scenario("sim2")

@@ -102,27 +102,6 @@ def test_fusion_barrier_is_the_identity_and_propagates_nan():
     np.testing.assert_array_equal(g, 2 * jnp.arange(3.0))
 
 
-def test_rollout_equals_the_generic_rollout(sim2, monkeypatch):
-    """The RK4 rollout on columns (hot path) and on the State through the
-    generic pipeline: the same trajectory, saved samples and health."""
-    p, s = sim2.params, sim2.state0
-    horizon, dt = STIFF["sim2"]
-    integ = mrmjax.RK4(dt=dt)
-    calls = []
-    rates = closed_form.c29_rates
-    monkeypatch.setattr(closed_form, "c29_rates", lambda *a, **k: calls.append(1) or rates(*a, **k))
-    # A new function object for each jit: jit caches traces by function identity.
-    fast = jax.jit(lambda: mrmjax.rollout(p, s, horizon, save_every=horizon / 2, integrator=integ))()
-    assert calls, "the hot path was not taken"
-    monkeypatch.setattr(closed_form, "applies", lambda params: False)
-    calls.clear()
-    slow = jax.jit(lambda: mrmjax.rollout(p, s, horizon, save_every=horizon / 2, integrator=integ))()
-    assert not calls, "the generic path took the hot path"
-    assert not bool(slow.health.nonfinite) and float(jnp.max(slow.health.peak_torque)) < 1e6
-    _assert_trees_close(fast, slow, rtol=1e-9)
-    assert bool(fast.health.damping_active[3])  # agent 4 starts singular
-
-
 def _assert_trees_close(a_tree, b_tree, rtol=1e-10):
     for a, b in zip(jax.tree.leaves(a_tree), jax.tree.leaves(b_tree)):
         a, b = np.asarray(a), np.asarray(b)
@@ -148,16 +127,28 @@ def _batch(sc, batch=3):
 STIFF = {"sim2": (0.02, 2.5e-5), "sim3": (0.01, 6.25e-6)}
 
 
-def test_rollout_batch_equals_vmap_of_rollout_shared_params():
-    """Batch minor (hot path, c29): vmap(rollout)'s results."""
+def test_rollout_batch_equals_the_generic_rollout(monkeypatch):
+    """The hot path's batch-minor RK4 rollout (columns, (N, B)) against
+    vmap(rollout) through the generic pipeline on the State: the same
+    trajectories, saved samples and health, through the singular start. A spy
+    checks which path each one took."""
     sc = mrmjax.load_scenario("sim2")
     states = _batch(sc)
     horizon, dt = STIFF["sim2"]
     kw = dict(save_every=horizon / 2, integrator=mrmjax.RK4(dt=dt))
+    calls = []
+    rates = closed_form.c29_rates
+    monkeypatch.setattr(closed_form, "c29_rates", lambda *a, **k: calls.append(1) or rates(*a, **k))
+    # A new function object for each jit: jit caches traces by function identity.
     got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
+    assert calls, "the hot path was not taken"
+    monkeypatch.setattr(closed_form, "applies", lambda params: False)
+    calls.clear()
     ref = jax.jit(jax.vmap(lambda p, s: mrmjax.rollout(p, s, horizon, **kw), in_axes=(None, 0)))(sc.params, states)
-    assert not np.any(np.asarray(ref.health.nonfinite))
-    _assert_trees_close(got, ref)
+    assert not calls, "the generic path took the hot path"
+    assert not np.any(np.asarray(ref.health.nonfinite)) and float(jnp.max(ref.health.peak_torque)) < 1e6
+    assert np.all(np.asarray(got.health.damping_active)[:, 3])  # agent 4 starts singular
+    _assert_trees_close(got, ref, rtol=1e-9)
 
 
 def test_rollout_batch_of_c43_equals_one_rollout_per_member():

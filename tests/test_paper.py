@@ -12,16 +12,14 @@ from mrmjax.quantity import observer_error, tracking_error
 
 #: What ``mrmjax reproduce`` reports (metrics.json, float64, default integrators),
 #: at 2 s (before the observer's non-unique window, spec section 11) and at
-#: 20 s (after it), with how far apart two accurate integrations may put them:
-#: the default integrator's measured deviation from a converged reference
-#: outside 3-10 s (README, "Integration"), doubled. At 20 s the observer error
-#: is the sliding observer's chattering floor, which depends on the step: only
-#: its size is pinned.
+#: 20 s (after it), pinned to 1e-4: the default integrator is within 4e-5 of a
+#: converged reference outside 3-10 s (README, "Integration";
+#: experiments/convergence.py). At 20 s the observer holds v̂ = Ẋ0 to ~3e-9.
 PINNED = {
-    "sim1a": ("observer_error", {"2": 0.349586}, 4e-3),
-    "sim1b": ("observer_error", {"2": 0.628239}, 2e-3),
-    "sim2": ("tracking_error", {"2": 0.188397, "20": 0.040553}, 3e-4),
-    "sim3": ("tracking_error", {"2": 0.132157, "20": 0.014804}, 3.5e-4),
+    "sim1a": ("observer_error", {"2": 0.349447}, 1e-4),
+    "sim1b": ("observer_error", {"2": 0.627710}, 1e-4),
+    "sim2": ("tracking_error", {"2": 0.188500, "20": 0.040543}, 1e-4),
+    "sim3": ("tracking_error", {"2": 0.132168, "20": 0.014803}, 1e-4),
 }
 FIGURES = {"sim1a": ["fig03_sim1a_observed_x.png", "fig04_sim1a_observed_y.png"],
            "sim1b": ["fig05_sim1b_observed_x.png", "fig06_sim1b_observed_y.png"],
@@ -58,7 +56,7 @@ def test_simulation1_observer_converges(reproduced, name):
     m = metrics[name]
     data = dict(np.load(out / f"{name}.npz"))
     err = observer_error(data)
-    assert err[0] > 1.0 and m["observer_error"]["10"] <= 1e-3 and m["observer_error"]["20"] <= 2e-4
+    assert err[0] > 1.0 and m["observer_error"]["10"] <= 1e-3 and m["observer_error"]["20"] <= 1e-6
     assert m["observer_error"]["end"] == pytest.approx(err[-1])
     key, pins, tol = PINNED[name]
     for t, v in pins.items():
