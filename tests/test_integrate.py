@@ -44,7 +44,7 @@ def test_rk4_order_with_controller(smooth_sim2):
 @pytest.mark.parametrize("name", ["sim1a", "sim2", "sim3"])
 def test_adaptive_agrees_with_fixed_schedule(name):
     """The adaptive integrator and a hand-set RK4 schedule (spec section 7) agree
-    through the stiff, singular start."""
+    through the stiff, singular start; for Simulation 2, float32 too."""
     sc = mrmjax.load_scenario(name)
     horizon = 1.5
     fixed = mrmjax.RK4(dt=1e-4, schedule=((1.0, 1e-5 if name == "sim3" else 2.5e-5),))
@@ -55,6 +55,14 @@ def test_adaptive_agrees_with_fixed_schedule(name):
     key = "vhat" if name == "sim1a" else "X"
     np.testing.assert_allclose(a.ys[key], b.ys[key], atol=2e-3)
     np.testing.assert_allclose(a.ys[key][-1], b.ys[key][-1], atol=5e-4)
+    if name == "sim2":
+        # float32 through the stiff start with the default integrator: finite, about as
+        # many steps as float64 (the tolerance floor keeps it from collapsing), close.
+        sc32 = mrmjax.load_scenario("sim2", dtype=jnp.float32)
+        c = mrmjax.simulate(sc32.params, sc32.state0, horizon, integrator=sc32.integrator)
+        assert c.ys["X"].dtype == jnp.float32 and not bool(c.health.nonfinite) and not bool(c.health.stalled)
+        assert int(c.health.accepted_steps) < 2 * int(a.health.accepted_steps)
+        assert np.abs(np.asarray(a.ys["X"]) - np.asarray(c.ys["X"], np.float64)).max() < 1e-2
 
 
 def test_fixed_rk4_at_1e3_diverges_and_is_reported(sim2):
@@ -75,18 +83,6 @@ def test_adaptive_stall_is_reported(sim3):
     # 1.5 s, the program of test_adaptive_agrees_with_fixed_schedule[sim3].
     ok = mrmjax.simulate(sim3.params, sim3.state0, 1.5, integrator=mrmjax.Adaptive())
     assert not bool(ok.health.stalled) and float(ok.health.min_step) < 2e-5
-
-
-def test_adaptive_float32(sim2):
-    """float32 through the stiff start with the default integrator: finite, and
-    about as many steps as float64 (the tolerance floor keeps it from collapsing)."""
-    sc32 = mrmjax.load_scenario("sim2", dtype=jnp.float32)
-    # 0.05 s (the singular start's stiffest stretch), the program tests/test_cli.py simulates.
-    a = mrmjax.simulate(sim2.params, sim2.state0, 0.05, save_every=0.01, integrator=sim2.integrator)
-    b = mrmjax.simulate(sc32.params, sc32.state0, 0.05, save_every=0.01, integrator=sc32.integrator)
-    assert not bool(b.health.nonfinite) and not bool(b.health.stalled)
-    assert int(b.health.accepted_steps) < 2 * int(a.health.accepted_steps)
-    assert np.abs(np.asarray(a.ys["X"]) - np.asarray(b.ys["X"], np.float64)).max() < 1e-2
 
 
 def test_segments_plan():

@@ -1,7 +1,9 @@
 """Gain tuning: gradients against central finite differences per gain (float64),
 the tuner's back-off and resume, the objective's terms, bad files."""
 
+import json
 import pathlib
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +11,7 @@ import numpy as np
 import pytest
 
 import mrmjax
+import mrmjax.cli
 from mrmjax import tune
 
 USED = {"c29": ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"],
@@ -57,6 +60,46 @@ def test_gradient_matches_finite_differences_per_gain(scenario):
         g = float(grad[k])
         assert g != 0.0 and np.isfinite(g), k
         assert abs(g - float(fd)) <= 1e-6 * abs(g), (k, g, float(fd))
+
+
+def test_tune_end_to_end_and_its_tuned_toml_from_another_directory(tmp_path, monkeypatch, capsys):
+    """``mrmjax tune`` on a file whose base scenario is a relative path: it
+    writes evaluation.json, the figures and a tuned.toml that ``mrmjax
+    simulate`` loads from another working directory, with the tuned gains."""
+    (tmp_path / "scen").mkdir()
+    (tmp_path / "cfg").mkdir()
+    shutil.copy(pathlib.Path(__file__).parent / "data" / "gentle_sim2.toml", tmp_path / "scen" / "base.toml")
+    # gentle_cfg("sim2")'s configuration (the gradient program of
+    # test_gradient_matches_finite_differences_per_gain[sim2], loaded from the
+    # compilation cache), with a short held-out evaluation.
+    (tmp_path / "cfg" / "t.toml").write_text(
+        'scenario = "../scen/base.toml"\nhorizon = 0.3\nsave_every = 0.01\n'
+        'tune = ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"]\n'
+        '[integrator]\ndt = 1e-3\nschedule = []\n'
+        '[objective]\nise = 1.0\neffort = 1e-4\nterminal = 1.0\nitse = 1.0\nlemma3 = 1.0\n'
+        'torque_excess = 1.0\ntorque_limit = 100.0\n'
+        '[optimizer]\nsteps = 2\nbatch = 2\nlearning_rate = 0.1\n'
+        '[evaluation]\nn = 2\nhorizon = 0.1\n')
+    monkeypatch.chdir(tmp_path)
+    assert mrmjax.cli.main(["tune", "cfg/t.toml", "--out", "runs/t"]) == 0
+    out = tmp_path / "runs" / "t"
+    ev = json.loads((out / "evaluation.json").read_text())
+    for who in ("paper", "tuned"):
+        assert ev[who]["n"] == 2 and ev[who]["nonfinite_fraction"] == 0.0 and ev[who]["ise_mean"] > 0
+    assert ev["paper_gains"] == {"k1": 2.0, "k2": 8.0, "k3": 5.0, "k4": 5.0, "alpha": 20.0, "gamma1": 3.0, "gamma2": 0.05}
+    assert ev["tuned_gains"] != ev["paper_gains"]
+    assert all((out / f).stat().st_size > 0 for f in ev["figures"])
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    # 0.05 s, as tests/test_cli.py's test_simulate_writes_formats: the same program.
+    assert mrmjax.cli.main(["simulate", str(out / "tuned.toml"), "--out", "sim", "--horizon", "0.05", "--no-figures"]) == 0
+    from mrmjax import load_scenario
+
+    sc = load_scenario(str(out / "tuned.toml"))
+    for k, v in ev["tuned_gains"].items():
+        assert float(getattr(sc.params.gains, k)) == v
+    np.testing.assert_allclose(sc.state0.q[1], [0.0108, 1.0363])  # the base scenario's gentle start
+    assert json.loads((tmp_path / "elsewhere" / "sim" / "metrics.json").read_text())
 
 
 def test_lemma3_penalty():
