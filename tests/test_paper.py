@@ -10,7 +10,8 @@ import pytest
 from mrmjax import cli
 from mrmjax.quantity import observer_error, tracking_error
 
-#: What ``mrmjax reproduce`` reports (metrics.json, float64, default integrators),
+#: Regression pins (the values this code gave, not an independent derivation):
+#: what ``mrmjax reproduce`` reports (metrics.json, float64, default integrators),
 #: at 2 s (before the observer's non-unique window, spec section 11) and at
 #: 20 s (after it), pinned to 1e-4: the default integrator is within 4e-5 of a
 #: converged reference outside 3-10 s (README, "Integration";

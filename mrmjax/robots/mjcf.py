@@ -12,12 +12,11 @@ joints, several joints in one body, inertias left to be inferred from geoms.
 from __future__ import annotations
 
 import pathlib
-import xml.etree.ElementTree as ET
 
 import numpy as np
 
 from mrmjax.robots.serial import ModelError, SerialArm, build, check_inertia, inertial_params
-from mrmjax.robots.urdf import transform_inertial
+from mrmjax.robots.urdf import read_root, transform_inertial
 
 
 def _vec(el, key, n, where, default=None):
@@ -76,14 +75,7 @@ def from_mjcf(path, base_body: str, tip_body: str | None, tool=(0.0, 0.0, 0.0), 
     defaults to the file's ``<option gravity>`` (MuJoCo's ``0 0 -9.81``).
     ``parameters``, ``base_map``, ``known_zeros``: see :func:`mrmjax.robots.serial.build`."""
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise ModelError(f"{path}: no such MJCF file")
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as err:
-        raise ModelError(f"{path}: not valid XML: {err}") from None
-    if root.tag != "mujoco":
-        raise ModelError(f"{path}: the root element is <{root.tag}>, not <mujoco>")
+    root = read_root(path, "MJCF", "mujoco")
     for tag in ("include", "default"):
         if root.find(f".//{tag}") is not None and (tag == "include" or len(root.find(f".//{tag}"))):
             raise ModelError(f"{path}: <{tag}> is not read; write the chain's attributes out in full")

@@ -80,6 +80,20 @@ def transform_inertial(pi, rot, t) -> np.ndarray:
     return inertial_params(m, rot @ c + t, rot @ i_c @ rot.T)
 
 
+def read_root(path: pathlib.Path, kind: str, tag: str) -> ET.Element:
+    """The root element of the XML robot description ``path`` (``kind``: URDF,
+    MJCF), which must be ``<tag>``; a :class:`ModelError` naming the file otherwise."""
+    if not path.is_file():
+        raise ModelError(f"{path}: no such {kind} file")
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as err:
+        raise ModelError(f"{path}: not valid XML: {err}") from None
+    if root.tag != tag:
+        raise ModelError(f"{path}: the root element is <{root.tag}>, not <{tag}>")
+    return root
+
+
 def from_urdf(path, base_link: str, tip_link: str | None, tool=(0.0, 0.0, 0.0), gravity=(0.0, 0.0, -9.81), *,
               armature: bool = False, friction: bool = False, parameters: str = "base", base_map=None,
               known_zeros: bool = False) -> SerialArm:
@@ -94,14 +108,7 @@ def from_urdf(path, base_link: str, tip_link: str | None, tool=(0.0, 0.0, 0.0), 
     what ``a_d`` is (:func:`mrmjax.robots.serial.build`).
     """
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise ModelError(f"{path}: no such URDF file")
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as err:
-        raise ModelError(f"{path}: not valid XML: {err}") from None
-    if root.tag != "robot":
-        raise ModelError(f"{path}: the root element is <{root.tag}>, not <robot>")
+    root = read_root(path, "URDF", "robot")
     links = {el.get("name"): el for el in root.findall("link")}
     joints, parent_of, children = {}, {}, {}
     for el in root.findall("joint"):
