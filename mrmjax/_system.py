@@ -162,10 +162,9 @@ def observer_switching(params: Params, state: State, t: jax.Array, signs=None):
     """:func:`switching` with the observer's rates (8) computed here, with
     ``signs`` held (NaN: evaluated): the observer alone, not the whole field."""
     g = params.gains
-    lead = params.leader.derivatives(t, 3)
-    cons = lambda z, z0: consensus_error(params.graph, z, z0)
-    dvhat, dxi = observer(state.vhat, state.xi, cons(state.vhat, lead[1]), g.k1, g.k2, g.k3, params.sign_eps, signs)
-    return switching_rates(g.k1, cons, lead, state.vhat, dvhat, dxi)
+    vbar = consensus_error(params.graph, state.vhat, params.leader.derivatives(t, 1)[1])
+    dvhat, dxi = observer(state.vhat, state.xi, vbar, g.k1, g.k2, g.k3, params.sign_eps, signs)
+    return switching(params, state, state.replace(vhat=dvhat, xi=dxi), t)
 
 
 def switching_gain(params: Params, state: State) -> jax.Array:

@@ -36,7 +36,7 @@ def _distributed_args(args) -> dict | None:
     JAX, which detects it on SLURM and Open MPI (``JAX_COORDINATOR_ADDRESS``
     also names the coordinator)."""
     kw = {"coordinator_address": args.coordinator, "num_processes": args.num_processes, "process_id": args.process_id}
-    for (flag, env, _, _), key in zip(DISTRIBUTED_FLAGS, kw):
+    for (_, env, _, _), key in zip(DISTRIBUTED_FLAGS, kw):
         if kw[key] is None and os.environ.get(env, "") != "":
             kw[key] = os.environ[env]
     for flag, key in (("--num-processes", "num_processes"), ("--process-id", "process_id")):
