@@ -3,7 +3,7 @@ checkout (``.jax_cache/``, ignored by git). The suite's cost is almost all XLA
 compilation; with the cache, a program compiled once (in either pytest-xdist
 worker, in a test's subprocess, or in another test that builds the same
 program) is loaded instead of compiled again, and a second run starts warm. A
-fresh clone starts cold and passes all the same (README, "Tests").
+fresh clone starts cold and passes all the same (docs/testing.md).
 
 XLA's optimisation level is left alone: at ``--xla_backend_optimization_level=0``
 (a third less compile time) the reverse-mode gradient of controller (43)'s
@@ -15,6 +15,14 @@ import os
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+# XLA's CPU fusion emitters: the suite compiles ~150 programs and runs each for
+# a fraction of a second, so it takes the legacy emitters, which compile an
+# Adaptive rollout in 40 % less CPU, an RK4 rollout in 35 % less and a
+# reverse-mode gradient in 20 % less, with the same values to 1e-14 relative
+# (docs/testing.md). Long batch runs are faster with the default (new)
+# emitters, which the library leaves alone. Set before JAX starts its backend.
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")

@@ -92,6 +92,7 @@ def _env(cache: pathlib.Path) -> dict:
     for key in ("XLA_FLAGS", "MRMJAX_COORDINATOR", "MRMJAX_NUM_PROCESSES", "MRMJAX_PROCESS_ID",
                 "MRMJAX_DISTRIBUTED", "JAX_COORDINATOR_ADDRESS"):
         env.pop(key, None)
+    env["XLA_FLAGS"] = "--xla_cpu_use_fusion_emitters=false"  # the suite's emitters (conftest.py), no device-count flag
     return env
 
 
