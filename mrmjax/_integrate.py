@@ -42,7 +42,7 @@ class RK4:
         1e-4 m at a 2.5 ms step where plain RK4 needs 0.4 ms
         (``benchmarks/quick.json``); where they cluster it helps less, and
         with the observer sliding at 2.5 ms it is worse than plain RK4
-        (README, ``experiments/located_rk4.py``).
+        (docs/integration.md, ``experiments/located_rk4.py``).
         A step with a switch in the batch costs two RK4 sub-steps (eight
         field evaluations, not four). Ignored with the smooth sign
         (``sign_eps > 0``; scenario and sweep files reject the pair) and by
@@ -78,7 +78,7 @@ class Adaptive:
       value of the sign for components that slide (switches that come back
       within ``h_switch_min``). Before 3 s and after 10 s of the paper's
       scenarios this puts the default within 2e-6 (``v̂``, Simulation 1) and
-      1e-5 m (``X``) of converged fixed-step references (README,
+      1e-5 m (``X``) of converged fixed-step references (docs/integration.md,
       ``experiments/convergence.py``); sampling the sign at the stages at
       ``h_max = 5e-4`` (``locate_switches=False``, the previous default) left
       1.7e-3 and 1.4e-4.

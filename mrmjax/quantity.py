@@ -37,7 +37,7 @@ def _at(ts, values, t: float):
 
 
 def scenario_metrics(ts, ys: dict, health, horizon: float, *, plant: bool = True) -> dict:
-    """The ``metrics.json`` object of one scenario (see README, Formats).
+    """The ``metrics.json`` object of one scenario (docs/scenarios.md, "Formats").
 
     ``plant=False`` (observer-only scenarios, whose arms do not move) reports
     the tracking figures as null.

@@ -14,7 +14,7 @@ from mrmjax.quantity import observer_error, tracking_error
 #: what ``mrmjax reproduce`` reports (metrics.json, float64, default integrators),
 #: at 2 s (before the observer's non-unique window, spec section 11) and at
 #: 20 s (after it), pinned to 1e-4: the default integrator is within 4e-5 of a
-#: converged reference outside 3-10 s (README, "Integration";
+#: converged reference outside 3-10 s (docs/integration.md;
 #: experiments/convergence.py). At 20 s the observer holds v̂ = Ẋ0 to ~3e-9.
 PINNED = {
     "sim1a": ("observer_error", {"2": 0.349447}, 1e-4),
