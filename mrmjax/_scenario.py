@@ -22,7 +22,7 @@ import numpy as np
 from mrmjax import robots
 from mrmjax._graph import Graph, GraphError, from_edges, validate
 from mrmjax._integrate import RK4, Adaptive
-from mrmjax._leader import Circle
+from mrmjax._leader import LeaderError, leader_from_config
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
@@ -51,7 +51,10 @@ SCHEMA: dict[str, Any] = {
     "extends": _STR, "name": _STR, "description": _STR, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
     "graph": {"n_agents": _INT, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST,
               "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "note": _STR},
-    "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
+    # kinds and their keys: mrmjax._leader.LEADER_KEYS
+    "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": ANY, "phase": ANY, "normal": _LIST, "axes": _LIST,
+               "rise": _NUM, "amplitude": _LIST, "offset": _LIST, "points": _LIST, "times": _LIST, "period": _NUM,
+               "closed": _BOOL},
     "robot": {"model": _STR, "gravity": ANY, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
               "lg1": ANY, "lg2": ANY, "base": _LIST,
               # serial arms (model = "dh" or "urdf"), spec section 9
@@ -60,7 +63,8 @@ SCHEMA: dict[str, Any] = {
     "gains": {k: _NUM for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
-    "initial": {"q": _LIST, "qd": _LIST, "vhat": _LIST, "ahat_k": _LIST, "ahat_d": _LIST},
+    "initial": {"q": _LIST, "qd": _LIST, "vhat": _LIST, "ahat_k": _LIST, "ahat_d": _LIST, "ahat_k_error": ANY,
+                "ahat_d_error": ANY},
     "integrator": {"method": _STR, "rtol": _NUM, "atol": _NUM, "safety": _NUM, "h_max": _NUM, "h_min": _NUM, "n_power": _INT,
                    "n_power_init": _INT, "max_steps": _INT, "dt": _NUM, "schedule": _LIST, "checkpoint": _BOOL,
                    "locate_switches": _BOOL, "h_switch_min": _NUM},
@@ -125,14 +129,31 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
     if parent is not None:
         base = read_config(parent, _depth + 1)
         base.pop("name", None)
-        if _model(cfg) is not None and _model(cfg) != (_model(base) or "planar2"):
-            base.pop("robot", None)  # another robot model replaces the parent's [robot] table
-        cfg = _merge(base, cfg)
+        cfg = _overlay(base, cfg)
     return cfg
 
 
 def _model(cfg: dict) -> str | None:
     return cfg.get("robot", {}).get("model")
+
+
+def _kind(cfg: dict) -> str | None:
+    return cfg.get("leader", {}).get("kind")
+
+
+def _overlay(base: dict, over: dict) -> dict:
+    """``over`` merged over ``base``; another robot model or another kind of
+    leader in ``over`` replaces ``base``'s whole ``[robot]`` / ``[leader]`` table,
+    and an estimate given one way (values or relative errors) the other."""
+    base = dict(base)
+    if _model(over) is not None and _model(over) != (_model(base) or "planar2"):
+        base.pop("robot", None)
+    if _kind(over) is not None and _kind(over) != (_kind(base) or "circle"):
+        base.pop("leader", None)
+    if "initial" in base and "initial" in over:
+        base["initial"] = {k: v for k, v in base["initial"].items()
+                           if not {k + "_error", k.removesuffix("_error")} & set(over["initial"]) - {k}}
+    return _merge(base, over)
 
 
 def _check_keys(cfg: dict, schema: dict, prefix: str) -> None:
@@ -180,10 +201,12 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     cfg = read_config(source)
     if overrides:
         _check_keys(overrides, SCHEMA, "")
-        cfg = _merge(cfg, overrides)
+        cfg = _overlay(cfg, overrides)
     defaults = DEFAULTS
     if _model(cfg) in SERIAL_MODELS:  # the paper arm's defaults are not a serial arm's
         defaults = {**DEFAULTS, "robot": {"gravity": False}}
+    if _kind(cfg) not in (None, "circle"):  # another kind of leader replaces the default circle
+        defaults = {**defaults, "leader": {}}
     cfg = _merge(defaults, cfg)
     name = cfg.get("name", pathlib.Path(str(source)).stem if not isinstance(source, dict) else "scenario")
 
@@ -250,17 +273,10 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     base = _array(r.get("base", [0.0] * robot.n_x), (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
 
     # Leader.
-    lead = cfg["leader"]
-    if lead.get("kind", "circle") != "circle":
-        raise ScenarioError(f"leader.kind = {lead['kind']!r}: TOML scenarios support 'circle'; "
-                            "pass a mrmjax.LeaderFunction in Python for any other trajectory")
-    if robot.n_x != 2:
-        raise ScenarioError(f"robot: a spatial arm has a {robot.n_x}-D task, and TOML scenarios offer only the planar "
-                            "circle leader; build Params in Python with a mrmjax.LeaderFunction of dimension "
-                            f"{robot.n_x}")
-    center = _array(lead["center"], (2,), "leader.center")
-    radius = _positive(lead["radius"], "leader.radius", strict=False)
-    omega, phase = float(lead["omega"]), float(lead.get("phase", 0.0))
+    try:
+        leader = leader_from_config(cfg["leader"], robot.n_x, horizon=horizon, dtype=dtype)
+    except LeaderError as err:
+        raise ScenarioError(f"{err} (a {robot.n_x}-D task)") from None
 
     # Gains, damping, observer.
     gains = {k: _positive(v, f"gains.{k}", strict=False) for k, v in cfg["gains"].items()}
@@ -281,14 +297,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat")
     a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
     a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
-    if controller != "observer":
-        for key in ("ahat_k", "ahat_d"):
-            if key not in init:
-                raise ScenarioError(f"initial.{key} is missing: the controller's initial estimate (one vector shared "
-                                    f"by every agent, or one row per agent); the paper's are ahat_k = [1.1, 0.9], "
-                                    f"ahat_d = [4.0, 0.5, 0.5]")
-    ahat_k = _array(init.get("ahat_k", a_k), (n, robot.n_k), "initial.ahat_k", broadcast_from=(robot.n_k,))
-    ahat_d = _array(init.get("ahat_d", a_d), (n, robot.n_d), "initial.ahat_d", broadcast_from=(robot.n_d,))
+    ahat_k = _estimate(init, "ahat_k", a_k, controller)
+    ahat_d = _estimate(init, "ahat_d", a_d, controller)
 
     integrator = _integrator(cfg["integrator"])
     if cfg["integrator"].get("locate_switches", False) and sign_eps > 0:
@@ -298,12 +308,38 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     as_ = lambda x: jnp.asarray(x, dtype)
     params = Params(
         graph=Graph(as_(a), as_(b)), gains=Gains(**{k: as_(v) for k, v in gains.items()}),
-        leader=Circle(as_(center), as_(radius), as_(omega), as_(phase)),
+        leader=leader,
         a_k=as_(a_k), a_d=as_(a_d), base=as_(base), w0=as_(w0), mu0=as_(mu0),
         robot=robot, controller=controller, sign_eps=sign_eps)
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)
+
+
+def _estimate(init: dict, key: str, truth: np.ndarray, controller: str) -> np.ndarray:
+    """``initial.<key>`` (a vector shared by every agent, or one row per agent),
+    or from ``initial.<key>_error``, relative errors ``e`` with ``â = a (1 + e)``
+    (a number for every entry, or one entry per agent: a number or a vector)."""
+    n, width = truth.shape
+    err_key = f"{key}_error"
+    if key in init and err_key in init:
+        raise ScenarioError(f"initial: give one of {key} (values) or {err_key} (relative errors), not both")
+    if err_key in init:
+        e = init[err_key]
+        if isinstance(e, list) and len(e) == n:
+            e = np.stack([np.broadcast_to(_array(x, () if np.ndim(x) == 0 else (width,), f"initial.{err_key}[{i}]"),
+                                          (width,)) for i, x in enumerate(e)])
+        elif isinstance(e, list):
+            raise ScenarioError(f"initial.{err_key} must be a number or one entry per agent ({n}), got {len(e)} entries")
+        e = _array(e, (n, width), f"initial.{err_key}", broadcast_from=())
+        if np.any(e <= -1):
+            raise ScenarioError(f"initial.{err_key}: a relative error ≤ −1 flips or zeroes the estimate; keep it > −1")
+        return truth * (1.0 + e)
+    if key not in init and controller != "observer":
+        raise ScenarioError(f"initial.{key} is missing: the controller's initial estimate (one vector shared "
+                            f"by every agent, or one row per agent), or {err_key} (relative errors from the truth); "
+                            f"the paper's are ahat_k = [1.1, 0.9], ahat_d = [4.0, 0.5, 0.5]")
+    return _array(init.get(key, truth), (n, width), f"initial.{key}", broadcast_from=(width,))
 
 
 SERIAL_MODELS = ("dh", "urdf", "mjcf")

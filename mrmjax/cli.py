@@ -102,9 +102,11 @@ def check_report(source) -> tuple[list[str], bool]:
     cond1 = k3 > c1 + c2
     ok &= cond1
     lines.append(f"[{'ok' if cond1 else 'FAIL'}] Lemma 3: k3 > c1 + c2: k3 = {k3:g}, c1 = sup‖φ_d‖ = {c1:.6g}, "
-                 f"c2 = sup‖φ̇_d‖ = {c2:.6g}, c1 + c2 = {c1 + c2:.6g}")
+                 f"c2 = sup‖φ̇_d‖ = {c2:.6g}, c1 + c2 = {c1 + c2:.6g} (leader {type(p.leader).__name__} in "
+                 f"{p.robot.n_x}-D, sup over [0, {sc.horizon:g}] s)")
     if not cond1:
-        lines.append(f"       mend: raise gains.k3 above {c1 + c2:.4g} (or slow the leader: c1, c2 grow with k1 and ω)")
+        lines.append(f"       mend: raise gains.k3 above {c1 + c2:.4g} (or slow the leader: c1, c2 grow with k1 and "
+                     "the leader's 2nd to 4th derivatives)")
     bound = 4 * k2 * lam
     cond2 = k1 < bound
     ok &= cond2

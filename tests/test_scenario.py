@@ -155,3 +155,18 @@ def test_leader_weight_enters_h_and_the_consensus_term():
     np.testing.assert_allclose(mrmjax.consensus_error(sc.params.graph, z, z0), expected, atol=1e-13)
     with pytest.raises(ScenarioError, match=r"leader_weight.*> 0"):
         mrmjax.load_scenario("sim2", overrides={"graph": {"leader_weight": -1.0}})
+
+
+def test_initial_estimates_from_relative_errors():
+    """``initial.ahat_*_error``: ``â = a (1 + e)``, a number for all or one entry
+    per agent (a number or a vector); replaces the parent's ``ahat_*`` values."""
+    sc = mrmjax.load_scenario("sim2", overrides={"initial": {"ahat_k_error": [0.1, [-0.2, 0.3], 0.0, -0.05],
+                                                             "ahat_d_error": 0.5}})
+    truth_k = np.array([1.0, 1.2])
+    np.testing.assert_allclose(sc.state0.ahat_k, [truth_k * 1.1, truth_k * [0.8, 1.3], truth_k, truth_k * 0.95])
+    np.testing.assert_allclose(sc.state0.ahat_d, [[1.61 * 1.5, 0.6 * 1.5, 0.36 * 1.5]] * 4)
+    for bad, match in (({"ahat_k_error": [0.1, 0.2]}, r"initial.ahat_k_error must be a number or one entry per agent"),
+                       ({"ahat_d_error": -1.0}, r"initial.ahat_d_error: a relative error ≤ −1"),
+                       ({"ahat_k_error": [[0.1, 0.2, 0.3]] * 4}, r"initial.ahat_k_error\[0\]' must have shape \(2,\)")):
+        with pytest.raises(ScenarioError, match=match):
+            mrmjax.load_scenario("sim2", overrides={"initial": bad})
