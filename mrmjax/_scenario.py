@@ -26,8 +26,8 @@ from mrmjax._leader import LeaderError, leader_from_config
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
-#: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model.
-EMBEDDED = BUILTIN + ("planar2_generic",)
+#: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model, spatial3 a PUMA 560 team.
+EMBEDDED = BUILTIN + ("planar2_generic", "spatial3")
 
 #: Defaults for what a file may omit: the paper's gains and arm, spec section 8.
 DEFAULTS: dict[str, Any] = {

@@ -63,3 +63,29 @@ def test_check_reports_lemma2_failure(tmp_path, capsys):
     f.write_text('extends = "sim2"\n[graph]\nleader_access = []\n')
     assert cli.main(["check", str(f)]) == 1
     assert "[FAIL] Lemma 2" in capsys.readouterr().out
+
+
+def test_check_spatial3_and_its_arms(capsys):
+    """The embedded spatial3: ``mrmjax check`` gives the tilted circle's
+    c1 = c2 = r ω² √(ω² + (k1+1)²) = 0.1 √10; the arms' X(0) (= z(0)) against
+    the wrist centre by the PUMA 560's standard DH matrices multiplied here;
+    the estimates at the stated relative errors."""
+    import mrmjax
+
+    assert cli.main(["check", "spatial3"]) == 0
+    out = capsys.readouterr().out
+    assert f"c1 = sup‖φ_d‖ = {0.1 * np.sqrt(10):.6g}" in out and "leader Circle in 3-D" in out
+    sc = mrmjax.load_scenario("spatial3")
+    p = sc.params
+
+    def dh(theta, d, a, alpha):
+        ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+        return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1]])
+
+    for i, q in enumerate(np.asarray(sc.state0.q)):
+        t = dh(q[0], 0, 0, np.pi / 2) @ dh(q[1], 0, 0.4318, 0) @ dh(q[2], 0.15005, 0.0203, -np.pi / 2)
+        np.testing.assert_allclose(sc.state0.z[i], (t @ [0, 0, 0.4318, 1])[:3], atol=1e-14)
+    assert p.robot.n_x == 3 and p.robot.n_d == 15 and p.robot.gravity == (0.0, 0.0, -9.81)
+    np.testing.assert_allclose(p.a_k[0], [0.4318, 0.0203, 0.15005, 0.4318])
+    np.testing.assert_allclose(sc.state0.ahat_k, p.a_k * (1 + np.array([0.10, -0.10, 0.15, -0.05]))[:, None])
+    np.testing.assert_allclose(sc.state0.ahat_d, p.a_d * (1 + np.array([0.30, -0.20, 0.25, -0.30]))[:, None])
