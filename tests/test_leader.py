@@ -51,10 +51,10 @@ _LEADERS = {
 }
 
 
-def _build(name):
+def _build(name, dtype=jnp.float64):
     cfg = _LEADERS[name]
     n_x = len(cfg.get("center", cfg.get("offset", cfg.get("points", [[0, 0]])[0])))
-    return leader_from_config(cfg, n_x, horizon=3.0)
+    return leader_from_config(cfg, n_x, horizon=3.0, dtype=dtype)
 
 
 @pytest.mark.parametrize("name", sorted(_LEADERS))
@@ -67,6 +67,9 @@ def test_leader_derivatives_match_autodiff_of_position(name):
     closed = jax.jit(lead.derivatives, static_argnums=1)
     for t in (0.37, 1.9, 3.1, 9.2):
         np.testing.assert_allclose(closed(jnp.asarray(t), 4), by_ad(jnp.asarray(t), 4), rtol=1e-10, atol=1e-12)
+    single = jax.jit(_build(name, jnp.float32).derivatives, static_argnums=1)(jnp.float32(1.9), 4)
+    assert single.dtype == jnp.float32
+    np.testing.assert_allclose(single, closed(jnp.asarray(1.9), 4), rtol=2e-4, atol=2e-5)
 
 
 def test_circle_in_a_plane_and_helix_geometry():
