@@ -25,9 +25,10 @@ def _save(fig, path: pathlib.Path) -> str:
 
 
 def observer_figures(name: str, data: dict, out: pathlib.Path, graph_label: str, first_fig: int) -> list[str]:
-    """Figs. 3-6: observed velocity per axis, all agents, with the leader's."""
+    """Figs. 3-6: observed velocity per axis (X, Y; and Z for a 3-D task), all
+    agents, with the leader's."""
     plt, t, files = _plt(), data["t"], []
-    for axis, label in enumerate("XY"):
+    for axis, label in enumerate("XYZ"[:data["vhat"].shape[-1]]):
         fig, ax = plt.subplots(figsize=(6, 3.6))
         for i in range(data["vhat"].shape[1]):
             ax.plot(t, data["vhat"][:, i, axis], lw=1, label=f"agent {i + 1}")
@@ -40,22 +41,30 @@ def observer_figures(name: str, data: dict, out: pathlib.Path, graph_label: str,
 
 
 def controller_figures(name: str, data: dict, out: pathlib.Path, controller: str, first_fig: int) -> list[str]:
-    """Figs. 8-12 (controller 29) or 13-17 (controller 43): end-effector paths,
-    X and Y tracking errors, torques of joints 1 and 2."""
+    """Figs. 8-12 (controller 29) or 13-17 (controller 43): end-effector paths
+    (in 3-D for a 3-D task), the tracking error per axis, the torque per joint."""
     plt, t, files = _plt(), data["t"], []
-    n = data["X"].shape[1]
+    n, n_x = data["X"].shape[1], data["X"].shape[2]
     law = "(29)" if controller == "c29" else "(43)"
 
-    fig, ax = plt.subplots(figsize=(5, 5))
+    if n_x == 3:
+        fig = plt.figure(figsize=(6, 5.5))
+        ax = fig.add_subplot(projection="3d")
+    else:
+        fig, ax = plt.subplots(figsize=(5, 5))
     for i in range(n):
-        ax.plot(data["X"][:, i, 0], data["X"][:, i, 1], lw=1, label=f"agent {i + 1}")
-        ax.plot(data["X"][0, i, 0], data["X"][0, i, 1], "o", ms=4, color=ax.lines[-1].get_color())
-    ax.plot(data["X0"][:, 0], data["X0"][:, 1], "k--", lw=1.2, label="desired")
-    ax.set(xlabel="X [m]", ylabel="Y [m]", aspect="equal", title=f"Fig. {first_fig}: tracking by controller {law}")
+        ax.plot(*data["X"][:, i].T, lw=1, label=f"agent {i + 1}")
+        ax.plot(*data["X"][:1, i].T, "o", ms=4, color=ax.lines[-1].get_color())
+    ax.plot(*data["X0"].T, "k--", lw=1.2, label="desired")
+    if n_x == 3:
+        ax.set(xlabel="X [m]", ylabel="Y [m]", zlabel="Z [m]", title=f"Fig. {first_fig}: tracking by controller {law}")
+        ax.set_box_aspect(np.ptp(np.concatenate([data["X"].reshape(-1, 3), data["X0"]]), axis=0) + 1e-9)
+    else:
+        ax.set(xlabel="X [m]", ylabel="Y [m]", aspect="equal", title=f"Fig. {first_fig}: tracking by controller {law}")
     ax.legend(fontsize=7)
     files.append(_save(fig, out / f"fig{first_fig:02d}_{name}_paths.png"))
 
-    for axis, label in enumerate("XY"):
+    for axis, label in enumerate("XYZ"[:n_x]):
         fig, ax = plt.subplots(figsize=(6, 3.6))
         for i in range(n):
             ax.plot(t, data["X"][:, i, axis] - data["X0"][:, axis], lw=1, label=f"agent {i + 1}")
@@ -73,8 +82,9 @@ def controller_figures(name: str, data: dict, out: pathlib.Path, controller: str
         lim = np.nanmax(np.abs(data["tau"][after, :, joint])) * 1.2 if after.any() else None
         if lim and np.isfinite(lim):
             ax.set_ylim(-lim, lim)
+        number = first_fig + 1 + n_x + joint
         ax.set(xlabel="t [s]", ylabel=f"$\\tau_{joint + 1}$ [N·m]",
-               title=f"Fig. {first_fig + 3 + joint}: torque of joint {joint + 1}, controller {law} (axis fits t ≥ 1 s)")
+               title=f"Fig. {number}: torque of joint {joint + 1}, controller {law} (axis fits t ≥ 1 s)")
         ax.legend(fontsize=7)
-        files.append(_save(fig, out / f"fig{first_fig + 3 + joint:02d}_{name}_torque_{joint + 1}.png"))
+        files.append(_save(fig, out / f"fig{number:02d}_{name}_torque_{joint + 1}.png"))
     return files
