@@ -451,3 +451,60 @@ def test_importing_sweep_does_not_import_matplotlib():
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+# -- any robot ------------------------------------------------------------------------------
+def test_sweep_around_a_serial_arm_scenario():
+    """``robot.scenario = "spatial3"``: the PUMA team's robot, leader, damping
+    and gains; each link's inertial parameters scaled by its drawn factor (a_d
+    against K π of the links rebuilt with scaled mass and inertia by
+    ``inertial_params``), postures within ``q_spread`` of ``initial.q`` with
+    ``|det J| ≥ min_abs_det_j``, ``v̂`` around the tilted circle's ``Ẋ0(0)``,
+    the estimates within their relative errors; the planar arm's keys rejected."""
+    from mrmjax.robots.serial import inertial_params
+    from mrmjax.sweep._program import params_of
+
+    cfg = {"name": "puma", "seed": 1, "n_scenarios": 3, "n_agents": 4, "horizon": 1.0, "save_every": 0.1,
+           "graph": {"families": ["ring"], "leader_count": 2},
+           "robot": {"scenario": "spatial3", "mass_spread": 0.3},
+           "initial": {"q_spread": 0.2, "min_abs_det_j": 0.07, "vhat_spread": 0.05, "ahat_k_error": 0.1,
+                       "ahat_d_error": 0.4}}
+    spec = parse_sweep(cfg)
+    robot = spec.robot
+    assert spec.serial and robot.n_x == 3 and float(spec["singularity"]["w0"]) == 0.02
+    d = sweep.draw_scenarios(spec, 4, np.arange(3))
+    scale = d.body["mass_scale"]
+    assert scale.shape == (3, 4, 3) and np.all(np.abs(scale - 1) <= 0.3) and np.std(scale) > 0.05
+    table = mrmjax.read_config("spatial3")["robot"]["table"]
+    for s_team, ad_team in zip(scale, d.a_d):
+        for s, ad in zip(s_team, ad_team):
+            pi = np.concatenate([inertial_params(r["mass"] * f, r["com"], f * np.diag(np.array(r["inertia"])[[0, 3, 5]]))
+                                 for r, f in zip(table, s)])
+            np.testing.assert_allclose(ad, np.asarray(robot.base_map) @ pi, rtol=1e-12, atol=1e-14)
+    q_c = np.mean(mrmjax.read_config("spatial3")["initial"]["q"], axis=0)
+    assert np.all(np.abs(d.q - q_c) <= 0.2)
+
+    def wrist(q):  # the PUMA's standard DH matrices, multiplied here
+        dh = lambda th, dd, a, al: np.array([[np.cos(th), -np.sin(th) * np.cos(al), np.sin(th) * np.sin(al), a * np.cos(th)],
+                                             [np.sin(th), np.cos(th) * np.cos(al), -np.cos(th) * np.sin(al), a * np.sin(th)],
+                                             [0, np.sin(al), np.cos(al), dd], [0, 0, 0, 1]])
+        t = dh(q[0], 0, 0, np.pi / 2) @ dh(q[1], 0, 0.4318, 0) @ dh(q[2], 0.15005, 0.0203, -np.pi / 2)
+        return (t @ [0, 0, 0.4318, 1])[:3]
+
+    for q in d.q.reshape(-1, 3):  # |det J| by central differences
+        jac = np.stack([(wrist(q + 1e-6 * e) - wrist(q - 1e-6 * e)) / 2e-6 for e in np.eye(3)], 1)
+        assert abs(np.linalg.det(jac)) >= 0.07 * (1 - 1e-6)
+    n = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)  # the circle's normal; phase 0, so Ẋ0(0) = r ω v, v = n × u
+    xd0 = 0.1 * np.cross(n, [n[2], 0.0, -n[0]])
+    assert np.all(np.abs(d.vhat - xd0) <= 0.05)
+    assert np.all(np.abs(d.ahat_k / d.a_k - 1) <= 0.1)
+    nz = np.abs(d.a_d) > 1e-12
+    assert np.all(np.abs(d.ahat_d[nz] / d.a_d[nz] - 1) <= 0.4)
+    params = params_of(spec, jax.tree.map(lambda a: a[0], d))
+    assert params.robot is robot and params.base.shape == (4, 3)
+    for bad, match in (({"robot": {"scenario": "spatial3", "l1": 1.0}}, r"robot.l1 applies to the planar arm"),
+                       ({"robot": {"model": "dh", "table": table}}, r"initial.q is missing"),
+                       ({"robot": {"scenario": "sim2"}}, r"robot.scenario = 'sim2' has the planar arm")):
+        with pytest.raises(SweepError, match=match):
+            parse_sweep({**cfg, **bad, "initial": {}, "leader": {"kind": "circle", "center": [0.45, -0.05, 0.3],
+                                                                 "radius": 0.1, "omega": 1.0, "normal": [0, 0, 1]}})

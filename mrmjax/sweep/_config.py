@@ -17,7 +17,7 @@ import pathlib
 import tomllib
 from typing import Any
 
-from mrmjax._config import BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGE as _RANGE, STR as _STR
+from mrmjax._config import ANY as _ANY, BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGE as _RANGE, STR as _STR
 from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge
 from mrmjax._system import CONTROLLERS, GAIN_NAMES
 
@@ -30,11 +30,19 @@ SCHEMA: dict[str, Any] = {
     "integrator": {"dt": _NUM, "schedule": _LIST, "locate_switches": _BOOL},
     "graph": {"families": _LIST, "edge_probability": _NUM, "geometric_radius": _NUM, "leader_count": _INTS, "leader_probability": _NUM,
               "leader_weight": _NUM, "max_tries": _INT},
-    "leader": {"center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
+    # A serial arm's sweep takes any leader kind of mrmjax._leader.LEADER_KEYS; the planar arm's, the circle.
+    "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _ANY, "phase": _ANY, "normal": _LIST,
+               "axes": _LIST, "rise": _NUM, "amplitude": _LIST, "offset": _LIST, "points": _LIST, "times": _LIST,
+               "period": _NUM, "closed": _BOOL},
     "robot": {"l1": _NUM, "l2": _NUM, "m1": _NUM, "m2": _NUM, "lg1": _NUM, "lg2": _NUM,
-              "length_spread": _NUM, "mass_spread": _NUM},
+              "length_spread": _NUM, "mass_spread": _NUM,
+              # any serial arm: a scenario's [robot] keys (model = "dh", "urdf", "mjcf"), or a scenario's robot
+              "scenario": _STR, "model": _STR, "convention": _STR, "table": _LIST, "file": _STR, "base_link": _STR,
+              "tip_link": _STR, "tool": _LIST, "gravity": _ANY, "g": _NUM, "parameters": _STR, "base_map": _LIST,
+              "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL},
     "initial": {"task_radius": _NUM, "min_abs_sin_q2": _NUM, "qd_max": _NUM, "vhat_spread": _NUM,
-                "ahat_k_error": _NUM, "ahat_d_error": _NUM, "max_tries": _INT},
+                "ahat_k_error": _NUM, "ahat_d_error": _NUM, "max_tries": _INT,
+                "q": _LIST, "q_spread": _NUM, "min_abs_det_j": _NUM},  # q, q_spread, min_abs_det_j: a serial arm's
     "gains": {k: _RANGE for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
@@ -82,6 +90,14 @@ class SweepSpec:
     per_size: int
     gains: dict
     digest: str
+    robot: Any = None
+    leader: Any = None
+
+    @property
+    def serial(self) -> bool:
+        """Whether the team is of a serial arm (``robot``, ``leader`` built at
+        parse time) rather than the paper's planar arm (drawn in closed form)."""
+        return self.robot is not None
 
     @property
     def n_scenarios(self) -> int:
@@ -140,7 +156,8 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     raw = read_sweep(source)
     _require("n_scenarios" in raw, "n_scenarios is missing: how many scenarios to draw")
     _require("n_agents" in raw, "n_agents is missing: the team size, or a list of sizes (one group each)")
-    cfg = _merge(DEFAULTS, raw)
+    serial = _serial_defaults(raw, source)
+    cfg = _merge(DEFAULTS if serial is None else serial, raw)
 
     sizes = cfg["n_agents"] if isinstance(cfg["n_agents"], list) else [cfg["n_agents"]]
     for n in sizes:
@@ -200,27 +217,13 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
         _require(hi <= min(sizes), f"graph.leader_count = {lc} exceeds the smallest team ({min(sizes)} agents)")
         g["leader_count"] = [lo, hi]
 
-    lead = cfg["leader"]
-    _require(len(lead["center"]) == 2 and all(map(_is_num, lead["center"])), "leader.center must be [x, y]")
-    _require(lead["radius"] >= 0, f"leader.radius = {lead['radius']} must be ≥ 0")
-
-    r = cfg["robot"]
-    for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
-        _require(r[key] > 0, f"robot.{key} = {r[key]} must be > 0")
-    for key in ("length_spread", "mass_spread"):
-        _require(0 <= r[key] < 1, f"robot.{key} = {r[key]} must be in [0, 1) (a relative half-width)")
-    # The leader's circle must stay inside every arm's annulus |l1 - l2| ≤ ρ ≤ l1 + l2.
-    rho = math.hypot(*lead["center"])
-    s = r["length_spread"]
-    outer = (r["l1"] + r["l2"]) * (1 - s)
-    inner = max(r["l1"] * (1 + s) - r["l2"] * (1 - s), r["l2"] * (1 + s) - r["l1"] * (1 - s), 0.0)
-    _require(rho + lead["radius"] <= outer and rho - lead["radius"] >= inner,
-             f"the leader's circle (|center| = {rho:.3g}, radius {lead['radius']}) leaves the workspace of some arm "
-             f"({inner:.3g} ≤ ρ ≤ {outer:.3g} with robot.length_spread = {s}); move leader.center or shrink the spread")
+    robot = leader = None
+    if serial is None:
+        _check_planar(cfg)
+    else:
+        robot, leader = _check_serial(cfg, raw)
 
     ini = cfg["initial"]
-    _require(ini["task_radius"] > 0, f"initial.task_radius = {ini['task_radius']} must be > 0")
-    _require(0 <= ini["min_abs_sin_q2"] < 1, f"initial.min_abs_sin_q2 = {ini['min_abs_sin_q2']} must be in [0, 1)")
     for key in ("qd_max", "vhat_spread"):
         _require(ini[key] >= 0, f"initial.{key} = {ini[key]} must be ≥ 0")
     for key in ("ahat_k_error", "ahat_d_error"):
@@ -257,4 +260,107 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
         del hashed["integrator"]["locate_switches"]
     canon = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     return SweepSpec(config=cfg, sizes=tuple(sizes), per_size=cfg["n_scenarios"] // len(sizes), gains=gains,
-                     digest=hashlib.sha256(canon.encode()).hexdigest())
+                     digest=hashlib.sha256(canon.encode()).hexdigest(), robot=robot, leader=leader)
+
+
+def _check_planar(cfg: dict) -> None:
+    """The paper's arm: bodies, spreads, the circle inside every arm's reach."""
+    lead = cfg["leader"]
+    _require(set(lead) <= {"kind", "center", "radius", "omega", "phase"} and lead.get("kind", "circle") == "circle",
+             f"leader: the planar arm's sweeps take a circle (center, radius, omega, phase), got keys "
+             f"{', '.join(sorted(lead))}; other leaders are offered for serial arms (robot.model or robot.scenario)")
+    _require(len(lead["center"]) == 2 and all(map(_is_num, lead["center"])), "leader.center must be [x, y]")
+    _require(lead["radius"] >= 0, f"leader.radius = {lead['radius']} must be ≥ 0")
+    _require(_is_num(lead["omega"]) and _is_num(lead["phase"]), "leader.omega and leader.phase must be numbers")
+    r = cfg["robot"]
+    for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
+        _require(r[key] > 0, f"robot.{key} = {r[key]} must be > 0")
+    for key in ("length_spread", "mass_spread"):
+        _require(0 <= r[key] < 1, f"robot.{key} = {r[key]} must be in [0, 1) (a relative half-width)")
+    # The leader's circle must stay inside every arm's annulus |l1 - l2| ≤ ρ ≤ l1 + l2.
+    rho = math.hypot(*lead["center"])
+    s = r["length_spread"]
+    outer = (r["l1"] + r["l2"]) * (1 - s)
+    inner = max(r["l1"] * (1 + s) - r["l2"] * (1 - s), r["l2"] * (1 + s) - r["l1"] * (1 - s), 0.0)
+    _require(rho + lead["radius"] <= outer and rho - lead["radius"] >= inner,
+             f"the leader's circle (|center| = {rho:.3g}, radius {lead['radius']}) leaves the workspace of some arm "
+             f"({inner:.3g} ≤ ρ ≤ {outer:.3g} with robot.length_spread = {s}); move leader.center or shrink the spread")
+    ini = cfg["initial"]
+    _require(ini["task_radius"] > 0, f"initial.task_radius = {ini['task_radius']} must be > 0")
+    _require(0 <= ini["min_abs_sin_q2"] < 1, f"initial.min_abs_sin_q2 = {ini['min_abs_sin_q2']} must be in [0, 1)")
+
+
+#: The planar arm's keys, which a serial arm's sweep rejects.
+_PLANAR_ONLY = {"robot": ("l1", "l2", "m1", "m2", "lg1", "lg2", "length_spread"),
+                "initial": ("task_radius", "min_abs_sin_q2")}
+
+
+def _serial_defaults(raw: dict, source) -> dict | None:
+    """For a serial arm's sweep (``robot.model`` other than ``planar2``, or
+    ``robot.scenario``), the defaults it merges over: :data:`DEFAULTS` without
+    the planar arm's robot, initial postures and circle, and, with
+    ``robot.scenario``, that scenario's ``[robot]``, ``[leader]``,
+    ``[singularity]`` and ``[gains]``, and the mean of its initial postures as
+    ``initial.q``. None for the planar arm."""
+    from mrmjax._scenario import ScenarioError, read_config
+
+    r = raw.get("robot", {})
+    if "scenario" not in r and r.get("model", "planar2") == "planar2":
+        return None
+    base = copy.deepcopy(DEFAULTS)
+    base["robot"] = {"mass_spread": 0.0}
+    base["initial"] = {k: v for k, v in base["initial"].items() if k not in _PLANAR_ONLY["initial"]}
+    base["initial"].update(q_spread=0.0, min_abs_det_j=0.0)
+    if "scenario" in r:
+        _require("model" not in r, "robot: give one of scenario (a scenario's robot) or model, not both")
+        where = r["scenario"]
+        if not isinstance(source, dict):
+            sibling = pathlib.Path(source).parent / where
+            where = str(sibling) if sibling.is_file() else where
+        try:
+            sc = read_config(where)
+        except ScenarioError as err:
+            raise SweepError(f"robot.scenario: {err}") from None
+        _require(sc.get("robot", {}).get("model", "planar2") != "planar2",
+                 f"robot.scenario = {r['scenario']!r} has the planar arm; give its keys (l1, l2, ...) instead")
+        base["robot"].update(sc["robot"])
+        for key in ("leader", "singularity", "gains"):
+            if key in sc:
+                base[key] = _merge(base[key], sc[key]) if key != "leader" else sc[key]
+        if "q" in sc.get("initial", {}):
+            base["initial"]["q"] = [sum(col) / len(col) for col in zip(*sc["initial"]["q"])]
+    if raw.get("leader", {}).get("kind", "circle") != base["leader"].get("kind", "circle"):
+        base["leader"] = {}
+    return base
+
+
+def _check_serial(cfg: dict, raw: dict):
+    """A serial arm's sweep: its robot (built once here, with every check of a
+    scenario's ``[robot]``), its leader, its postures; ``(robot, leader)``."""
+    from mrmjax._leader import LeaderError, leader_from_config
+    from mrmjax._scenario import SERIAL_MODELS, ScenarioError, serial_robot
+
+    for table, keys in _PLANAR_ONLY.items():
+        for key in keys:
+            _require(key not in raw.get(table, {}), f"{table}.{key} applies to the planar arm; a serial arm's sweep "
+                     f"keeps the description's geometry (robot.mass_spread scales each link's inertia)")
+    r = {k: v for k, v in cfg["robot"].items() if k not in ("scenario", "mass_spread")}
+    _require(r.get("model") in SERIAL_MODELS, f"robot.model = {r.get('model')!r} is unknown; use planar2 or one of "
+             f"{', '.join(SERIAL_MODELS)}")
+    _require(0 <= cfg["robot"]["mass_spread"] < 1,
+             f"robot.mass_spread = {cfg['robot']['mass_spread']} must be in [0, 1) (a relative half-width)")
+    try:
+        robot = serial_robot(r)
+    except ScenarioError as err:
+        raise SweepError(str(err)) from None
+    try:
+        leader = leader_from_config(cfg["leader"], robot.n_x, horizon=cfg["horizon"])
+    except LeaderError as err:
+        raise SweepError(f"{err} (a {robot.n_x}-D task)") from None
+    ini = cfg["initial"]
+    _require("q" in ini, f"initial.q is missing: the posture ({robot.n_q} joint angles) the agents start around")
+    _require(len(ini["q"]) == robot.n_q and all(map(_is_num, ini["q"])),
+             f"initial.q must be {robot.n_q} joint angles, got {ini['q']!r}")
+    _require(ini["q_spread"] >= 0, f"initial.q_spread = {ini['q_spread']} must be ≥ 0 (a half-width in rad)")
+    _require(ini["min_abs_det_j"] >= 0, f"initial.min_abs_det_j = {ini['min_abs_det_j']} must be ≥ 0")
+    return robot, leader

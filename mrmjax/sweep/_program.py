@@ -93,11 +93,12 @@ def params_of(spec: SweepSpec, d: Draw) -> Params:
     f = lambda x: jnp.asarray(x, jnp.float64)
     gains = Gains(**{k: f(v) for k, v in d.gains.items()})
     n = d.a_k.shape[0]
+    robot = spec.robot if spec.serial else PlanarTwoLink(gravity=False)
+    leader = spec.leader if spec.serial else Circle(f(lead["center"]), f(lead["radius"]), f(lead["omega"]), f(lead["phase"]))
     return Params(
-        graph=Graph(d.adjacency, d.leader_access), gains=gains,
-        leader=Circle(f(lead["center"]), f(lead["radius"]), f(lead["omega"]), f(lead["phase"])),
-        a_k=d.a_k, a_d=d.a_d, base=jnp.zeros((n, 2)), w0=f(sing["w0"]), mu0=f(sing["mu0"]),
-        robot=PlanarTwoLink(gravity=False), controller=spec["controller"], sign_eps=float(spec["observer"]["sign_eps"]))
+        graph=Graph(d.adjacency, d.leader_access), gains=gains, leader=leader,
+        a_k=d.a_k, a_d=d.a_d, base=jnp.zeros((n, robot.n_x)), w0=f(sing["w0"]), mu0=f(sing["mu0"]),
+        robot=robot, controller=spec["controller"], sign_eps=float(spec["observer"]["sign_eps"]))
 
 
 def summarize_batch(spec: SweepSpec, ds: Draw) -> dict:

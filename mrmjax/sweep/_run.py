@@ -35,8 +35,10 @@ def _columns(d: Draw, res: dict, n: int, indices: np.ndarray, keep: int) -> dict
     cut = lambda a: np.asarray(a)[:keep]
     cols = {"index": indices[:keep].astype(np.int64), "n_agents": np.full(keep, n, np.int64)}
     cols.update({k: cut(res[k]) for k in SUMMARY_FIELDS})
-    for f in ("adjacency", "leader_access", "family", "l1", "l2", "m1", "m2", "a_k", "a_d", "q", "qd", "vhat",
-              "ahat_k", "ahat_d"):
+    for f in ("adjacency", "leader_access", "family"):
+        cols[f] = cut(getattr(d, f))
+    cols.update({k: cut(v) for k, v in d.body.items()})  # l1, l2, m1, m2 (the planar arm) or mass_scale
+    for f in ("a_k", "a_d", "q", "qd", "vhat", "ahat_k", "ahat_d"):
         cols[f] = cut(getattr(d, f))
     cols.update({f"gain_{k}": cut(v) for k, v in d.gains.items()})
     return cols

@@ -36,20 +36,19 @@ class Draw:
     """One scenario's own parameters (a batch of them under ``vmap``).
 
     ``adjacency`` (N, N) and ``leader_access`` (N,) the graph; ``family`` the
-    index into ``graph.families``; ``l1, l2, m1, m2`` (N,) the true bodies,
-    ``a_k`` (N, 2), ``a_d`` (N, 3) their parameters; ``q, qd, vhat`` (N, 2)
-    the initial state; ``ahat_k, ahat_d`` the initial estimates; ``gains`` a
-    dict of scalars; ``ok_graph, ok_leader, ok_q`` whether rejection sampling
-    found an acceptable candidate.
+    index into ``graph.families``; ``body`` the true bodies (the planar arm:
+    ``l1, l2, m1, m2``, each (N,); a serial arm: ``mass_scale`` (N, links), the
+    factor on each link's inertial parameters), ``a_k`` (N, n_k), ``a_d``
+    (N, n_d) their parameters; ``q, qd`` (N, n_q), ``vhat`` (N, n_x) the
+    initial state; ``ahat_k, ahat_d`` the initial estimates; ``gains`` a dict
+    of scalars; ``ok_graph, ok_leader, ok_q`` whether rejection sampling found
+    an acceptable candidate.
     """
 
     adjacency: jax.Array
     leader_access: jax.Array
     family: jax.Array
-    l1: jax.Array
-    l2: jax.Array
-    m1: jax.Array
-    m2: jax.Array
+    body: dict
     a_k: jax.Array
     a_d: jax.Array
     q: jax.Array
@@ -61,6 +60,12 @@ class Draw:
     ok_graph: jax.Array
     ok_leader: jax.Array
     ok_q: jax.Array
+
+    def __getattr__(self, name):  # the planar arm's d.l1, d.m2, ...
+        body = self.__dict__.get("body", {})
+        if name in body:
+            return body[name]
+        raise AttributeError(name)
 
 
 class _Uniforms:
@@ -174,27 +179,59 @@ def _draw(spec: SweepSpec, n: int, rand: _Uniforms) -> Draw:
     qd = rand.uniform(-ini["qd_max"], ini["qd_max"], (n, 2))
     th0 = lead["phase"]
     xd0 = lead["radius"] * lead["omega"] * jnp.array([-jnp.sin(th0), jnp.cos(th0)])
-    vhat = xd0 + rand.uniform(-ini["vhat_spread"], ini["vhat_spread"], (n, 2))
+    return _rest(spec, n, rand, adjacency, access, family, {k: body[k] for k in ("l1", "l2", "m1", "m2")}, a_k, a_d,
+                 q, ok_q, qd, xd0, ok_graph, ok_leader)
+
+
+def _draw_serial(spec: SweepSpec, n: int, rand: _Uniforms) -> Draw:
+    """A serial arm's team: each link's inertial parameters ``π_b`` scaled by
+    ``1 + U(−s, s)`` (``s = robot.mass_spread``; a uniform change of density,
+    so every link stays physical), ``a_d = K π``; the description's ``a_k``;
+    joints ``initial.q + U(−q_spread, q_spread)``, ``|det J| ≥ min_abs_det_j``
+    (the TRUE Jacobian)."""
+    robot, ini = spec.robot, spec["initial"]
+    adjacency, access, family, ok_graph, ok_leader = _graph(spec, n, rand)
+    extra = (robot.armature + robot.friction) * robot.n_q  # rotor inertias and frictions: not scaled
+    ms, links = spec["robot"]["mass_spread"], (robot.n_pi - extra) // 10
+    scale = 1 + rand.uniform(-ms, ms, (n, links))
+    pi = jnp.asarray(robot.pi_nominal) * jnp.concatenate([jnp.repeat(scale, 10, -1), jnp.ones((n, extra))], -1)
+    a_d = pi @ jnp.asarray(robot.base_map).T
+    a_k = jnp.broadcast_to(jnp.asarray(robot.k_nominal), (n, robot.n_k))
+    tries, sq = ini["max_tries"], ini["q_spread"]
+    cand = jnp.asarray(ini["q"]) + rand.uniform(-sq, sq, (n, tries, robot.n_q))
+    det = jax.vmap(jax.vmap(lambda q_, ak: jnp.linalg.det(robot.jacobian(q_, ak)), in_axes=(0, None)))(cand, a_k)
+    q, ok_q = jax.vmap(_first)(jnp.abs(det) >= ini["min_abs_det_j"], cand)
+    qd = rand.uniform(-ini["qd_max"], ini["qd_max"], (n, robot.n_q))
+    xd0 = spec.leader.derivatives(jnp.asarray(0.0), 1)[1]
+    return _rest(spec, n, rand, adjacency, access, family, {"mass_scale": scale}, a_k, a_d, q, ok_q, qd, xd0,
+                 ok_graph, ok_leader)
+
+
+def _rest(spec, n, rand, adjacency, access, family, body, a_k, a_d, q, ok_q, qd, xd0, ok_graph, ok_leader) -> Draw:
+    """The draws every arm shares, in a fixed order: ``v̂(0)`` around ``Ẋ0(0)``,
+    the estimates' relative errors, the gains."""
+    ini = spec["initial"]
+    vhat = xd0 + rand.uniform(-ini["vhat_spread"], ini["vhat_spread"], (n, xd0.shape[-1]))
     ek, ed = ini["ahat_k_error"], ini["ahat_d_error"]
-    ahat_k = a_k * (1 + rand.uniform(-ek, ek, (n, 2)))
-    ahat_d = a_d * (1 + rand.uniform(-ed, ed, (n, 3)))
+    ahat_k = a_k * (1 + rand.uniform(-ek, ek, a_k.shape))
+    ahat_d = a_d * (1 + rand.uniform(-ed, ed, a_d.shape))
     gains = {name: jnp.asarray(lo, jnp.float64) if lo == hi else rand.uniform(lo, hi)
              for name, (lo, hi) in sorted(spec.gains.items())}
-    return Draw(adjacency=adjacency, leader_access=access, family=family, l1=l1, l2=l2, m1=m1, m2=m2,
-                a_k=a_k, a_d=a_d, q=q, qd=qd, vhat=vhat, ahat_k=ahat_k, ahat_d=ahat_d, gains=gains,
-                ok_graph=ok_graph, ok_leader=ok_leader, ok_q=jnp.all(ok_q))
+    return Draw(adjacency=adjacency, leader_access=access, family=family, body=body, a_k=a_k, a_d=a_d, q=q, qd=qd,
+                vhat=vhat, ahat_k=ahat_k, ahat_d=ahat_d, gains=gains, ok_graph=ok_graph, ok_leader=ok_leader, ok_q=jnp.all(ok_q))
 
 
 def n_uniforms(spec: SweepSpec, n: int) -> int:
     """How many uniforms one scenario of ``n`` agents consumes."""
     count = _Uniforms(None)
-    jax.eval_shape(lambda: _draw(spec, n, count))
+    jax.eval_shape(lambda: (_draw_serial if spec.serial else _draw)(spec, n, count))
     return count.used
 
 
 def draw_one(spec: SweepSpec, n: int, key) -> Draw:
     """One scenario of ``n`` agents from ``key`` (pure; vmap it over keys)."""
-    return _draw(spec, n, _Uniforms(jax.random.uniform(key, (n_uniforms(spec, n),), jnp.float64)))
+    return (_draw_serial if spec.serial else _draw)(spec, n, _Uniforms(
+        jax.random.uniform(key, (n_uniforms(spec, n),), jnp.float64)))
 
 
 @functools.lru_cache(maxsize=None)
@@ -216,7 +253,8 @@ def draw_scenarios(spec: SweepSpec, n: int, indices) -> Draw:
     checks = (("ok_graph", "graph.edge_probability or graph.geometric_radius (raise it) or graph.max_tries",
                "no connected random graph"),
               ("ok_leader", "graph.leader_probability (raise it) or graph.max_tries", "no non-empty leader set"),
-              ("ok_q", "initial.task_radius, initial.min_abs_sin_q2 or initial.max_tries",
+              ("ok_q", "initial.q_spread, initial.min_abs_det_j or initial.max_tries" if spec.serial else
+               "initial.task_radius, initial.min_abs_sin_q2 or initial.max_tries",
                "no initial posture within reach and away from the singularity"))
     for field, fix, what in checks:
         bad = ~getattr(d, field)
