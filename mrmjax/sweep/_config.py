@@ -298,10 +298,10 @@ _PLANAR_ONLY = {"robot": ("l1", "l2", "m1", "m2", "lg1", "lg2", "length_spread")
 def _serial_defaults(raw: dict, source) -> dict | None:
     """For a serial arm's sweep (``robot.model`` other than ``planar2``, or
     ``robot.scenario``), the defaults it merges over: :data:`DEFAULTS` without
-    the planar arm's robot, initial postures and circle, and, with
-    ``robot.scenario``, that scenario's ``[robot]``, ``[leader]``,
-    ``[singularity]`` and ``[gains]``, and the mean of its initial postures as
-    ``initial.q``. None for the planar arm."""
+    the planar arm's robot and postures (and without its circle when the file's
+    leader is of another kind), and, with ``robot.scenario``, that scenario's
+    ``[robot]``, ``[leader]``, ``[singularity]`` and ``[gains]``, and the mean of
+    its initial postures as ``initial.q``. None for the planar arm."""
     from mrmjax._scenario import ScenarioError, read_config
 
     r = raw.get("robot", {})
