@@ -381,6 +381,23 @@ def test_planar2_generic_field_equals_sim2():
             assert np.max(np.abs(x - z)) <= 1e-11 * (1 + np.max(np.abs(z)))
 
 
+def test_serial_arms_stay_float32():
+    """A float32 scenario of a serial arm is float32 through the whole field (the
+    model's NumPy float64 constants must not promote it), and the float32 field
+    of planar2_generic is within float32's accuracy of the float64 one (that
+    program is test_planar2_generic_field_equals_sim2's, loaded from the cache)."""
+    field = lambda p, y, t: mrmjax.evaluate(p, y, t)[0]
+    for name in ("spatial3", "planar2_generic"):
+        sc = mrmjax.load_scenario(name, dtype=jnp.float32)
+        out = jax.eval_shape(field, sc.params, sc.state0, jnp.asarray(0.4, jnp.float32))
+        assert {leaf.dtype for leaf in jax.tree.leaves(out)} == {jnp.dtype(jnp.float32)}, name
+    g32, g64 = mrmjax.load_scenario("planar2_generic", dtype=jnp.float32), mrmjax.load_scenario("planar2_generic")
+    a = jax.jit(field)(g32.params, g32.state0, jnp.asarray(0.4, jnp.float32))
+    b = jax.jit(field)(g64.params, g64.state0, jnp.asarray(0.4))
+    for x, z in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        assert np.max(np.abs(np.asarray(x, np.float64) - z)) <= 1e-4 * (1 + np.max(np.abs(z)))
+
+
 @pytest.mark.slow
 def test_planar2_generic_rollout_equals_sim2():
     """X of planar2_generic and sim2 over the stiff start (0.05 s, RK4 at 2.5e-5)

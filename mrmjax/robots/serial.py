@@ -70,7 +70,9 @@ def _skew(v):
 def _rot(axis, angle):
     """Rodrigues: ``I + sin θ K + (1 − cos θ) K²``, ``K = S(axis)`` (a constant)."""
     k = _skew(np.asarray(axis))
-    return np.eye(3) + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
+    dtype = jnp.result_type(angle)
+    return (jnp.eye(3, dtype=dtype) + jnp.sin(angle) * jnp.asarray(k, dtype)
+            + (1.0 - jnp.cos(angle)) * jnp.asarray(k @ k, dtype))
 
 
 def inertial_params(mass: float, com, inertia_com) -> np.ndarray:
@@ -164,20 +166,21 @@ class SerialArm:
 
     def full_params(self, a_d: jax.Array) -> jax.Array:
         """``π = P a_d`` (the inertial parameters the dynamics are evaluated at)."""
-        return jnp.asarray(np.asarray(self.param_map)) @ a_d
+        return jnp.asarray(np.asarray(self.param_map), jnp.result_type(a_d)) @ a_d
 
     # -- kinematics, Eqs. (4)-(6) ------------------------------------------------------
     def _walk(self, q, translation):
         """``(p, bodies, joints)``: the task point, each link's ``(R, o)`` and each
         joint's world ``(axis, position)``, all in the base frame."""
-        rot, p = np.eye(3), jnp.zeros(3, dtype=q.dtype)
+        const = lambda a: jnp.asarray(np.asarray(a), q.dtype)  # float32 stays float32
+        rot, p = jnp.eye(3, dtype=q.dtype), jnp.zeros(3, dtype=q.dtype)
         bodies, joints = [], []
         for op in self.ops:
             if op[0] == "fixed":
-                p = p + rot @ translation(op)
-                rot = rot @ np.asarray(op[1])
+                p = p + rot @ jnp.asarray(translation(op), q.dtype)
+                rot = rot @ const(op[1])
             elif op[0] == "joint":
-                joints.append((rot @ np.asarray(op[1]), p))
+                joints.append((rot @ const(op[1]), p))
                 rot = rot @ _rot(op[1], q[op[3]] + op[2])
             else:
                 bodies.append((rot, p))
@@ -200,14 +203,14 @@ class SerialArm:
     def forward_kinematics(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """Eq. (4): ``X = p`` (spatial) or ``X = E p`` (planar)."""
         p = self.tool_position(q, a_k)
-        return p if self.plane is None else jnp.asarray(np.asarray(self.plane)) @ p
+        return p if self.plane is None else jnp.asarray(np.asarray(self.plane), p.dtype) @ p
 
     def jacobian(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """Eq. (5): ``J = ∂X/∂q``, geometrically: column k is ``z_k × (p − p_k)``
         (joint k's base-frame axis ``z_k`` through ``p_k``), projected when planar."""
         p, _, joints = self._walk(q, self._t_param(a_k))
         j = jnp.stack([jnp.cross(jnp.asarray(z, q.dtype), p - pk) for z, pk in joints], 1)
-        return j if self.plane is None else jnp.asarray(np.asarray(self.plane)) @ j
+        return j if self.plane is None else jnp.asarray(np.asarray(self.plane), j.dtype) @ j
 
     def kinematic_regressor(self, q: jax.Array, qd: jax.Array) -> jax.Array:
         """Eq. (6): ``Y_k = ∂(J q̇)/∂a_k``, exact (``J q̇`` is linear in ``a_k``)."""
@@ -228,7 +231,7 @@ class SerialArm:
         org = jnp.stack([o for _, o in bodies])
         axis = jnp.stack([jnp.asarray(z, q.dtype) for z, _ in joints])
         pos = jnp.stack([p for _, p in joints])
-        moves = np.tril(np.ones((n, n)))[:, :, None]  # body b moves with joints k ≤ b
+        moves = jnp.asarray(np.tril(np.ones((n, n)))[:, :, None], q.dtype)  # body b moves with joints k ≤ b
         jw = moves * axis[None]
         jv = moves * jnp.cross(axis[None], org[:, None] - pos[None])
         return rot, org, jv, jw
@@ -237,7 +240,7 @@ class SerialArm:
         """``G_p(q)`` (n, n_π): ``G = ∂U/∂q``, ``U = −Σ_b gᵀ(m o_b + R_b h_b)``, so
         ``∂U/∂q_k = −gᵀ[m J_v,k + z_k × R_b h]``: per link, ``−J_vᵀ g`` for ``m`` and
         ``−(z_k × R_b e_a)ᵀ g`` for ``h_a``."""
-        n, g = self.n_q, np.asarray(self.gravity)
+        n, g = self.n_q, jnp.asarray(np.asarray(self.gravity), q.dtype)
         rot, _, jv, jw = self._link_jacobians(q)
         g_m = -jnp.einsum("bkx,x->bk", jv, g)[..., None]  # (B, n, 1)
         cols_r = jnp.swapaxes(rot, 1, 2)[:, None]  # (B, 1, 3, 3): [b, ., a, x] = (R_b e_a)_x
@@ -257,9 +260,9 @@ class SerialArm:
         rot, _, jv, jw = self._link_jacobians(q)
         jw, jv = jnp.einsum("bxy,bkx->bky", rot, jw), jnp.einsum("bxy,bkx->bky", rot, jv)  # link frames
         m_mass = jnp.einsum("bix,bjx->bij", jv, jv)[..., None]
-        m_first = jnp.einsum("bix,axy,bjy->bija", jw, _LEVI, jv)
+        m_first = jnp.einsum("bix,axy,bjy->bija", jw, jnp.asarray(_LEVI, q.dtype), jv)
         m_first = m_first + jnp.swapaxes(m_first, 1, 2)  # J_ωᵀ S(e_a) J_v − J_vᵀ S(e_a) J_ω
-        m_second = jnp.einsum("bix,pxy,bjy->bijp", jw, _SYM, jw)
+        m_second = jnp.einsum("bix,pxy,bjy->bijp", jw, jnp.asarray(_SYM, q.dtype), jw)
         cols = jnp.concatenate([m_mass, m_first, m_second], -1)  # (B, n, n, 10)
         m_cols = jnp.moveaxis(cols, 0, 2).reshape(n, n, 10 * n)
         extra = (self.armature + self.friction) * n
@@ -323,7 +326,7 @@ class SerialArm:
     def dynamic_regressor(self, q: jax.Array, qd: jax.Array, qd_r: jax.Array, qdd_r: jax.Array) -> jax.Array:
         """Eq. (3): ``Y_d = ∂/∂a_d [M q̈_r + C(q, q̇) q̇_r + G] = Y_π P`` (exact: the
         bracket is linear in ``π = P a_d``; Property 2)."""
-        return self._regressor_basis(q, qd, qd_r, qdd_r) @ jnp.asarray(np.asarray(self.param_map))
+        return self._regressor_basis(q, qd, qd_r, qdd_r) @ jnp.asarray(np.asarray(self.param_map), q.dtype)
 
 
 # -- building --------------------------------------------------------------------------
