@@ -1,5 +1,5 @@
-"""The ``mrmjax`` command line: ``reproduce``, ``simulate``, ``check``,
-``sweep``, ``report``."""
+"""The ``mrmjax`` command line: ``reproduce``, ``simulate``, ``animate``,
+``check``, ``sweep``, ``report``, ``tune``."""
 
 from __future__ import annotations
 
@@ -14,30 +14,56 @@ import numpy as np
 #: Paper figure numbers: observer figures of Simulation 1, controller figures.
 PAPER_FIGURES = {"sim1a": ("observer", 3, "a"), "sim1b": ("observer", 5, "b"), "sim2": ("c29", 8, None),
                  "sim3": ("c43", 13, None)}
+#: The scenarios ``reproduce`` also animates (``NAME.gif``).
+ANIMATED = ("sim2", "sim3")
 
 
-def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", horizon: float | None = None,
-                 figures: bool = True, quiet: bool = False) -> dict:
-    """Simulate one scenario; write ``NAME.npz``, its figures; return ``(NAME, metrics)``."""
+def simulate_scenario(sc) -> tuple[dict, object, float]:
+    """Simulate a loaded scenario: ``(data, health, wall seconds)``, ``data`` the
+    ``.npz`` fields (``t`` and :func:`mrmjax.default_save`'s)."""
     import jax
-    import jax.numpy as jnp
 
     import mrmjax
-    from mrmjax import _plots
-    from mrmjax.quantity import scenario_metrics
 
-    dtype = {"float64": jnp.float64, "float32": jnp.float32}[dtype_name]
-    sc = mrmjax.load_scenario(source, dtype=dtype, overrides={"horizon": horizon} if horizon else None)
     t0 = time.perf_counter()
     sol = mrmjax.simulate(sc.params, sc.state0, sc.horizon, save_every=sc.save_every, integrator=sc.integrator)
     jax.block_until_ready(sol)
     wall = time.perf_counter() - t0
-    data = {"t": np.asarray(sol.ts)} | {k: np.asarray(v) for k, v in sol.ys.items()}
-    h = sol.health
+    return {"t": np.asarray(sol.ts)} | {k: np.asarray(v) for k, v in sol.ys.items()}, sol.health, wall
+
+
+def _load(source, dtype_name: str = "float64", horizon: float | None = None):
+    import jax.numpy as jnp
+
+    import mrmjax
+
+    dtype = {"float64": jnp.float64, "float32": jnp.float32}[dtype_name]
+    return mrmjax.load_scenario(source, dtype=dtype, overrides={"horizon": horizon} if horizon else None)
+
+
+def _config_json(sc) -> dict:
+    """The scenario's merged configuration, its name set and a robot file's
+    path absolute, so that :func:`load_run` rebuilds it from anywhere."""
+    cfg = {**sc.config, "name": sc.name}
+    if "file" in cfg.get("robot", {}):
+        cfg["robot"] = {**cfg["robot"], "file": str(pathlib.Path(cfg["robot"]["file"]).resolve())}
+    return cfg
+
+
+def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", horizon: float | None = None,
+                 figures: bool = True, quiet: bool = False, fps: float | None = None) -> tuple[str, dict]:
+    """Simulate one scenario; write ``NAME.npz``, ``NAME.scenario.json``, its
+    figures (and ``NAME.gif`` at ``fps`` frames/s if given); return ``(NAME, metrics)``."""
+    from mrmjax import _plots
+    from mrmjax.quantity import scenario_metrics
+
+    sc = _load(source, dtype_name, horizon)
+    data, h, wall = simulate_scenario(sc)
     np.savez_compressed(out / f"{sc.name}.npz", **data, health_min_w=np.asarray(h.min_w),
                         health_damping_active=np.asarray(h.damping_active), health_nonfinite=np.asarray(h.nonfinite),
                         health_peak_torque=np.asarray(h.peak_torque))
-    m = scenario_metrics(sol.ts, sol.ys, h, sc.horizon, plant=sc.params.controller != "observer")
+    (out / f"{sc.name}.scenario.json").write_text(json.dumps(_config_json(sc), indent=1) + "\n")
+    m = scenario_metrics(data["t"], data, h, sc.horizon, plant=sc.params.controller != "observer")
     m["wall_s"] = round(wall, 3)
     m["controller"] = sc.params.controller
     if figures:
@@ -47,6 +73,10 @@ def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", hori
         else:
             m["figures"] = _plots.controller_figures(sc.name, data, out, sc.params.controller,
                                                      first or (8 if sc.params.controller == "c29" else 13))
+    if fps:
+        from mrmjax._animate import animate_run
+
+        m["animation"] = pathlib.Path(animate_run(sc, data, out / f"{sc.name}.gif", fps=fps)["file"]).name
     if not quiet:
         e = m["tracking_error"]["end"] if sc.params.controller != "observer" else m["observer_error"]["end"]
         what = "tracking" if sc.params.controller != "observer" else "observer"
@@ -65,10 +95,12 @@ def cmd_reproduce(args) -> int:
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = dict(run_scenario(name, out, dtype_name=args.dtype) for name in mrmjax.BUILTIN)
+    metrics = dict(run_scenario(name, out, dtype_name=args.dtype, fps=args.fps if name in ANIMATED else None)
+                   for name in mrmjax.BUILTIN)
     _write_metrics(out, metrics)
-    print(f"wrote {out}/metrics.json, {len(mrmjax.BUILTIN)} .npz files and "
-          f"{sum(len(m.get('figures', [])) for m in metrics.values())} figures")
+    print(f"wrote {out}/metrics.json, {len(mrmjax.BUILTIN)} .npz files, "
+          f"{sum(len(m.get('figures', [])) for m in metrics.values())} figures and "
+          f"{', '.join(m['animation'] for m in metrics.values() if 'animation' in m)}")
     return 0
 
 
@@ -77,6 +109,51 @@ def cmd_simulate(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     name, m = run_scenario(args.scenario, out, dtype_name=args.dtype, horizon=args.horizon, figures=not args.no_figures)
     _write_metrics(out, {name: m})
+    return 0
+
+
+def load_run(run_dir, name: str | None = None):
+    """``(scenario, data)`` of a ``simulate``/``reproduce`` folder: ``NAME.npz``
+    and the ``NAME.scenario.json`` beside it (``name`` picks one of several)."""
+    from mrmjax._animate import AnimationError
+
+    run_dir = pathlib.Path(run_dir)
+    names = sorted(p.name[:-len(".scenario.json")] for p in run_dir.glob("*.scenario.json")
+                   if (run_dir / (p.name[:-len(".scenario.json")] + ".npz")).is_file())
+    if name is None and len(names) != 1:
+        found = f"holds {', '.join(names)}: pick one with --name" if names else (
+            "holds no NAME.npz with its NAME.scenario.json (folders written before this version lack the "
+            "latter: simulate again)")
+        raise AnimationError(f"{run_dir} {found}")
+    name = names[0] if name is None else name
+    if name not in names:
+        raise AnimationError(f"{run_dir} has no {name}.npz with {name}.scenario.json; it holds {', '.join(names)}")
+    cfg = json.loads((run_dir / f"{name}.scenario.json").read_text())
+    with np.load(run_dir / f"{name}.npz") as z:
+        data = {k: z[k] for k in z.files}
+    return _load(cfg), data
+
+
+def cmd_animate(args) -> int:
+    from mrmjax._animate import AnimationError, animate_run, check_output
+
+    try:
+        out = check_output(args.out)
+        if args.fps <= 0:
+            raise AnimationError(f"--fps {args.fps}: frames per second must be > 0")
+        if pathlib.Path(args.source).is_dir():
+            if args.horizon is not None:
+                raise AnimationError("--horizon applies to a scenario, not to a run folder (it is already simulated)")
+            sc, data = load_run(args.source, args.name)
+        else:
+            sc = _load(args.source, horizon=args.horizon)
+            data, _, wall = simulate_scenario(sc)
+            print(f"simulated {sc.name} ({sc.horizon:g} s) in {wall:.1f} s (compile included)")
+        r = animate_run(sc, data, out, fps=args.fps, dpi=args.dpi)
+    except AnimationError as err:
+        print(f"mrmjax animate: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {r['file']}: {r['frames']} frames at {args.fps:g}/s, rendered in {r['seconds']:.1f} s")
     return 0
 
 
@@ -145,6 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     r = sub.add_parser("reproduce", help="run the paper's four scenarios and write figures, metrics.json, .npz")
     r.add_argument("--out", default="out/reproduce")
     r.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    r.add_argument("--fps", type=float, default=25.0, help=f"frames per second of {', '.join(ANIMATED)}.gif")
     r.set_defaults(fn=cmd_reproduce)
     s = sub.add_parser("simulate", help="simulate one scenario (embedded name or TOML file)")
     s.add_argument("scenario")
@@ -153,6 +231,15 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--horizon", type=float, default=None, help="override the scenario's horizon [s]")
     s.add_argument("--no-figures", action="store_true")
     s.set_defaults(fn=cmd_simulate)
+    a = sub.add_parser("animate", help="animate the team (arms, leader's path, trails) as a GIF or MP4")
+    a.add_argument("source", metavar="RUN_DIR_OR_SCENARIO",
+                   help="a folder written by simulate/reproduce, or a scenario (embedded name or TOML) to simulate")
+    a.add_argument("--out", required=True, help="FILE.gif (Pillow) or FILE.mp4 (needs ffmpeg)")
+    a.add_argument("--name", default=None, help="which scenario of a folder holding several (reproduce's)")
+    a.add_argument("--horizon", type=float, default=None, help="override a scenario's horizon [s]")
+    a.add_argument("--fps", type=float, default=25.0)
+    a.add_argument("--dpi", type=int, default=80, help="resolution (the figure is 5.2 in square)")
+    a.set_defaults(fn=cmd_animate)
     c = sub.add_parser("check", help="Lemma 2 and Lemma 3's conditions for a scenario")
     c.add_argument("scenario")
     c.set_defaults(fn=cmd_check)

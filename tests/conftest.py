@@ -59,3 +59,16 @@ def smooth_sim2():
     closed forms of the paper hold exactly."""
     q = [[-0.785398, 0.785398], [0.0, 1.570796], [0.785398, -0.785398], [0.785398, 1.2]]
     return mrmjax.load_scenario("sim2", overrides={"initial": {"q": q}})
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """A ``mrmjax simulate`` folder of Simulation 2 over 0.05 s with figures (the
+    program test_cli's format test compiles), for the animation and page tests."""
+    from mrmjax import cli
+
+    root = tmp_path_factory.mktemp("tiny_run")
+    (root / "tiny.toml").write_text('extends = "sim2"\nname = "tiny"\nhorizon = 0.05\n[robot]\nbase = [[0.0, 0.0], '
+                                    '[0.3, -0.2], [-0.25, 0.15], [0.1, 0.4]]\n')
+    assert cli.main(["simulate", str(root / "tiny.toml"), "--out", str(root / "run")]) == 0
+    return root / "run"

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from mrmjax import cli
 from mrmjax.quantity import observer_error, tracking_error
@@ -33,7 +34,7 @@ FIGURES = {"sim1a": ["fig03_sim1a_observed_x.png", "fig04_sim1a_observed_y.png"]
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    assert cli.main(["reproduce", "--out", str(out)]) == 0
+    assert cli.main(["reproduce", "--out", str(out), "--fps", "2"]) == 0  # 41 frames per animation
     return out, json.loads((out / "metrics.json").read_text())
 
 
@@ -48,6 +49,10 @@ def test_reproduce_writes_every_file(reproduced):
         data = np.load(out / f"{name}.npz")
         n = 5 if name == "sim1b" else 4
         assert data["t"].shape == (2001,) and data["X"].shape == (2001, n, 2)
+    for name in ("sim2", "sim3"):
+        assert metrics[name]["animation"] == f"{name}.gif"
+        with Image.open(out / f"{name}.gif") as im:
+            assert im.format == "GIF" and im.n_frames == 41
 
 
 @pytest.mark.slow

@@ -35,6 +35,17 @@ def test_jacobian_is_derivative_of_kinematics(robot):
         np.testing.assert_allclose(robot.jacobian(q, ak), jax.jacfwd(robot.forward_kinematics)(q, ak), atol=1e-13)
 
 
+def test_joint_positions_by_hand(robot):
+    """Shoulder at the origin, elbow l1 (cos q1, sin q1), then the task point X,
+    with distinct lengths so that a swap shows."""
+    q, ak = jnp.array([0.3, -1.1]), jnp.array([1.3, 0.7])
+    elbow = [1.3 * np.cos(0.3), 1.3 * np.sin(0.3)]
+    tip = [elbow[0] + 0.7 * np.cos(-0.8), elbow[1] + 0.7 * np.sin(-0.8)]
+    pts = robot.joint_positions(q, ak)
+    np.testing.assert_allclose(pts, [[0.0, 0.0], elbow, tip], atol=1e-15)
+    np.testing.assert_allclose(pts[-1], robot.forward_kinematics(q, ak), atol=1e-15)
+
+
 def test_kinematic_regressor(robot):
     """Eq. (6): J(q; a_k) q̇ = Y_k(q, q̇) a_k for any a_k."""
     for _ in range(5):

@@ -267,6 +267,69 @@ def test_against_mujoco(name, file, tip, tool, gravity, request):
     print(f"{name}: MuJoCo max relative difference {worst:.1e}")
 
 
+def _hom(rot=np.eye(3), t=(0.0, 0.0, 0.0)):
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = rot, t
+    return m
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize("convention", ["standard", "modified"])
+def test_joint_positions_of_a_dh_arm_by_hand(convention):
+    """A 3-DOF spatial DH arm, every value distinct: the joints' origins from the
+    DH matrices multiplied out by hand, the base origin first when the first
+    joint is away from it (the modified table's first row), the tool last, equal
+    to the task map X."""
+    table = [dict(a=0.3, alpha=np.pi / 2, d=0.45, theta=0.1, mass=1.0),
+             dict(a=0.7, alpha=-0.4, d=0.12, theta=-0.2, mass=1.1),
+             dict(a=0.5, alpha=0.3, d=-0.08, theta=0.3, mass=0.9)]
+    tool = np.array([0.06, -0.04, 0.09])
+    arm = from_dh(table, convention=convention, tool=tuple(tool), parameters="full")
+    assert arm.n_x == 3
+    q = np.array([0.4, -0.9, 1.3])
+    rx = lambda a: _hom(np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]]))
+    t, pts = np.eye(4), []
+    for row, qi in zip(table, q):
+        link = [_hom(_rz(qi + row["theta"])), _hom(t=(0, 0, row["d"])), _hom(t=(row["a"], 0, 0)), rx(row["alpha"])]
+        if convention == "standard":  # joint i at frame i-1's origin
+            pts.append(t[:3, 3].copy())
+            t = t @ link[0] @ link[1] @ link[2] @ link[3]
+        else:  # frame i (on joint i) = Rx(α) Tx(a) Rz(q + θ) Tz(d)
+            t = t @ link[3] @ link[2] @ link[0] @ link[1]
+            pts.append(t[:3, 3].copy())
+    hand = np.array(([[0.0, 0.0, 0.0]] if convention == "modified" else []) + pts + [t[:3, :3] @ tool + t[:3, 3]])
+    ak = arm.nominal_params()[0]
+    got = np.asarray(arm.joint_positions(jnp.asarray(q), ak))
+    np.testing.assert_allclose(got, hand, atol=1e-13)
+    np.testing.assert_allclose(got[-1], arm.forward_kinematics(jnp.asarray(q), ak), atol=1e-14)
+
+
+def test_joint_positions_of_a_urdf_arm_against_pinocchio(arm3, planar2r):
+    """Every joint's origin (Pinocchio's ``oMi``) after the base origin (arm3 is
+    mounted off it), then the tool point; planar2r's projected onto its plane."""
+    pin = pytest.importorskip("pinocchio")
+    for arm, file, tip, tool in (arm3, "arm3.urdf", "tool_link", (0.05, -0.02, 0.03)), \
+            (planar2r, "planar2r.urdf", "hand", (0.1, 0.02, 0.0)):
+        model = pin.buildModelFromUrdf(str(DATA / file))
+        data = model.createData()
+        q = rng.normal(size=arm.n_q)
+        pin.forwardKinematics(model, data, _pin_q(model, q))
+        pin.updateFramePlacements(model, data)
+        want = np.array([data.oMi[j].translation for j in range(1, model.njoints)]
+                        + [data.oMf[model.getFrameId(tip)].act(np.asarray(tool))])
+        ak = arm.nominal_params()[0]
+        got = np.asarray(arm.joint_positions(jnp.asarray(q), ak))
+        if arm.plane is not None:
+            want = want @ np.asarray(arm.plane).T
+        np.testing.assert_allclose(got[-len(want):], want, atol=1e-12)
+        np.testing.assert_allclose(got[-1], arm.forward_kinematics(jnp.asarray(q), ak), atol=1e-14)
+    assert len(arm3.joint_positions(jnp.zeros(3), arm3.nominal_params()[0])) == 5  # origin, 3 joints, tool
+
+
 def test_armature_and_friction():
     """Rotor inertia adds I_a q̈_r (column q̈_r), viscous friction F_v q̇_r."""
     table = [dict(a=0.8, alpha=0.0, d=0.1, mass=1.1, com=[-0.3, 0.02, 0.01], inertia=[0.02, 0.001, 0, 0.03, 0, 0.025],

@@ -36,6 +36,11 @@ class Robot(Protocol):
     def forward_kinematics(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """Eq. (4): ``X = h(q; a_k)``, without the base offset."""
 
+    def joint_positions(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
+        """The arm's drawing points (P, n_x), without the base offset: the origin of
+        every joint frame along the chain from the base, then the task point
+        (the last row equals :meth:`forward_kinematics`)."""
+
     def jacobian(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """Eq. (5): ``J(q; a_k) = dh/dq``."""
 

@@ -59,6 +59,11 @@ class PlanarTwoLink:
             a_k[0] * jnp.sin(q1) + a_k[1] * jnp.sin(q12),
         ])
 
+    def joint_positions(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
+        """(3, 2): shoulder (the origin), elbow, end effector."""
+        elbow = a_k[0] * jnp.stack([jnp.cos(q[0]), jnp.sin(q[0])])
+        return jnp.stack([jnp.zeros_like(elbow), elbow, self.forward_kinematics(q, a_k)])
+
     def jacobian(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         q1, q12 = q[0], q[0] + q[1]
         s1, c1, s12, c12 = jnp.sin(q1), jnp.cos(q1), jnp.sin(q12), jnp.cos(q12)

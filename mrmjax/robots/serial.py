@@ -202,6 +202,15 @@ class SerialArm:
         p = self.tool_position(q, a_k)
         return p if self.plane is None else jnp.asarray(np.asarray(self.plane)) @ p
 
+    def joint_positions(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
+        """The drawing points (P, n_x): the base origin (only when the first joint
+        is away from it), every joint's origin, the tool point; projected when planar."""
+        p, _, joints = self._walk(q, self._t_param(a_k))
+        first = next(i for i, op in enumerate(self.ops) if op[0] == "joint")
+        offset = any(op[0] == "fixed" and any(op[3]) for op in self.ops[:first])
+        pts = jnp.stack([jnp.zeros(3, q.dtype)] * offset + [pk for _, pk in joints] + [p])
+        return pts if self.plane is None else pts @ jnp.asarray(np.asarray(self.plane)).T
+
     def jacobian(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """Eq. (5): ``J = ∂X/∂q``, geometrically: column k is ``z_k × (p − p_k)``
         (joint k's base-frame axis ``z_k`` through ``p_k``), projected when planar."""
