@@ -87,7 +87,11 @@ def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", hori
 
 
 def _write_metrics(out: pathlib.Path, metrics: dict) -> None:
+    """``metrics.json`` and the folder's page, ``index.html``."""
+    from mrmjax._report_html import simulation_page
+
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    simulation_page(out, metrics)
 
 
 def cmd_reproduce(args) -> int:
@@ -98,7 +102,7 @@ def cmd_reproduce(args) -> int:
     metrics = dict(run_scenario(name, out, dtype_name=args.dtype, fps=args.fps if name in ANIMATED else None)
                    for name in mrmjax.BUILTIN)
     _write_metrics(out, metrics)
-    print(f"wrote {out}/metrics.json, {len(mrmjax.BUILTIN)} .npz files, "
+    print(f"wrote {out}/metrics.json, index.html, {len(mrmjax.BUILTIN)} .npz files, "
           f"{sum(len(m.get('figures', [])) for m in metrics.values())} figures and "
           f"{', '.join(m['animation'] for m in metrics.values() if 'animation' in m)}")
     return 0

@@ -132,6 +132,14 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
                       distribution=cfg["distribution"], optimizer=cfg["optimizer"], evaluation=cfg["evaluation"])
 
 
+def config_dict(cfg: TuneConfig) -> dict:
+    """The tuning configuration as the file's keys, defaults filled in (for ``index.html``)."""
+    return {"scenario": cfg.source, "tune": list(cfg.tune), "horizon": cfg.horizon, "save_every": cfg.save_every,
+            "sign_eps": cfg.sign_eps, "integrator": {"dt": cfg.integrator.dt, "schedule": cfg.integrator.schedule},
+            "objective": cfg.objective, "distribution": cfg.distribution, "optimizer": cfg.optimizer,
+            "evaluation": cfg.evaluation}
+
+
 # -- scenarios around the base ---------------------------------------------------------
 def draw_states(cfg: TuneConfig, params, key: jax.Array, n: int):
     """``n`` initial states around the base scenario's: uniform perturbations of
@@ -393,8 +401,11 @@ def tune_main(argv: list[str]) -> int:
         report["ise_mean_ratio"] = tuned["ise_mean"] / paper["ise_mean"]
     (out / "evaluation.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "tuned.toml").write_text(_fragment(cfg, tuned_gains, out))
+    from mrmjax._report_html import tune_page
+
+    tune_page(out, config_dict(cfg), report, res["history"])
     print(json.dumps({k: report[k] for k in ("paper_gains", "tuned_gains")}, indent=1))
     for k in ("ise_mean", "ise_max", "settle_time_median", "peak_torque_max", "nonfinite_fraction"):
         print(f"{k:>20}: paper {paper[k]}  tuned {tuned[k]}")
-    print(f"wrote {out}/evaluation.json, tuned.toml, {', '.join(figs)}")
+    print(f"wrote {out}/evaluation.json, tuned.toml, index.html, {', '.join(figs)}")
     return 0

@@ -63,8 +63,9 @@ def smooth_sim2():
 
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
-    """A ``mrmjax simulate`` folder of Simulation 2 over 0.05 s with figures (the
-    program test_cli's format test compiles), for the animation and page tests."""
+    """A ``mrmjax simulate`` folder of Simulation 2 over 0.05 s with figures and
+    distinct arm bases, shared by the format, animation and page tests (the
+    same program as test_cli's and test_tune's other 0.05 s runs)."""
     from mrmjax import cli
 
     root = tmp_path_factory.mktemp("tiny_run")

@@ -28,24 +28,25 @@ def test_bad_scenario_message(tmp_path, capsys):
     assert "gains.alpha" in capsys.readouterr().err
 
 
-def test_simulate_writes_formats(tmp_path):
-    f = tmp_path / "short.toml"
-    f.write_text('extends = "sim2"\nname = "short"\nhorizon = 0.05\n')
-    assert cli.main(["simulate", str(f), "--out", str(tmp_path), "--no-figures"]) == 0
-    data = np.load(tmp_path / "short.npz")
+def test_simulate_writes_formats(tiny_run):
+    """The session's tiny run (conftest.py: Simulation 2 over 0.05 s, distinct bases)."""
+    data = np.load(tiny_run / "tiny.npz")
     T = 6
     shapes = {"t": (T,), "X0": (T, 2), "Xd0": (T, 2), "X": (T, 4, 2), "q": (T, 4, 2), "qd": (T, 4, 2),
               "tau": (T, 4, 2), "vhat": (T, 4, 2), "ahat_d": (T, 4, 3), "ahat_k": (T, 4, 2)}
     for k, s in shapes.items():
         assert data[k].shape == s, k
     np.testing.assert_allclose(data["t"], np.arange(T) * 0.01)
-    m = json.loads((tmp_path / "metrics.json").read_text())["short"]
+    m = json.loads((tiny_run / "metrics.json").read_text())["tiny"]
     for k in ("observer_error", "tracking_error"):
         assert set(m[k]) == {"2", "5", "10", "20", "end"}
         assert m[k]["2"] is None and m[k]["end"] is not None
     for k in ("settle_time_1e-2", "peak_torque", "min_det_jhat", "damping_active", "nonfinite", "horizon"):
         assert k in m
     assert m["damping_active"] is True and m["min_det_jhat"] < 1e-12 and m["peak_torque"] > 1e4
+    cfg = json.loads((tiny_run / "tiny.scenario.json").read_text())
+    assert cfg["name"] == "tiny" and cfg["horizon"] == 0.05 and cfg["robot"]["base"][1] == [0.3, -0.2]
+    assert cfg["gains"]["alpha"] == 20.0 and cfg["integrator"] == {"method": "adaptive"}  # sim2's and the defaults
 
 
 def test_nonfinite_run_is_reported_not_raised(tmp_path, capsys):

@@ -16,6 +16,8 @@ import jax
 import numpy as np
 import pytest
 
+import _browser  # tests/_browser.py
+
 from mrmjax import sweep
 from mrmjax.sweep import _store
 from mrmjax.sweep._config import SweepError, parse_sweep
@@ -444,6 +446,10 @@ def test_sweep_main_resume_of_a_finished_run_and_report(reference, tmp_path, cap
         assert (out / "plots" / name).stat().st_size > 1000
     assert json.loads((out / "summary.json").read_text())["n_complete"] == 12
     assert sweep.report_main([str(tmp_path / "nothing")]) == 2
+    page = (out / "index.html").read_text()  # the folder's page: health, the table, plots, configuration
+    assert "12/12 scenarios complete" in page and "<td>all</td><td class=\"num\">12</td>" in page
+    assert page.count("data:image/png;base64,") == 3 and "<script" not in page and 'name = "tiny"' in page
+    _browser.check_page(out / "index.html", 3)  # last: skips without a browser
 
 
 def test_importing_sweep_does_not_import_matplotlib():

@@ -10,6 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import _browser  # tests/_browser.py
+
 import mrmjax
 import mrmjax.cli
 from mrmjax import tune
@@ -91,7 +93,7 @@ def test_tune_end_to_end_and_its_tuned_toml_from_another_directory(tmp_path, mon
     assert all((out / f).stat().st_size > 0 for f in ev["figures"])
     (tmp_path / "elsewhere").mkdir()
     monkeypatch.chdir(tmp_path / "elsewhere")
-    # 0.05 s, as tests/test_cli.py's test_simulate_writes_formats: the same program.
+    # 0.05 s, as conftest.py's tiny_run (tests/test_cli.py's format test): the same program.
     assert mrmjax.cli.main(["simulate", str(out / "tuned.toml"), "--out", "sim", "--horizon", "0.05", "--no-figures"]) == 0
     from mrmjax import load_scenario
 
@@ -100,6 +102,11 @@ def test_tune_end_to_end_and_its_tuned_toml_from_another_directory(tmp_path, mon
         assert float(getattr(sc.params.gains, k)) == v
     np.testing.assert_allclose(sc.state0.q[1], [0.0108, 1.0363])  # the base scenario's gentle start
     assert json.loads((tmp_path / "elsewhere" / "sim" / "metrics.json").read_text())
+    page = (out / "index.html").read_text()  # the folder's page: gains, held-out metrics, figures, configuration
+    assert f"<td>k4</td><td class=\"num\">5</td><td class=\"num\">{ev['tuned_gains']['k4']:.4g}</td>" in page
+    assert page.count("data:image/png;base64,") == 2 and "0 of 2 training steps non-finite" in page
+    assert 'scenario = "cfg/../scen/base.toml"' in page and "<script" not in page
+    _browser.check_page(out / "index.html", 2)  # last: skips without a browser
 
 
 def test_lemma3_penalty():

@@ -109,6 +109,7 @@ def sweep_main(argv: list[str]) -> int:
         return 2
     if "n_complete" not in body:  # not process 0 of a multi-host run
         return 0
+    write_index(pathlib.Path(args.out))
     t = body["timing"]
     fe, st = body["final_error"], body["settling_time"]
     fmt = lambda v: "n/a" if v is None else f"{v:.4g}"
@@ -131,19 +132,42 @@ def _binned(x, y, ok, bins, stat=np.mean):
     return np.asarray(centres), np.asarray(means), np.asarray(counts)
 
 
+def table_rows(body: dict) -> list[list]:
+    """The summary's rows (overall, then per team size), columns
+    :data:`mrmjax._report_html.TABLE_HEADER`."""
+    fmt = lambda v: "–" if v is None else f"{v:.4g}"
+    rows = []
+    for name, b in [("all", body)] + [(f"N = {n}", b) for n, b in body.get("by_n_agents", {}).items()]:
+        fe, st = b["final_error"], b["settling_time"]
+        rows.append([name, b.get("n", b.get("n_complete")), b["n_nonfinite"], b["n_diverged"], b["n_settled"],
+                     f"{fmt(fe['mean'])} / {fmt(fe['median'])} / {fmt(fe['p95'])}",
+                     f"{fmt(st['mean'])} / {fmt(st['median'])} / {fmt(st['p95'])}"])
+    return rows
+
+
 def table(body: dict) -> str:
     """The summary as a Markdown table (overall, then per team size)."""
-    fmt = lambda v: "–" if v is None else f"{v:.4g}"
-    rows = [("all", body)] + [(f"N = {n}", b) for n, b in body.get("by_n_agents", {}).items()]
-    lines = ["| team | n | non-finite | diverged | settled | final error mean / median / p95 | "
-             "settling time mean / median / p95 (s) |", "|---|---|---|---|---|---|---|"]
-    for name, b in rows:
-        fe, st = b["final_error"], b["settling_time"]
-        n = b.get("n", b.get("n_complete"))
-        lines.append(f"| {name} | {n} | {b['n_nonfinite']} | {b['n_diverged']} | {b['n_settled']} | "
-                     f"{fmt(fe['mean'])} / {fmt(fe['median'])} / {fmt(fe['p95'])} | "
-                     f"{fmt(st['mean'])} / {fmt(st['median'])} / {fmt(st['p95'])} |")
-    return "\n".join(lines)
+    from mrmjax._report_html import TABLE_HEADER
+
+    lines = ["| " + " | ".join(TABLE_HEADER) + " |", "|" + "---|" * len(TABLE_HEADER)]
+    return "\n".join(lines + ["| " + " | ".join(str(v) for v in row) + " |" for row in table_rows(body)])
+
+
+def write_index(out: pathlib.Path) -> pathlib.Path | None:
+    """``out/index.html`` from the manifest, ``summary.json`` and any
+    ``plots/*.png``; None while there is no summary yet."""
+    from mrmjax._report_html import sweep_page
+
+    manifest, summary_file = _store.read_manifest(out), out / "summary.json"
+    if manifest is None or not summary_file.is_file():
+        return None
+    body = json.loads(summary_file.read_text())
+    plot_files = [out / "plots" / f for f in PLOTS if (out / "plots" / f).is_file()]
+    return sweep_page(out, manifest, body, table_rows(body), plot_files)
+
+
+#: What :func:`plots` writes, in order.
+PLOTS = ("distributions.png", "against_graph.png", "by_family.png")
 
 
 def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) -> list[pathlib.Path]:
@@ -172,7 +196,7 @@ def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) 
     ax[1].set(xlabel=f"settling time to {threshold:g} m (s)", ylabel="scenarios",
               title=f"settling time ({int(settled.sum())}/{int(ok.sum())} settled)")
     fig.tight_layout()
-    written.append(out / "distributions.png")
+    written.append(out / PLOTS[0])
     fig.savefig(written[-1], dpi=120)
     plt.close(fig)
 
@@ -199,7 +223,7 @@ def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) 
         axes[2, j].plot(c, fe, "o-")
         axes[2, j].set(xlabel=label, ylabel="final tracking error (m), median", yscale="log")
     fig.tight_layout()
-    written.append(out / "against_graph.png")
+    written.append(out / PLOTS[1])
     fig.savefig(written[-1], dpi=120)
     plt.close(fig)
 
@@ -214,7 +238,7 @@ def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) 
     ax.bar(names, rates)
     ax.set(ylabel=f"fraction settled below {threshold:g} m", title="by graph family", ylim=(0, 1))
     fig.tight_layout()
-    written.append(out / "by_family.png")
+    written.append(out / PLOTS[2])
     fig.savefig(written[-1], dpi=120)
     plt.close(fig)
     return written
@@ -222,7 +246,7 @@ def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) 
 
 def report_main(argv: list[str]) -> int:
     """``mrmjax report DIR [--no-plots]``: DIR/summary.json, DIR/summary.md
-    (also printed) and DIR/plots/*.png from the complete chunks in DIR."""
+    (also printed), DIR/plots/*.png and DIR/index.html from the complete chunks in DIR."""
     ap = argparse.ArgumentParser(prog="mrmjax report", description="Summarise and plot a sweep directory.")
     ap.add_argument("dir", help="a directory written by `mrmjax sweep`")
     ap.add_argument("--no-plots", action="store_true", help="write the summary only")
@@ -251,7 +275,8 @@ def report_main(argv: list[str]) -> int:
         for p in plots(cols, out / "plots", manifest["config"]["settle_threshold"],
                        manifest["config"]["graph"]["families"]):
             print(f"wrote {p}")
+    print(f"wrote {write_index(out)}")
     return 0
 
 
-__all__ = ["sweep_main", "report_main", "table", "plots"]
+__all__ = ["sweep_main", "report_main", "table", "table_rows", "plots", "write_index"]
