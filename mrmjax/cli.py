@@ -86,7 +86,7 @@ def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", hori
     return sc.name, m
 
 
-def _write_metrics(out: pathlib.Path, metrics: dict) -> None:
+def write_metrics(out: pathlib.Path, metrics: dict) -> None:
     """``metrics.json`` and the folder's page, ``index.html``."""
     from mrmjax._report_html import simulation_page
 
@@ -101,7 +101,7 @@ def cmd_reproduce(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     metrics = dict(run_scenario(name, out, dtype_name=args.dtype, fps=args.fps if name in ANIMATED else None)
                    for name in mrmjax.BUILTIN)
-    _write_metrics(out, metrics)
+    write_metrics(out, metrics)
     print(f"wrote {out}/metrics.json, index.html, {len(mrmjax.BUILTIN)} .npz files, "
           f"{sum(len(m.get('figures', [])) for m in metrics.values())} figures and "
           f"{', '.join(m['animation'] for m in metrics.values() if 'animation' in m)}")
@@ -112,7 +112,7 @@ def cmd_simulate(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name, m = run_scenario(args.scenario, out, dtype_name=args.dtype, horizon=args.horizon, figures=not args.no_figures)
-    _write_metrics(out, {name: m})
+    write_metrics(out, {name: m})
     return 0
 
 

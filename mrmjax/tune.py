@@ -383,8 +383,16 @@ def tune_main(argv: list[str]) -> int:
     except TuneError as err:
         print(f"mrmjax tune: {err}", file=sys.stderr)
         return 2
-    out = pathlib.Path(args.out)
-    res = tune(cfg, out, resume=args.resume, log=lambda s: print(s, file=sys.stderr, flush=True))
+    run(cfg, pathlib.Path(args.out), resume=args.resume)
+    return 0
+
+
+def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
+    """What ``mrmjax tune`` does once the file is read: tune, evaluate on the
+    held-out set, write ``evaluation.json``, ``tuned.toml``, the figures and
+    ``index.html`` into ``out``; returns the ``evaluation.json`` body."""
+    out = pathlib.Path(out)
+    res = tune(cfg, out, resume=resume, log=lambda s: print(s, file=sys.stderr, flush=True))
     tuned_gains = {k: float(jnp.exp(v)) for k, v in res["theta"].items()}
     ev = cfg.evaluation
     held = draw_states(cfg, cfg.base.params, jax.random.PRNGKey(ev["seed"]), ev["n"])
@@ -408,4 +416,4 @@ def tune_main(argv: list[str]) -> int:
     for k in ("ise_mean", "ise_max", "settle_time_median", "peak_torque_max", "nonfinite_fraction"):
         print(f"{k:>20}: paper {paper[k]}  tuned {tuned[k]}")
     print(f"wrote {out}/evaluation.json, tuned.toml, index.html, {', '.join(figs)}")
-    return 0
+    return report

@@ -3,7 +3,8 @@ the tuner's back-off and resume, the objective's terms, bad files."""
 
 import json
 import pathlib
-import shutil
+import runpy
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +16,8 @@ import _browser  # tests/_browser.py
 import mrmjax
 import mrmjax.cli
 from mrmjax import tune
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 USED = {"c29": ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"],
         "c43": ["k1", "k2", "k3", "k5", "k6", "alpha", "gamma1", "gamma3", "gamma4", "lambda1"]}
@@ -65,25 +68,17 @@ def test_gradient_matches_finite_differences_per_gain(scenario):
 
 
 def test_tune_end_to_end_and_its_tuned_toml_from_another_directory(tmp_path, monkeypatch, capsys):
-    """``mrmjax tune`` on a file whose base scenario is a relative path: it
-    writes evaluation.json, the figures and a tuned.toml that ``mrmjax
-    simulate`` loads from another working directory, with the tuned gains."""
-    (tmp_path / "scen").mkdir()
-    (tmp_path / "cfg").mkdir()
-    shutil.copy(pathlib.Path(__file__).parent / "data" / "gentle_sim2.toml", tmp_path / "scen" / "base.toml")
-    # gentle_cfg("sim2")'s configuration (the gradient program of
-    # test_gradient_matches_finite_differences_per_gain[sim2], loaded from the
-    # compilation cache), with a short held-out evaluation.
-    (tmp_path / "cfg" / "t.toml").write_text(
-        'scenario = "../scen/base.toml"\nhorizon = 0.3\nsave_every = 0.01\n'
-        'tune = ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"]\n'
-        '[integrator]\ndt = 1e-3\nschedule = []\n'
-        '[objective]\nise = 1.0\neffort = 1e-4\nterminal = 1.0\nitse = 1.0\nlemma3 = 1.0\n'
-        'torque_excess = 1.0\ntorque_limit = 100.0\n'
-        '[optimizer]\nsteps = 2\nbatch = 2\nlearning_rate = 0.1\n'
-        '[evaluation]\nn = 2\nhorizon = 0.1\n')
+    """examples/tune.py (``mrmjax tune``'s steps on examples/tune.toml, whose base
+    scenario is a path relative to it) on a tiny size: it writes
+    evaluation.json, the figures, index.html and a tuned.toml that ``mrmjax
+    simulate`` loads from another working directory, with the tuned gains.
+    This is also tests/test_examples.py's run of that example."""
+    # The configuration of test_gradient_matches_finite_differences_per_gain[sim2]
+    # (its gradient program, loaded from the compilation cache), a short held-out evaluation.
     monkeypatch.chdir(tmp_path)
-    assert mrmjax.cli.main(["tune", "cfg/t.toml", "--out", "runs/t"]) == 0
+    monkeypatch.setattr(sys, "argv", ["tune.py", "--steps", "2", "--batch", "2", "--horizon", "0.3", "--eval-n", "2",
+                                      "--eval-horizon", "0.1", "--out", "runs/t"])
+    runpy.run_path(str(REPO / "examples" / "tune.py"), run_name="__main__")
     out = tmp_path / "runs" / "t"
     ev = json.loads((out / "evaluation.json").read_text())
     for who in ("paper", "tuned"):
@@ -105,7 +100,7 @@ def test_tune_end_to_end_and_its_tuned_toml_from_another_directory(tmp_path, mon
     page = (out / "index.html").read_text()  # the folder's page: gains, held-out metrics, figures, configuration
     assert f"<td>k4</td><td class=\"num\">5</td><td class=\"num\">{ev['tuned_gains']['k4']:.4g}</td>" in page
     assert page.count("data:image/png;base64,") == 2 and "0 of 2 training steps non-finite" in page
-    assert 'scenario = "cfg/../scen/base.toml"' in page and "<script" not in page
+    assert f'scenario = "{REPO / "examples" / "gentle_sim2.toml"}"' in page and "<script" not in page
     _browser.check_page(out / "index.html", 2)  # last: skips without a browser
 
 

@@ -1,0 +1,48 @@
+"""Every script in examples/ runs, on a tiny horizon and size, in this process
+(so that the programs the rest of the suite compiles are found in memory or in
+the compilation cache): what each writes is checked, so that none goes stale."""
+
+import json
+import pathlib
+import runpy
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+#: script, its arguments (tiny: the programs conftest's 0.05 s run and test_sweep's tiny
+#: sweep compile), what it must write under --out.
+CASES = {
+    "reproduce": (["--horizon", "0.05", "sim2"], ["index.html", "sim2.gif", "sim2.npz", "fig08_sim2_paths.png"]),
+    "custom_graph": (["--horizon", "0.05"], ["index.html", "custom_graph.gif", "custom_graph.scenario.json"]),
+    "sweep": (["--n-scenarios", "4", "--horizon", "0.2"], ["index.html", "summary.json", "plots/by_family.png"]),
+    "urdf_robot": (["--horizon", "0"], []),  # the URDF arm's rollout compiles for ~40 s: built and checked only
+}
+
+
+#: Examples another test runs (its checks go further): test_tune.py's end-to-end test runs tune.py.
+ELSEWHERE = {"tune": "tests/test_tune.py::test_tune_end_to_end_and_its_tuned_toml_from_another_directory"}
+
+
+def test_every_example_is_run():
+    assert sorted(p.stem for p in (ROOT / "examples").glob("*.py")) == sorted(CASES | ELSEWHERE)
+    for name, test in ELSEWHERE.items():
+        path, func = test.split("::")
+        text = (ROOT / path).read_text()
+        assert f'"examples" / "{name}.py"' in text and f"def {func}(" in text
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_example_runs(name, tmp_path, monkeypatch, capsys):
+    args, files = CASES[name]
+    monkeypatch.setattr(sys, "argv", [f"examples/{name}.py", *args, "--out", str(tmp_path / "out")])
+    runpy.run_path(str(ROOT / "examples" / f"{name}.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    for f in files:
+        assert (tmp_path / "out" / f).stat().st_size > 0, f
+    if name == "custom_graph":
+        cfg = json.loads((tmp_path / "out" / "custom_graph.scenario.json").read_text())
+        assert cfg["graph"]["edges"] == [[1, 2], [2, 3], [3, 4]] and "[ok] Lemma 2" in out
+    if name == "urdf_robot":
+        assert "a_d: 4 base parameters of 20" in out and "[ok] Lemma 3: k1 < 4 k2" in out
