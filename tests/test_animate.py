@@ -36,6 +36,15 @@ def test_animate_run_folder(tiny_run, tmp_path, capsys):
     assert np.abs(frames[0] - frames[1]).sum() > 0
 
 
+def test_animate_a_scenario_simulates_it_first(tiny_run, tmp_path, capsys):
+    """From a scenario file: simulated (tiny_run's program, already compiled), then drawn."""
+    out = tmp_path / "from_toml.gif"
+    assert cli.main(["animate", str(tiny_run.parent / "tiny.toml"), "--out", str(out), "--fps", "50", "--dpi", "30"]) == 0
+    assert "simulated tiny (0.05 s)" in capsys.readouterr().out
+    with Image.open(out) as im:
+        assert im.n_frames == 3
+
+
 def test_spatial_dh_arm_in_3d(tmp_path):
     """A 3-DOF spatial DH arm: its points are drawn on 3-D axes, the GIF written."""
     arm = from_dh([dict(alpha=np.pi / 2, d=0.4, mass=1.0), dict(a=0.5, mass=1.0), dict(a=0.35, mass=1.0)],
