@@ -67,3 +67,17 @@ def smooth_sim2():
     closed forms of the paper hold exactly."""
     q = [[-0.785398, 0.785398], [0.0, 1.570796], [0.785398, -0.785398], [0.785398, 1.2]]
     return mrmjax.load_scenario("sim2", overrides={"initial": {"q": q}})
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """A ``mrmjax simulate`` folder of Simulation 2 over 0.05 s with figures and
+    distinct arm bases, shared by the format, animation and page tests (the
+    same program as test_cli's and test_tune's other 0.05 s runs)."""
+    from mrmjax import cli
+
+    root = tmp_path_factory.mktemp("tiny_run")
+    (root / "tiny.toml").write_text('extends = "sim2"\nname = "tiny"\nhorizon = 0.05\n[robot]\nbase = [[0.0, 0.0], '
+                                    '[0.3, -0.2], [-0.25, 0.15], [0.1, 0.4]]\n')
+    assert cli.main(["simulate", str(root / "tiny.toml"), "--out", str(root / "run")]) == 0
+    return root / "run"
