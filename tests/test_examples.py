@@ -7,9 +7,13 @@ import pathlib
 import runpy
 import sys
 
+import numpy as np
 import pytest
 
+import mrmjax
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
 
 #: script, its arguments (tiny: the programs conftest's 0.05 s run and test_sweep's tiny
 #: sweep compile), what it must write under --out.
@@ -46,3 +50,15 @@ def test_example_runs(name, tmp_path, monkeypatch, capsys):
         assert cfg["graph"]["edges"] == [[1, 2], [2, 3], [3, 4]] and "[ok] Lemma 2" in out
     if name == "urdf_robot":
         assert "a_d: 4 base parameters of 20" in out and "[ok] Lemma 3: k1 < 4 k2" in out
+
+
+def test_readme_urdf_team_scenario():
+    """The README's URDF team (examples/urdf_team.toml) loads from another
+    directory: the URDF's arm for every agent, estimates 20 % off its true
+    parameters (against the robot read from the file directly)."""
+    sc = mrmjax.load_scenario(str(EXAMPLES / "urdf_team.toml"))
+    arm = mrmjax.robots.from_urdf(EXAMPLES / "arm2r.urdf", "base", "hand")
+    a_k, a_d = (np.asarray(x) for x in arm.nominal_params())
+    np.testing.assert_allclose(sc.params.a_k, np.broadcast_to(a_k, sc.params.a_k.shape), rtol=1e-15)
+    np.testing.assert_allclose(sc.state0.ahat_k, np.broadcast_to(0.8 * a_k, sc.state0.ahat_k.shape), rtol=1e-14)
+    np.testing.assert_allclose(sc.state0.ahat_d, np.broadcast_to(1.2 * a_d, sc.state0.ahat_d.shape), rtol=1e-14)
