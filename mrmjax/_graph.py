@@ -21,10 +21,12 @@ class GraphError(ValueError):
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Graph:
-    """Undirected follower graph plus the virtual leader's edges.
+    """Follower graph plus the virtual leader's edges.
 
     Attributes:
-      adjacency: ``A`` (N, N), symmetric, zero diagonal, entries ≥ 0.
+      adjacency: ``A`` (N, N), zero diagonal, entries ≥ 0; ``A_ij > 0`` means
+        agent ``i`` receives from agent ``j`` (row ``i`` is what ``i`` hears).
+        Symmetric for the paper's undirected graphs (spec sections 1 and 10).
       leader_access: ``b`` (N,), ``b_i = a_i0 ≥ 0``.
     """
 
@@ -37,7 +39,7 @@ class Graph:
 
 
 def laplacian(adjacency: jax.Array) -> jax.Array:
-    """``L = D − A``."""
+    """``L = diag(A 1) − A`` (in-degrees on the diagonal for a directed graph)."""
     return jnp.diag(jnp.sum(adjacency, -1)) - adjacency
 
 
@@ -56,8 +58,39 @@ def consensus_error(graph: Graph, z: jax.Array, z0: jax.Array) -> jax.Array:
 
 
 def lambda_min_h(graph: Graph) -> jax.Array:
-    """Smallest eigenvalue of ``H`` (Lemma 3's ``λmin(H)``)."""
+    """Smallest eigenvalue of a symmetric ``H`` (Lemma 3's ``λmin(H)``); for a
+    directed graph use :func:`min_real_eig_h`."""
     return jnp.linalg.eigvalsh(h_matrix(graph))[..., 0]
+
+
+def min_real_eig_h(adjacency, leader_access) -> float:
+    """``min Re λ(H)`` of any graph, directed or not (NumPy, eager): positive
+    iff every agent is reached from the leader by a directed path (spec
+    section 10)."""
+    a = np.asarray(adjacency, np.float64)
+    h = np.diag(a.sum(-1)) - a + np.diag(np.asarray(leader_access, np.float64))
+    return float(np.linalg.eigvals(h).real.min())
+
+
+def is_symmetric(adjacency) -> bool:
+    """Whether ``A`` is symmetric (an undirected graph) to 1e-12."""
+    a = np.asarray(adjacency, np.float64)
+    return bool(np.allclose(a, a.T, rtol=0, atol=1e-12))
+
+
+def unreached(adjacency, leader_access) -> list[int]:
+    """The agents (0-based) that no directed path from the leader reaches:
+    information flows from ``j`` to ``i`` where ``A_ij > 0``, and from the
+    leader to ``i`` where ``b_i > 0``."""
+    a, b = np.asarray(adjacency), np.asarray(leader_access)
+    seen, stack = set(np.nonzero(b > 0)[0].tolist()), list(np.nonzero(b > 0)[0].tolist())
+    while stack:
+        j = stack.pop()
+        for i in np.nonzero(a[:, j] > 0)[0].tolist():
+            if i not in seen:
+                seen.add(i)
+                stack.append(i)
+    return [i for i in range(a.shape[0]) if i not in seen]
 
 
 def _components(a: np.ndarray) -> list[list[int]]:
@@ -78,13 +111,16 @@ def _components(a: np.ndarray) -> list[list[int]]:
     return comps
 
 
-def validate(adjacency, leader_access, *, allow_indefinite: bool = False, where: str = "graph") -> tuple[np.ndarray, np.ndarray]:
+def validate(adjacency, leader_access, *, allow_indefinite: bool = False, directed: bool = False,
+             where: str = "graph") -> tuple[np.ndarray, np.ndarray]:
     """Check a graph eagerly and return it as float64 NumPy arrays.
 
     Raises :class:`GraphError` naming what is wrong and how to mend it: shapes,
-    non-finite or negative weights, self-loops, asymmetry, a disconnected graph
-    or no agent with leader access (the last two make ``H`` singular, Lemma 2,
-    unless ``allow_indefinite``).
+    non-finite or negative weights (all named), self-loops, asymmetry (unless
+    ``directed``), a disconnected graph or no agent with leader access
+    (undirected: ``H`` singular, Lemma 2), agents no directed path from the
+    leader reaches (directed: ``H`` has an eigenvalue with real part ≤ 0);
+    the last three unless ``allow_indefinite``.
     """
     a = np.asarray(adjacency, dtype=np.float64)
     b = np.asarray(leader_access, dtype=np.float64)
@@ -99,18 +135,27 @@ def validate(adjacency, leader_access, *, allow_indefinite: bool = False, where:
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         raise GraphError(f"{where}: adjacency and leader_access must be finite (found NaN or inf)")
     if np.any(a < 0):
-        i, j = np.argwhere(a < 0)[0]
-        raise GraphError(f"{where}.adjacency[{i + 1},{j + 1}] = {a[i, j]} is negative; weights must be ≥ 0")
+        shown = ", ".join(f"A[{i + 1},{j + 1}] = {a[i, j]:g}" for i, j in np.argwhere(a < 0))
+        raise GraphError(f"{where}.adjacency has negative weights ({shown}, 1-based); weights must be ≥ 0")
     if np.any(b < 0):
-        raise GraphError(f"{where}.leader_access has a negative weight {b.min()}; weights must be ≥ 0")
+        shown = ", ".join(f"b[{i + 1}] = {b[i]:g}" for i in np.nonzero(b < 0)[0])
+        raise GraphError(f"{where}.leader_access has negative weights ({shown}, 1-based); weights must be ≥ 0")
     if np.any(np.diag(a) != 0):
         i = int(np.nonzero(np.diag(a))[0][0])
         raise GraphError(f"{where}.adjacency has a self-loop at agent {i + 1}; set the diagonal to 0")
-    if not np.allclose(a, a.T, rtol=0, atol=1e-12):
+    if not directed and not is_symmetric(a):
         i, j = np.argwhere(~np.isclose(a, a.T, rtol=0, atol=1e-12))[0]
         raise GraphError(f"{where}.adjacency is not symmetric: A[{i + 1},{j + 1}] = {a[i, j]} but "
-                         f"A[{j + 1},{i + 1}] = {a[j, i]}; the paper's graphs are undirected, so give each edge both ways")
-    if not allow_indefinite:
+                         f"A[{j + 1},{i + 1}] = {a[j, i]}; the paper's graphs are undirected, so give each edge both "
+                         "ways, or set directed = true (A[i,j] > 0: agent i receives from agent j)")
+    if directed and not allow_indefinite:
+        missing = unreached(a, b)
+        if missing:
+            raise GraphError(f"{where}: agents {', '.join(str(i + 1) for i in missing)} are reached by no directed path "
+                             "from the leader (A[i,j] > 0 carries j → i, leader_access carries the leader → i), so "
+                             "H has an eigenvalue with real part ≤ 0: add an edge into them from a reached agent or "
+                             "the leader (or set allow_indefinite_h = true to simulate anyway)")
+    elif not allow_indefinite:
         comps = _components(a)
         if len(comps) > 1:
             shown = "; ".join("{" + ", ".join(str(i + 1) for i in c) + "}" for c in comps)
@@ -122,15 +167,17 @@ def validate(adjacency, leader_access, *, allow_indefinite: bool = False, where:
     return a, b
 
 
-def make_graph(adjacency, leader_access, *, allow_indefinite: bool = False) -> Graph:
+def make_graph(adjacency, leader_access, *, allow_indefinite: bool = False, directed: bool = False) -> Graph:
     """A validated :class:`Graph` (see :func:`validate`)."""
-    a, b = validate(adjacency, leader_access, allow_indefinite=allow_indefinite)
+    a, b = validate(adjacency, leader_access, allow_indefinite=allow_indefinite, directed=directed)
     return Graph(jnp.asarray(a), jnp.asarray(b))
 
 
 # -- generators -----------------------------------------------------------------
-def from_edges(n: int, edges, *, one_based: bool = True) -> np.ndarray:
-    """Adjacency with unit weights from an undirected edge list."""
+def from_edges(n: int, edges, *, one_based: bool = True, directed: bool = False) -> np.ndarray:
+    """Adjacency from an edge list ``[i, j]`` or ``[i, j, weight]`` (weight 1
+    by default): both ``A_ij`` and ``A_ji``, or with ``directed`` only
+    ``A_ij`` (``i ← j``: agent ``i`` receives from agent ``j``)."""
     a = np.zeros((n, n))
     off = 1 if one_based else 0
     for e in edges:
@@ -141,7 +188,9 @@ def from_edges(n: int, edges, *, one_based: bool = True) -> np.ndarray:
             raise GraphError(f"edge {list(e)} names an agent outside 1..{n}" if one_based else
                              f"edge {list(e)} names an agent outside 0..{n - 1}")
         w = float(e[2]) if len(e) == 3 else 1.0
-        a[i, j] = a[j, i] = w
+        a[i, j] = w
+        if not directed:
+            a[j, i] = w
     return a
 
 

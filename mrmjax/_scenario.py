@@ -50,7 +50,7 @@ from mrmjax._config import check_keys, merge as _merge
 SCHEMA: dict[str, Any] = {
     "extends": _STR, "name": _STR, "description": _STR, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
     "graph": {"n_agents": _INT, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST,
-              "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "note": _STR},
+              "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "directed": _BOOL, "note": _STR},
     "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
     "robot": {"model": _STR, "gravity": ANY, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
               "lg1": ANY, "lg2": ANY, "base": _LIST,
@@ -205,25 +205,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     n = g["n_agents"]
     if n < 2:
         raise ScenarioError(f"graph.n_agents = {n}: a team needs at least 2 agents")
-    if ("edges" in g) == ("adjacency" in g):
-        raise ScenarioError("graph: give exactly one of 'edges' (1-based pairs) or 'adjacency' (N×N)")
-    try:
-        if "edges" in g:
-            a = from_edges(n, g["edges"])
-        else:
-            a = _array(g["adjacency"], (n, n), "graph.adjacency")
-        access = g.get("leader_access")
-        if access is None:
-            raise ScenarioError("graph.leader_access is missing: list the agents (1-based) that see the leader")
-        if not all(isinstance(i, int) and not isinstance(i, bool) for i in access):
-            raise ScenarioError(f"graph.leader_access must list agent numbers (integers 1..{n}), got {access!r}")
-        if any(not 1 <= i <= n for i in access):
-            raise ScenarioError(f"graph.leader_access = {access} names an agent outside 1..{n}")
-        b = np.zeros(n)
-        b[[i - 1 for i in access]] = _positive(g.get("leader_weight", 1.0), "graph.leader_weight", strict=True)
-        a, b = validate(a, b, allow_indefinite=g.get("allow_indefinite_h", False), where="graph")
-    except GraphError as err:
-        raise ScenarioError(str(err)) from None
+    a, b = _one_graph(g, n, "graph")
 
     # Robot, true parameters per agent.
     r = cfg["robot"]
@@ -304,6 +286,32 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)
+
+
+def _one_graph(g: dict, n: int, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, b)`` of one graph table (``edges`` or ``adjacency``,
+    ``leader_access``, ``leader_weight``, ``directed``, ``allow_indefinite_h``),
+    validated; ``where`` names it in errors."""
+    if ("edges" in g) == ("adjacency" in g):
+        raise ScenarioError(f"{where}: give exactly one of 'edges' (1-based pairs) or 'adjacency' (N×N)")
+    directed = g.get("directed", False)
+    try:
+        if "edges" in g:
+            a = from_edges(n, g["edges"], directed=directed)
+        else:
+            a = _array(g["adjacency"], (n, n), f"{where}.adjacency")
+        access = g.get("leader_access")
+        if access is None:
+            raise ScenarioError(f"{where}.leader_access is missing: list the agents (1-based) that see the leader")
+        if not all(isinstance(i, int) and not isinstance(i, bool) for i in access):
+            raise ScenarioError(f"{where}.leader_access must list agent numbers (integers 1..{n}), got {access!r}")
+        if any(not 1 <= i <= n for i in access):
+            raise ScenarioError(f"{where}.leader_access = {access} names an agent outside 1..{n}")
+        b = np.zeros(n)
+        b[[i - 1 for i in access]] = _positive(g.get("leader_weight", 1.0), f"{where}.leader_weight", strict=True)
+        return validate(a, b, allow_indefinite=g.get("allow_indefinite_h", False), directed=directed, where=where)
+    except GraphError as err:
+        raise ScenarioError(str(err)) from None
 
 
 SERIAL_MODELS = ("dh", "urdf", "mjcf")

@@ -81,38 +81,55 @@ def cmd_simulate(args) -> int:
 
 
 def check_report(source) -> tuple[list[str], bool]:
-    """Lemma 2 and Lemma 3's conditions with their numbers; ``(lines, all_ok)``."""
+    """Lemma 2 and Lemma 3's conditions with their numbers, for each graph the
+    scenario uses; ``(lines, all_ok)``. A directed graph is outside the
+    paper's theory: its lines say so and report ``min Re λ(H)``, and it is
+    not ok."""
     import mrmjax
+    from mrmjax._graph import is_symmetric, min_real_eig_h, unreached
 
     # Load even an indefinite H, so that Lemma 2's failure is reported with its number.
     sc = mrmjax.load_scenario(source, overrides={"graph": {"allow_indefinite_h": True}})
     p, g = sc.params, sc.params.gains
-    h = np.asarray(mrmjax.h_matrix(p.graph))
-    eig = np.linalg.eigvalsh(h)
-    lam = float(eig[0])
     k1, k2, k3 = float(g.k1), float(g.k2), float(g.k3)
     c1, c2 = mrmjax.observer_bounds(p.leader, k1, sc.horizon)
     lines, ok = [f"scenario {sc.name}: N = {p.n_agents}, controller {p.controller}, horizon {sc.horizon:g} s"], True
-    lemma2 = lam > 1e-12
-    ok &= lemma2
-    lines.append(f"[{'ok' if lemma2 else 'FAIL'}] Lemma 2: H = L + diag(b) positive definite, λmin(H) = {lam:.6g} "
-                 f"(eigenvalues {np.array2string(eig, precision=4)})")
-    if not lemma2:
-        lines.append("       mend: connect the graph and give at least one agent leader access")
     cond1 = k3 > c1 + c2
     ok &= cond1
     lines.append(f"[{'ok' if cond1 else 'FAIL'}] Lemma 3: k3 > c1 + c2: k3 = {k3:g}, c1 = sup‖φ_d‖ = {c1:.6g}, "
                  f"c2 = sup‖φ̇_d‖ = {c2:.6g}, c1 + c2 = {c1 + c2:.6g}")
     if not cond1:
         lines.append(f"       mend: raise gains.k3 above {c1 + c2:.4g} (or slow the leader: c1, c2 grow with k1 and ω)")
-    bound = 4 * k2 * lam
-    cond2 = k1 < bound
-    ok &= cond2
-    lines.append(f"[{'ok' if cond2 else 'FAIL'}] Lemma 3: k1 < 4 k2 λmin(H): k1 = {k1:g}, 4 k2 λmin(H) = {bound:.6g}")
-    if not cond2:
-        need = k1 / (4 * lam) if lam > 0 else float("inf")
-        lines.append(f"       mend: lower gains.k1 below {bound:.4g}, or raise gains.k2 above {need:.4g}, "
-                     "or add edges / leader links to raise λmin(H)")
+    graphs = [(np.asarray(p.graph.adjacency), np.asarray(p.graph.leader_access))]
+    for i, (a, b) in enumerate(graphs):
+        label = f"graph {i + 1} of {len(graphs)}" if len(graphs) > 1 else "graph"
+        mre = min_real_eig_h(a, b)
+        if not is_symmetric(a):
+            ok = False
+            missing = unreached(a, b)
+            reach = (f"agents {', '.join(str(j + 1) for j in missing)} not reached from the leader" if missing
+                     else "every agent reached from the leader by a directed path")
+            lines.append(f"[n/a] {label}: directed, {reach}, min Re λ(H) = {mre:.6g}. Lemma 2 and Lemma 3 need an "
+                         "undirected connected graph: no guarantee of the paper applies")
+            continue
+        h = np.asarray(mrmjax.h_matrix(mrmjax.Graph(a, b)))
+        eig = np.linalg.eigvalsh(h)
+        lam = float(eig[0])
+        lemma2 = lam > 1e-12
+        ok &= lemma2
+        lines.append(f"[{'ok' if lemma2 else 'FAIL'}] {label}: undirected; Lemma 2: H = L + diag(b) positive definite, "
+                     f"λmin(H) = {lam:.6g} = min Re λ(H) (eigenvalues {np.array2string(eig, precision=4)})")
+        if not lemma2:
+            lines.append("       mend: connect the graph and give at least one agent leader access")
+        bound = 4 * k2 * lam
+        cond2 = k1 < bound
+        ok &= cond2
+        lines.append(f"[{'ok' if cond2 else 'FAIL'}] {label}: Lemma 3: k1 < 4 k2 λmin(H): k1 = {k1:g}, "
+                     f"4 k2 λmin(H) = {bound:.6g}")
+        if not cond2:
+            need = k1 / (4 * lam) if lam > 0 else float("inf")
+            lines.append(f"       mend: lower gains.k1 below {bound:.4g}, or raise gains.k2 above {need:.4g}, "
+                         "or add edges / leader links to raise λmin(H)")
     lines.append("These are sufficient conditions: a scenario that fails them may still converge.")
     return lines, ok
 

@@ -62,4 +62,17 @@ def test_check_reports_lemma2_failure(tmp_path, capsys):
     f = tmp_path / "noleader.toml"
     f.write_text('extends = "sim2"\n[graph]\nleader_access = []\n')
     assert cli.main(["check", str(f)]) == 1
-    assert "[FAIL] Lemma 2" in capsys.readouterr().out
+    assert "[FAIL] graph: undirected; Lemma 2" in capsys.readouterr().out
+
+
+def test_check_directed_graph_says_no_guarantee(tmp_path, capsys):
+    """A directed cycle 1 → 2 → 3 → 4 → 1 with the leader at agent 1: min Re λ(H)
+    is the smallest real part of 1 + μ, (μ − 1) μ³ = 1 (test_graph's closed form)."""
+    f = tmp_path / "directed.toml"
+    f.write_text('extends = "sim2"\n[graph]\ndirected = true\nedges = [[2, 1], [3, 2], [4, 3], [1, 4]]\n'
+                 'leader_access = [1]\n')
+    assert cli.main(["check", str(f)]) == 1
+    out = capsys.readouterr().out
+    mre = (np.roots([1.0, -1.0, 0.0, 0.0, -1.0]) + 1).real.min()
+    assert "[n/a] graph: directed, every agent reached" in out and f"min Re λ(H) = {mre:.6g}" in out
+    assert "no guarantee" in out and "Lemma 2: H" not in out

@@ -155,3 +155,18 @@ def test_leader_weight_enters_h_and_the_consensus_term():
     np.testing.assert_allclose(mrmjax.consensus_error(sc.params.graph, z, z0), expected, atol=1e-13)
     with pytest.raises(ScenarioError, match=r"leader_weight.*> 0"):
         mrmjax.load_scenario("sim2", overrides={"graph": {"leader_weight": -1.0}})
+
+
+def test_directed_edges_mean_i_receives_from_j():
+    """With directed = true, edge [i, j] sets A[i, j] only (i ← j); an
+    unreached agent is named; each edge given both ways is the undirected graph."""
+    g = {"directed": True, "edges": [[2, 1], [3, 2], [4, 3], [1, 4, 0.5]], "leader_access": [1]}
+    sc = mrmjax.load_scenario("sim2", overrides={"graph": g})
+    a = np.zeros((4, 4)); a[1, 0] = a[2, 1] = a[3, 2] = 1.0; a[0, 3] = 0.5
+    np.testing.assert_array_equal(np.asarray(sc.params.graph.adjacency), a)
+    with pytest.raises(ScenarioError, match=r"graph: agents 3, 4 are reached by no directed path"):
+        mrmjax.load_scenario("sim2", overrides={"graph": {**g, "edges": [[2, 1], [4, 3], [3, 4]]}})
+    und = mrmjax.load_scenario("sim2")
+    both = [[int(i) + 1, int(j) + 1] for i, j in np.argwhere(np.asarray(und.params.graph.adjacency) > 0)]
+    sc2 = mrmjax.load_scenario("sim2", overrides={"graph": {"directed": True, "edges": both}})
+    np.testing.assert_array_equal(np.asarray(sc2.params.graph.adjacency), np.asarray(und.params.graph.adjacency))
