@@ -22,6 +22,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mrmjax._controller import saturate
 from mrmjax._observer import frozen_sign, switching_rates
 
 
@@ -228,11 +229,14 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
     dad = [-g.gamma1 * ((ya * rr1 if ya is not None else 0.0) + (yb * rr2 if yb is not None else 0.0))
            for ya, yb in zip(yd[0], yd[1])]
 
-    # Plant (1) with the true parameters: q̈ = M⁻¹ (τ - C q̇ - G), Cramer's rule.
+    # Plant (1) with the true parameters: q̈ = M⁻¹ (τ - C q̇ - G), Cramer's rule,
+    # τ clipped to the torque limits if any (spec section 10).
+    lim = params.tau_max
+    tau1a, tau2a = (tau1, tau2) if lim is None else (saturate(tau1, col(lim, 0)), saturate(tau2, col(lim, 1)))
     m11, m12, m22 = th[0] + 2 * th[1] * c2, th[2] + th[1] * c2, th[2]
     h = th[1] * s2
-    f1 = tau1 + h * qd2 * qd1 + h * w12 * qd2
-    f2 = tau2 - h * qd1 * qd1
+    f1 = tau1a + h * qd2 * qd1 + h * w12 * qd2
+    f2 = tau2a - h * qd1 * qd1
     if gravity:
         f1 = f1 - (th[3] * c1 + th[4] * c12)
         f2 = f2 - th[4] * c12

@@ -7,6 +7,7 @@ over the team with ``vmap``. The robot model is static.
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 from mrmjax._linalg import solve, sr_inverse
 
@@ -93,3 +94,9 @@ def forward_dynamics(robot, q, qd, tau, a_d):
     """The plant, Eq. (1) with the TRUE parameters: ``q̈ = M⁻¹ (τ − C q̇ − G)``."""
     rhs = tau - robot.coriolis(q, qd, a_d) @ qd - robot.gravity_torque(q, a_d)
     return solve(robot.inertia(q, a_d), rhs)
+
+
+def saturate(tau: jax.Array, tau_max) -> jax.Array:
+    """What the plant receives, ``clip(τ, −τ_max, τ_max)`` per joint (spec
+    section 10); ``tau_max = None``: ``τ`` itself (no limits)."""
+    return tau if tau_max is None else jnp.clip(tau, -tau_max, tau_max)

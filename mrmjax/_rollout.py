@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from mrmjax import _closed_form as closed_form
 from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, located_dp5_step, rk4_step, segments,
                                spectral_radius, switched_rk4_step, tree_finite, tree_norm)
+from mrmjax._controller import saturate
 from mrmjax._system import Params, State, evaluate, measure, observer_switching, switching, switching_gain
 
 
@@ -38,6 +39,11 @@ class Health:
         tests chose, not one ended by a switch or a save time).
       peak_torque: (N,) largest ``|τ|`` per agent at any step start (the
         start-up peak lasts a few ms, shorter than a save interval).
+      saturated: (N,) fraction of the horizon during which the commanded
+        ``τ`` exceeds ``Params.tau_max`` at some joint of the agent, from the
+        accepted steps' starts, each weighted by its length (RK4 with one
+        step per save interval: the fraction of saved samples before the
+        last); 0 without limits.
     """
 
     nonfinite: jax.Array
@@ -48,6 +54,7 @@ class Health:
     rejected_steps: jax.Array
     min_step: jax.Array
     peak_torque: jax.Array
+    saturated: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -63,17 +70,29 @@ class Solution:
 
 
 def default_save(params: Params, state: State, t: jax.Array) -> dict:
-    """The ``.npz`` fields: leader ``X0, Xd0``; per agent ``X, q, qd, tau, vhat,
-    ahat_d, ahat_k``."""
+    """The ``.npz`` fields: leader ``X0, Xd0``; per agent ``X, q, qd, tau``
+    (commanded), ``vhat, ahat_d, ahat_k``, and with torque limits
+    ``tau_applied`` (what the plant receives)."""
     lead = params.leader.derivatives(t, 1)
     x, _ = measure(params, state)
     _, aux = evaluate(params, state, t)
-    return dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=aux.tau,
-                vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
+    out = dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=aux.tau,
+               vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
+    if params.tau_max is not None:
+        out["tau_applied"] = saturate(aux.tau, params.tau_max)
+    return out
 
 
 def _peak(aux):
     return jnp.max(jnp.abs(aux.tau), axis=-1)
+
+
+def _saturated(aux, tau_max):
+    """Whether some joint's commanded ``τ`` exceeds its limit, per agent
+    (shaped like ``aux.w``); ``tau_max`` laid out like ``aux.tau``, or None."""
+    if tau_max is None:
+        return jnp.zeros_like(aux.w)
+    return jnp.any(jnp.abs(aux.tau) > tau_max, axis=-1).astype(aux.w.dtype)
 
 
 def _n_intervals(horizon: float, save_every: float) -> int:
@@ -120,27 +139,29 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
             sw = lambda y, dy, t: switching(params, y, dy, t)
             as_state, y0 = (lambda y: y), state0
         one = lambda tree: jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
-        y, min_w, peak, saved, counts = _fixed_steps(f, y0, (n,), horizon, save_every, integrator,
-                                                     lambda y, t: save(params, as_state(y), t), first, dtype,
-                                                     _switches(params, integrator, sw, one))
+        y, stats, saved, counts = _fixed_steps(f, y0, (n,), horizon, save_every, integrator,
+                                               lambda y, t: save(params, as_state(y), t), first, dtype,
+                                               _switches(params, integrator, sw, one), params.tau_max)
         y = as_state(y)
     elif isinstance(integrator, Adaptive):
         f = lambda y, t, signs=None: evaluate(params, y, t, signs)
         located = integrator.locate_switches and params.sign_eps == 0.0
         sw = (lambda y, t, signs: observer_switching(params, y, t, signs)) if located else None
-        y, min_w, peak, saved, counts = _spectral(f, sw, params, state0, n_int, save_every, integrator, save, first, dtype)
+        y, stats, saved, counts = _spectral(f, sw, params, state0, n_int, save_every, integrator, save, first, dtype)
     else:
         raise TypeError(f"integrator must be RK4 or Adaptive, got {type(integrator).__name__}")
 
-    health = _health(tree_finite(y) & tree_finite(saved), counts, min_w, peak, params.w0)
+    health = _health(tree_finite(y) & tree_finite(saved), counts, stats, horizon, params.w0)
     ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
     return Solution(ts=ts, ys=saved, final=y, health=health)
 
 
-def _health(finite, counts, min_w, peak, w0) -> Health:
+def _health(finite, counts, stats, horizon, w0) -> Health:
     accepted, rejected, min_h, stalled = counts
+    min_w, peak, sat_time = stats
     return Health(nonfinite=~finite, stalled=stalled, min_w=min_w, damping_active=min_w < w0,
-                  accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
+                  accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak,
+                  saturated=sat_time / horizon)
 
 
 def _switches(params, integrator: RK4, sw, per_member):
@@ -149,10 +170,12 @@ def _switches(params, integrator: RK4, sw, per_member):
     return (sw, per_member) if integrator.locate_switches and params.sign_eps == 0.0 else None
 
 
-def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, first, dtype, switches=None):
+def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, first, dtype, switches=None,
+                 tau_max=None):
     """The RK4 plan of :func:`segments` as scans over save intervals of scans
-    over steps: ``(y, min_w, peak, saved, counts)``; ``save_at(y, t)`` records
-    a sample, ``w_shape`` is the shape of ``aux.w``; ``f(y, t, signs=None)``.
+    over steps: ``(y, (min_w, peak, saturated time), saved, counts)``;
+    ``save_at(y, t)`` records a sample, ``w_shape`` is the shape of ``aux.w``;
+    ``f(y, t, signs=None)``; ``tau_max`` laid out like ``aux.tau`` (or None).
     With ``switches = (switching, per_member)`` every step is a
     :func:`switched_rk4_step`."""
     inf = jnp.asarray(jnp.inf, dtype)
@@ -164,7 +187,7 @@ def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, 
     else:
         step = lambda y, t, h: switched_rk4_step(f, *switches, y, t, h, closed_form.fusion_barrier)
     step = jax.checkpoint(step) if integrator.checkpoint else step
-    y, min_w, peak, steps, min_h, chunks = y0, jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), 0, inf, []
+    y, stats, steps, min_h, chunks = y0, (jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype)), 0, inf, []
     offset = 0
     for n_seg, n_sub, h in segments(integrator, horizon, save_every):
         h_arr = jnp.asarray(h, dtype)
@@ -173,9 +196,9 @@ def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, 
             t_k = k * jnp.asarray(save_every, dtype)
 
             def sub(c, j):
-                y, mw, pt = c
+                y, (mw, pt, st) = c
                 y, aux = step(y, t_k + j * h_arr, h_arr)
-                return (y, jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux))), None
+                return (y, (jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux)), st + h_arr * _saturated(aux, tau_max))), None
 
             carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_sub, dtype=dtype))
             return carry, save_at(carry[0], t_k + jnp.asarray(save_every, dtype))
@@ -189,20 +212,20 @@ def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, 
             block = max(1, math.isqrt(n_seg))
             n_main = n_seg - n_seg % block
             blocked = jax.checkpoint(lambda c, kb: jax.lax.scan(interval, c, kb))
-            carry, out = jax.lax.scan(blocked, (y, min_w, peak), ks[:n_main].reshape(n_main // block, block))
+            carry, out = jax.lax.scan(blocked, (y, stats), ks[:n_main].reshape(n_main // block, block))
             out = jax.tree.map(lambda a: a.reshape((n_main,) + a.shape[2:]), out)
             if n_main < n_seg:  # the remainder (< √n intervals), one level
                 carry, rest = jax.lax.scan(interval, carry, ks[n_main:])
                 out = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), out, rest)
-            y, min_w, peak = carry
+            y, stats = carry
         else:
-            (y, min_w, peak), out = jax.lax.scan(interval, (y, min_w, peak), ks)
+            (y, stats), out = jax.lax.scan(interval, (y, stats), ks)
         chunks.append(out)
         offset += n_seg
         steps += n_seg * n_sub
         min_h = jnp.minimum(min_h, h_arr)
     saved = jax.tree.map(lambda a, *bs: jnp.concatenate([a[None], *bs]), first, *chunks)
-    return y, min_w, peak, saved, (jnp.asarray(steps), jnp.asarray(0), min_h, jnp.asarray(False))
+    return y, stats, saved, (jnp.asarray(steps), jnp.asarray(0), min_h, jnp.asarray(False))
 
 
 def rollout_batch(params: Params, states: State, horizon: float, *, save_every: float = 0.01,
@@ -231,15 +254,18 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     sw = lambda y, dy, t: closed_form.c29_switching(params, y, dy, t, batch_params)
     per_member = lambda tree: jnp.min(jnp.stack([jnp.min(a, axis=0) for a in jax.tree.leaves(tree)]), axis=0)
     first = save_all(states, jnp.asarray(0.0, dtype))
-    y, min_w, peak, saved, counts = _fixed_steps(f, minor(closed_form.unpack(states)), (n, batch), horizon, save_every,
-                                                 integrator, lambda y, t: save_all(as_states(y), t), first, dtype,
-                                                 _switches(params, integrator, sw, per_member))
+    tau_max = params.tau_max
+    if tau_max is not None:  # (N, n_q) or, batched, (B, N, n_q): laid out like the columns' aux.tau, (N, B, n_q)
+        tau_max = jnp.moveaxis(tau_max, 0, 1) if batch_params else tau_max[:, None, :]
+    y, stats, saved, counts = _fixed_steps(f, minor(closed_form.unpack(states)), (n, batch), horizon, save_every,
+                                           integrator, lambda y, t: save_all(as_states(y), t), first, dtype,
+                                           _switches(params, integrator, sw, per_member), tau_max)
     final = as_states(y)
     saved = jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), saved)  # (T + 1, B, ...) -> (B, T + 1, ...)
     member_finite = lambda a: jnp.all(jnp.isfinite(a).reshape(batch, -1), axis=1)
     finite = jnp.all(jnp.stack([member_finite(a) for a in jax.tree.leaves((final, saved))]), axis=0)
     w0 = params.w0[:, None] if batch_params else params.w0
-    health = _health(finite, tuple(jnp.broadcast_to(c, (batch,)) for c in counts), min_w.T, peak.T, w0)
+    health = _health(finite, tuple(jnp.broadcast_to(c, (batch,)) for c in counts), tuple(a.T for a in stats), horizon, w0)
     ts = jnp.broadcast_to(jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype), (batch, n_int + 1))
     return Solution(ts=ts, ys=saved, final=final, health=health)
 
@@ -288,7 +314,7 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
         return jnp.max(jnp.stack(jax.tree.leaves(ratios)))
 
     def interval(carry, k):
-        y, pending, v, rho, h_err, mw, pt, acc, rej, min_h, stalled = carry
+        y, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, stalled = carry
         t_end = (k + 1) * jnp.asarray(save_every, dtype)
         t_start = k * jnp.asarray(save_every, dtype)
 
@@ -296,7 +322,7 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
             return (s[1] < t_end) & ~s[-1]
 
         def body(s):
-            y, t, pending, v, rho, h_err, mw, pt, acc, rej, min_h, count, stop = s
+            y, t, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, count, stop = s
             remaining = t_end - t
             h_free = jnp.minimum(jnp.minimum(opts.h_max, opts.safety * c / rho), h_err)
             h_free = jnp.where(jnp.isfinite(h_free), h_free, 0.0)
@@ -323,23 +349,24 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
             rho = jnp.where(accept | ~finite, jnp.where(finite, rho1, 4 * rho), jnp.maximum(rho1, rho))
             mw = jnp.fmin(mw, aux.w)
             pt = jnp.fmax(pt, _peak(aux))
+            st = st + jnp.where(accept, h, 0.0) * _saturated(aux, params.tau_max)
             min_h = jnp.where(accept & ~snap & ~cut, jnp.minimum(min_h, h), min_h)
             count = count + 1
             stop = (h_free < opts.h_min) | (count >= opts.max_steps) | no_progress
-            return (y, jnp.where(accept, t1, t), pending, v, rho, h_err, mw, pt, acc + accept, rej + (~accept), min_h,
+            return (y, jnp.where(accept, t1, t), pending, v, rho, h_err, mw, pt, st, acc + accept, rej + (~accept), min_h,
                     count, stop)
 
-        s = (y, t_start, pending, v, rho, h_err, mw, pt, acc, rej, min_h, jnp.asarray(0), stalled)
-        y, t, pending, v, rho, h_err, mw, pt, acc, rej, min_h, _, stop = jax.lax.while_loop(cond, body, s)
+        s = (y, t_start, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, jnp.asarray(0), stalled)
+        y, t, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, _, stop = jax.lax.while_loop(cond, body, s)
         y = jax.tree.map(lambda a, b: jnp.where(stop, a, b), _nan_like(y), y)
         stalled = stalled | stop
-        return (y, pending, v, rho, h_err, mw, pt, acc, rej, min_h, stalled), save(params, y, t_end)
+        return (y, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, stalled), save(params, y, t_end)
 
-    init = (state0, pending0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.zeros((n,), dtype), jnp.asarray(0),
+    init = (state0, pending0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), dtype), jnp.asarray(0),
             jnp.asarray(0), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
-    (y, _, _, _, _, mw, pt, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
+    (y, _, _, _, _, mw, pt, st, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
     saved = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)
-    return y, mw, pt, saved, (acc, rej, min_h, stalled)
+    return y, (mw, pt, st), saved, (acc, rej, min_h, stalled)
 
 
 @functools.partial(jax.jit, static_argnames=("horizon", "save_every", "integrator", "save"))

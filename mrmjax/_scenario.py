@@ -60,6 +60,7 @@ SCHEMA: dict[str, Any] = {
     "gains": {k: _NUM for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
+    "implementation": {"tau_max": ANY},
     "initial": {"q": _LIST, "qd": _LIST, "vhat": _LIST, "ahat_k": _LIST, "ahat_d": _LIST},
     "integrator": {"method": _STR, "rtol": _NUM, "atol": _NUM, "safety": _NUM, "h_max": _NUM, "h_min": _NUM, "n_power": _INT,
                    "n_power_init": _INT, "max_steps": _INT, "dt": _NUM, "schedule": _LIST, "checkpoint": _BOOL,
@@ -277,12 +278,22 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
         raise ScenarioError(f"integrator.locate_switches = true with observer.sign_eps = {sign_eps}: the smooth sign "
                             "has no switches to locate; drop one of the two")
 
+    tau_max = None
+    if "tau_max" in cfg.get("implementation", {}):
+        tm = cfg["implementation"]["tau_max"]
+        shape = np.shape(tm) if _numbers_only(tm) else None
+        tau_max = _array(tm, (n, robot.n_q), "implementation.tau_max",
+                         broadcast_from=shape if shape in ((), (robot.n_q,)) else None)
+        if np.any(tau_max <= 0):
+            raise ScenarioError(f"implementation.tau_max must be > 0 (a limit per joint: a scalar, {robot.n_q} values, "
+                                f"or one row of {robot.n_q} per agent), got {tm!r}")
+
     as_ = lambda x: jnp.asarray(x, dtype)
     params = Params(
         graph=Graph(as_(a), as_(b)), gains=Gains(**{k: as_(v) for k, v in gains.items()}),
         leader=Circle(as_(center), as_(radius), as_(omega), as_(phase)),
         a_k=as_(a_k), a_d=as_(a_d), base=as_(base), w0=as_(w0), mu0=as_(mu0),
-        robot=robot, controller=controller, sign_eps=sign_eps)
+        robot=robot, controller=controller, sign_eps=sign_eps, tau_max=None if tau_max is None else as_(tau_max))
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)

@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 
 from mrmjax import _closed_form as closed_form
-from mrmjax._controller import filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity
+from mrmjax._controller import (filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity,
+                                saturate)
 from mrmjax._graph import Graph, consensus_error
 from mrmjax._linalg import sr_inverse
 from mrmjax._observer import observer, switching_gain as _switching_gain, switching_rates
@@ -71,6 +72,9 @@ class Params:
       robot: the robot model (static).
       controller: ``"observer"`` (plant frozen), ``"c29"`` or ``"c43"`` (static).
       sign_eps: 0 for the exact ``sgn``; > 0 for ``tanh(x/eps)`` (static).
+      tau_max: (N, n_q) torque limits: the plant receives
+        ``clip(τ, −τ_max, τ_max)`` while the laws keep their commanded ``τ``
+        (spec section 10); None (default): no limits.
     """
 
     graph: Graph
@@ -84,6 +88,7 @@ class Params:
     robot: Any = dataclasses.field(metadata=dict(static=True))
     controller: str = dataclasses.field(default="c29", metadata=dict(static=True))
     sign_eps: float = dataclasses.field(default=0.0, metadata=dict(static=True))
+    tau_max: Any = None
 
     @property
     def n_agents(self) -> int:
@@ -122,7 +127,8 @@ class State:
 @dataclasses.dataclass(frozen=True)
 class Aux:
     """What the vector field computes on the way that a rollout reports:
-    torque ``tau`` (N, n_q) and ``w = |det Ĵ|`` (N,)."""
+    the commanded torque ``tau`` (N, n_q; the plant receives it clipped to
+    ``Params.tau_max``) and ``w = |det Ĵ|`` (N,)."""
 
     tau: jax.Array
     w: jax.Array
@@ -207,7 +213,8 @@ def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> 
     else:
         raise ValueError(f"controller {params.controller!r} is unknown; choose one of {CONTROLLERS}")
 
-    qdd = jax.vmap(lambda q, qd, tau_, ad: forward_dynamics(robot, q, qd, tau_, ad))(state.q, state.qd, tau, params.a_d)
+    applied = saturate(tau, params.tau_max)
+    qdd = jax.vmap(lambda q, qd, tau_, ad: forward_dynamics(robot, q, qd, tau_, ad))(state.q, state.qd, applied, params.a_d)
     deriv = zeros.replace(q=state.qd, qd=qdd, vhat=dvhat, xi=dxi, ahat_d=dad, ahat_k=dak, **extra)
     return deriv, Aux(tau, w)
 

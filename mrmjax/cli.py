@@ -40,6 +40,8 @@ def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", hori
     m = scenario_metrics(sol.ts, sol.ys, h, sc.horizon, plant=sc.params.controller != "observer")
     m["wall_s"] = round(wall, 3)
     m["controller"] = sc.params.controller
+    if sc.params.tau_max is not None:  # [implementation] tau_max: the fraction of the horizon saturated, per agent
+        m["saturated_fraction"] = [round(float(v), 6) for v in np.asarray(h.saturated)]
     if figures:
         kind, first, graph = PAPER_FIGURES.get(sc.name, (sc.params.controller, None, None))
         if sc.params.controller == "observer":
