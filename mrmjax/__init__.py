@@ -17,7 +17,7 @@ from mrmjax import robots  # noqa: E402
 from mrmjax._controller import (  # noqa: E402
     filtered_velocity_law, forward_dynamics, measured_velocity_law, modified_reference_acceleration, reference_velocity)
 from mrmjax._graph import (  # noqa: E402
-    Graph, GraphError, complete, consensus_error, from_edges, h_matrix, lambda_min_h, laplacian, make_graph,
+    Graph, GraphError, SwitchingGraph, complete, consensus_error, from_edges, h_matrix, lambda_min_h, laplacian, make_graph,
     min_real_eig_h, paper_graph, path, random_connected, ring, star, validate)
 from mrmjax._integrate import RK4, Adaptive, rk4_step, spectral_radius  # noqa: E402
 from mrmjax._leader import Circle, LeaderFunction, observer_bounds, paper_circle  # noqa: E402

@@ -37,15 +37,56 @@ class Graph:
     def n_agents(self) -> int:
         return self.adjacency.shape[-1]
 
+    def active(self, t) -> "Graph":
+        """The graph in force at ``t``: this one (see :class:`SwitchingGraph`)."""
+        return self
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SwitchingGraph:
+    """A piecewise-constant sequence of graphs (spec section 10): graph ``k``
+    is in force on ``[times[k-1], times[k])`` (graph 0 from the start).
+
+    A rollout takes the graph of each save interval at the interval's middle
+    (:meth:`active`), so a switch time acts at the nearest save time: the
+    scenario parser requires them on the save grid, where both integrators
+    end a step; no step then straddles a switch. A sample saved at a switch
+    time reports the graph of the interval it ends.
+
+    Attributes:
+      adjacency: (K, N, N), each as :attr:`Graph.adjacency`.
+      leader_access: (K, N).
+      times: (K − 1,) switch times in seconds, increasing.
+    """
+
+    adjacency: jax.Array
+    leader_access: jax.Array
+    times: jax.Array
+
+    @property
+    def n_agents(self) -> int:
+        return self.adjacency.shape[-1]
+
+    def active(self, t) -> Graph:
+        """The :class:`Graph` in force at ``t`` (right-continuous); leading
+        batch axes of the leaves are kept."""
+        k = jnp.sum(self.times <= t, axis=-1)
+        pick = lambda a, extra: jnp.take_along_axis(a, k.reshape(k.shape + (1,) * (extra + 1)), axis=k.ndim)[
+            (slice(None),) * k.ndim + (0,)]
+        return Graph(pick(self.adjacency, 2), pick(self.leader_access, 1))
+
 
 def laplacian(adjacency: jax.Array) -> jax.Array:
-    """``L = diag(A 1) − A`` (in-degrees on the diagonal for a directed graph)."""
-    return jnp.diag(jnp.sum(adjacency, -1)) - adjacency
+    """``L = diag(A 1) − A`` (in-degrees on the diagonal for a directed graph);
+    leading batch axes (a stack of graphs) are kept."""
+    return jnp.sum(adjacency, -1)[..., None] * jnp.eye(adjacency.shape[-1], dtype=adjacency.dtype) - adjacency
 
 
 def h_matrix(graph: Graph) -> jax.Array:
-    """``H = L + diag(b)`` (Lemma 2)."""
-    return laplacian(graph.adjacency) + jnp.diag(graph.leader_access)
+    """``H = L + diag(b)`` (Lemma 2); of every graph of a :class:`SwitchingGraph`, (K, N, N)."""
+    b = graph.leader_access
+    return laplacian(graph.adjacency) + b[..., None] * jnp.eye(b.shape[-1], dtype=b.dtype)
 
 
 def consensus_error(graph: Graph, z: jax.Array, z0: jax.Array) -> jax.Array:

@@ -19,6 +19,7 @@ from mrmjax import _closed_form as closed_form
 from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, located_dp5_step, rk4_step, segments,
                                spectral_radius, switched_rk4_step, tree_finite, tree_norm)
 from mrmjax._controller import saturate
+from mrmjax._graph import SwitchingGraph
 from mrmjax._system import Params, State, evaluate, measure, observer_switching, switching, switching_gain
 
 
@@ -122,32 +123,39 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     """
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))
-    f = lambda y, t: evaluate(params, y, t)
     n = params.n_agents
-    first = save(params, state0, jnp.asarray(0.0, dtype))
+    first = save(_in_force(params, 0.0), state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
         # The closed-form hot path integrates the state as separate columns
         # (structure of arrays); `save` and the result still see a State.
-        if closed_form.applies(params):
-            f = lambda y, t, signs=None: closed_form.c29_rates(params, y, t, signs=signs)
-            sw = lambda y, dy, t: closed_form.c29_switching(params, y, dy, t)
-            as_state = lambda y: closed_form.pack(y, state0)
-            y0 = closed_form.unpack(state0)
-        else:
-            f = lambda y, t, signs=None: evaluate(params, y, t, signs)
-            sw = lambda y, dy, t: switching(params, y, dy, t)
-            as_state, y0 = (lambda y: y), state0
+        hot = closed_form.applies(params)
+        as_state = (lambda y: closed_form.pack(y, state0)) if hot else (lambda y: y)
+        y0 = closed_form.unpack(state0) if hot else state0
         one = lambda tree: jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
-        y, stats, saved, counts = _fixed_steps(f, y0, (n,), horizon, save_every, integrator,
-                                               lambda y, t: save(params, as_state(y), t), first, dtype,
-                                               _switches(params, integrator, sw, one), params.tau_max)
+
+        def fields(t_mid):
+            p = _in_force(params, t_mid)
+            if hot:
+                f = lambda y, t, signs=None: closed_form.c29_rates(p, y, t, signs=signs)
+                sw = lambda y, dy, t: closed_form.c29_switching(p, y, dy, t)
+            else:
+                f = lambda y, t, signs=None: evaluate(p, y, t, signs)
+                sw = lambda y, dy, t: switching(p, y, dy, t)
+            return f, lambda y, t: save(p, as_state(y), t), _switches(p, integrator, sw, one)
+
+        y, stats, saved, counts = _fixed_steps(fields, y0, (n,), horizon, save_every, integrator, first, dtype,
+                                               params.tau_max)
         y = as_state(y)
     elif isinstance(integrator, Adaptive):
-        f = lambda y, t, signs=None: evaluate(params, y, t, signs)
         located = integrator.locate_switches and params.sign_eps == 0.0
-        sw = (lambda y, t, signs: observer_switching(params, y, t, signs)) if located else None
-        y, stats, saved, counts = _spectral(f, sw, params, state0, n_int, save_every, integrator, save, first, dtype)
+
+        def fields(t_mid):
+            p = _in_force(params, t_mid)
+            f = lambda y, t, signs=None: evaluate(p, y, t, signs)
+            return p, f, (lambda y, t, signs: observer_switching(p, y, t, signs)) if located else None
+
+        y, stats, saved, counts = _spectral(fields, params, state0, n_int, save_every, integrator, save, first, dtype)
     else:
         raise TypeError(f"integrator must be RK4 or Adaptive, got {type(integrator).__name__}")
 
@@ -164,29 +172,39 @@ def _health(finite, counts, stats, horizon, w0) -> Health:
                   saturated=sat_time / horizon)
 
 
+def _in_force(params: Params, t) -> Params:
+    """``params`` with the graph in force at ``t`` (the same params for a fixed
+    graph; :class:`~mrmjax.SwitchingGraph`). The integrators take it at the
+    middle of each save interval, whose ends are step ends."""
+    return params.replace(graph=params.graph.active(t))
+
+
 def _switches(params, integrator: RK4, sw, per_member):
     """``(switching, per_member)`` for :func:`switched_rk4_step` where the
     integrator locates the observer's switches and the sign is exact; else None."""
     return (sw, per_member) if integrator.locate_switches and params.sign_eps == 0.0 else None
 
 
-def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, first, dtype, switches=None,
-                 tau_max=None):
+def _fixed_steps(fields, y0, w_shape, horizon, save_every, integrator: RK4, first, dtype, tau_max=None):
     """The RK4 plan of :func:`segments` as scans over save intervals of scans
-    over steps: ``(y, (min_w, peak, saturated time), saved, counts)``;
-    ``save_at(y, t)`` records a sample, ``w_shape`` is the shape of ``aux.w``;
-    ``f(y, t, signs=None)``; ``tau_max`` laid out like ``aux.tau`` (or None).
-    With ``switches = (switching, per_member)`` every step is a
-    :func:`switched_rk4_step`."""
+    over steps: ``(y, (min_w, peak, saturated time), saved, counts)``.
+
+    ``fields(t) -> (f, save_at, switches)`` with the graph in force at ``t``
+    (the middle of a save interval): ``f(y, t, signs=None)`` the field,
+    ``save_at(y, t)`` records a sample, with ``switches = (switching,
+    per_member)`` every step is a :func:`switched_rk4_step`. ``w_shape`` is
+    the shape of ``aux.w``, ``tau_max`` laid out like ``aux.tau`` (or None)."""
     inf = jnp.asarray(jnp.inf, dtype)
-    # With checkpointing, each RK4 step is rematerialised too: the backward
-    # pass keeps one state per step of the interval it is in, not every
-    # stage's intermediates.
-    if switches is None:
-        step = lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)
-    else:
-        step = lambda y, t, h: switched_rk4_step(f, *switches, y, t, h, closed_form.fusion_barrier)
-    step = jax.checkpoint(step) if integrator.checkpoint else step
+
+    def stepper(f, switches):
+        # With checkpointing, each RK4 step is rematerialised too: the backward
+        # pass keeps one state per step of the interval it is in, not every
+        # stage's intermediates.
+        if switches is None:
+            step = lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)
+        else:
+            step = lambda y, t, h: switched_rk4_step(f, *switches, y, t, h, closed_form.fusion_barrier)
+        return jax.checkpoint(step) if integrator.checkpoint else step
     y, stats, steps, min_h, chunks = y0, (jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype)), 0, inf, []
     offset = 0
     for n_seg, n_sub, h in segments(integrator, horizon, save_every):
@@ -194,6 +212,8 @@ def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, 
 
         def interval(carry, k, n_sub=n_sub, h_arr=h_arr):
             t_k = k * jnp.asarray(save_every, dtype)
+            f, save_at, switches = fields(t_k + 0.5 * jnp.asarray(save_every, dtype))
+            step = stepper(f, switches)
 
             def sub(c, j):
                 y, (mw, pt, st) = c
@@ -249,17 +269,21 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     batch, n = states.q.shape[0], params.n_agents
     minor = lambda y: {k: jnp.moveaxis(v, 0, -1) for k, v in y.items()}  # (B, N) -> (N, B)
     as_states = lambda y: closed_form.pack({k: jnp.moveaxis(v, -1, 0) for k, v in y.items()}, states)
-    save_all = lambda st, t: jax.vmap(lambda p, s: save(p, s, t), in_axes=(p_axis, 0))(params, st)
-    f = lambda y, t, signs=None: closed_form.c29_rates(params, y, t, batch_params, signs)
-    sw = lambda y, dy, t: closed_form.c29_switching(params, y, dy, t, batch_params)
+    save_all = lambda p, st, t: jax.vmap(lambda p_, s: save(p_, s, t), in_axes=(p_axis, 0))(p, st)
     per_member = lambda tree: jnp.min(jnp.stack([jnp.min(a, axis=0) for a in jax.tree.leaves(tree)]), axis=0)
-    first = save_all(states, jnp.asarray(0.0, dtype))
+
+    def fields(t_mid):
+        p = _in_force(params, t_mid)
+        f = lambda y, t, signs=None: closed_form.c29_rates(p, y, t, batch_params, signs)
+        sw = lambda y, dy, t: closed_form.c29_switching(p, y, dy, t, batch_params)
+        return f, lambda y, t: save_all(p, as_states(y), t), _switches(p, integrator, sw, per_member)
+
+    first = save_all(_in_force(params, 0.0), states, jnp.asarray(0.0, dtype))
     tau_max = params.tau_max
     if tau_max is not None:  # (N, n_q) or, batched, (B, N, n_q): laid out like the columns' aux.tau, (N, B, n_q)
         tau_max = jnp.moveaxis(tau_max, 0, 1) if batch_params else tau_max[:, None, :]
-    y, stats, saved, counts = _fixed_steps(f, minor(closed_form.unpack(states)), (n, batch), horizon, save_every,
-                                           integrator, lambda y, t: save_all(as_states(y), t), first, dtype,
-                                           _switches(params, integrator, sw, per_member), tau_max)
+    y, stats, saved, counts = _fixed_steps(fields, minor(closed_form.unpack(states)), (n, batch), horizon, save_every,
+                                           integrator, first, dtype, tau_max)
     final = as_states(y)
     saved = jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), saved)  # (T + 1, B, ...) -> (B, T + 1, ...)
     member_finite = lambda a: jnp.all(jnp.isfinite(a).reshape(batch, -1), axis=1)
@@ -270,12 +294,14 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     return Solution(ts=ts, ys=saved, final=final, health=health)
 
 
-def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
+def _spectral(fields, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
     """Adaptive stepping inside the scan: a ``while_loop`` per save interval.
 
-    ``f(y, t, signs=None)``; with ``switches(y, t, signs) -> (σ, σ̇, σ̈)`` every step
-    is a :func:`located_dp5_step` (it ends at the observer's first sign
-    switch), else a :func:`dp5_step`."""
+    ``fields(t) -> (params, f, switches)`` with the graph in force at ``t``
+    (the middle of a save interval): ``f(y, t, signs=None)``; with
+    ``switches(y, t, signs) -> (σ, σ̇, σ̈)`` every step is a
+    :func:`located_dp5_step` (it ends at the observer's first sign switch),
+    else a :func:`dp5_step`."""
     n = params.n_agents
     horizon = n_int * save_every
     c = jnp.asarray(STABILITY_LIMIT, dtype)
@@ -283,29 +309,35 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
     keys = jax.random.split(jax.random.PRNGKey(0), len(leaves))
     v0 = jax.tree.unflatten(tdef, [jax.random.normal(k, l.shape, dtype) for k, l in zip(keys, leaves)])
     v0 = jax.tree.map(lambda a: a / tree_norm(v0), v0)
-    rho0, v0 = spectral_radius(f, state0, jnp.asarray(0.0, dtype), v0, opts.n_power_init)
+    p0, f0, switches0 = fields(jnp.asarray(0.0, dtype))
+    rho0, v0 = spectral_radius(f0, state0, jnp.asarray(0.0, dtype), v0, opts.n_power_init)
     # Error control on everything but the observer (spec section 7), never
     # tighter than the dtype resolves (float32: 50 eps ≈ 6e-6).
     eps = float(jnp.finfo(dtype).eps)
     atol, rtol = max(opts.atol, 50 * eps), max(opts.rtol, 50 * eps)
-    if switches is None:
-        pending0 = jnp.zeros((), dtype)
+    # A located step never shorter than t resolves (float32 at t = 20 s: 16 eps t ≈ 4e-5).
+    h_floor = 16 * eps * horizon
+    switched_graph = isinstance(params.graph, SwitchingGraph)
+    gain0 = None if switches0 is None else switching_gain(p0, state0)
 
-        def step(y, t, h, pending):
-            y1, e, aux = dp5_step(f, y, t, h)
-            return y1, e, aux, h, pending
-    else:
-        # A located step never shorter than t resolves (float32 at t = 20 s: 16 eps t ≈ 4e-5).
-        h_floor = 16 * eps * horizon
-        gain = switching_gain(params, state0)
-        step = lambda y, t, h, mode: located_dp5_step(f, switches, gain, y, t, h, mode,
+    def stepper(p, f, switches):
+        if switches is None:
+            def step(y, t, h, pending):
+                y1, e, aux = dp5_step(f, y, t, h)
+                return y1, e, aux, h, pending
+            return step
+        gain = switching_gain(p, state0) if switched_graph else gain0  # ∂σ̈/∂sgn depends on the graph only
+        return lambda y, t, h, mode: located_dp5_step(f, switches, gain, y, t, h, mode,
                                                       max(opts.h_switch_min, h_floor), h_floor)
-        # Where some v̄ starts exactly at 0, hold the sign it moves towards: that of σ̇ (which does not
+
+    def fresh_mode(switches, y, t):
+        # Where some v̄ is exactly 0, hold the sign it moves towards: that of σ̇ (which does not
         # depend on the signs), or where σ̇ = 0 too, of σ̈ with sgn(0) = 0 (Simulation 1 (b), agent 4).
-        s0, s1, s2 = switches(state0, jnp.asarray(0.0, dtype), None)
+        s0, s1, s2 = switches(y, t, None)
         towards = lambda a, b, c: jnp.where(a == 0, jnp.where(b != 0, jnp.sign(b), jnp.sign(c)), jnp.nan)
-        pending0 = (jax.tree.map(towards, s0, s1, s2),
-                    jax.tree.map(lambda a: jnp.zeros(a.shape, bool), s0))
+        return jax.tree.map(towards, s0, s1, s2), jax.tree.map(lambda a: jnp.zeros(a.shape, bool), s0)
+
+    pending0 = jnp.zeros((), dtype) if switches0 is None else fresh_mode(switches0, state0, jnp.asarray(0.0, dtype))
 
     def err_norm(y, y1, e):
         skip = lambda s: s.replace(vhat=None, xi=None)
@@ -317,6 +349,12 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
         y, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, stalled = carry
         t_end = (k + 1) * jnp.asarray(save_every, dtype)
         t_start = k * jnp.asarray(save_every, dtype)
+        p, f, switches = fields(0.5 * (t_start + t_end))
+        step = stepper(p, f, switches)
+        if switched_graph and switches is not None:  # a new graph moves every v̄: its pending and sliding signs start afresh
+            times = params.graph.times
+            new = jnp.any((times > t_start - 0.5 * save_every) & (times <= t_start + 0.5 * save_every))
+            pending = jax.tree.map(lambda a, b: jnp.where(new, a, b), fresh_mode(switches, y, t_start), pending)
 
         def cond(s):
             return (s[1] < t_end) & ~s[-1]
@@ -349,7 +387,7 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
             rho = jnp.where(accept | ~finite, jnp.where(finite, rho1, 4 * rho), jnp.maximum(rho1, rho))
             mw = jnp.fmin(mw, aux.w)
             pt = jnp.fmax(pt, _peak(aux))
-            st = st + jnp.where(accept, h, 0.0) * _saturated(aux, params.tau_max)
+            st = st + jnp.where(accept, h, 0.0) * _saturated(aux, p.tau_max)
             min_h = jnp.where(accept & ~snap & ~cut, jnp.minimum(min_h, h), min_h)
             count = count + 1
             stop = (h_free < opts.h_min) | (count >= opts.max_steps) | no_progress
@@ -360,7 +398,7 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
         y, t, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, _, stop = jax.lax.while_loop(cond, body, s)
         y = jax.tree.map(lambda a, b: jnp.where(stop, a, b), _nan_like(y), y)
         stalled = stalled | stop
-        return (y, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, stalled), save(params, y, t_end)
+        return (y, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, stalled), save(p, y, t_end)
 
     init = (state0, pending0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), dtype), jnp.asarray(0),
             jnp.asarray(0), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mrmjax import robots
-from mrmjax._graph import Graph, GraphError, from_edges, validate
+from mrmjax._graph import Graph, GraphError, SwitchingGraph, from_edges, validate
 from mrmjax._integrate import RK4, Adaptive
 from mrmjax._leader import Circle
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
@@ -50,7 +50,8 @@ from mrmjax._config import check_keys, merge as _merge
 SCHEMA: dict[str, Any] = {
     "extends": _STR, "name": _STR, "description": _STR, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
     "graph": {"n_agents": _INT, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST,
-              "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "directed": _BOOL, "note": _STR},
+              "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "directed": _BOOL, "note": _STR,
+              "schedule": _LIST, "switching": {"set": _LIST, "dwell": _NUM, "seed": _INT}},
     "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
     "robot": {"model": _STR, "gravity": ANY, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
               "lg1": ANY, "lg2": ANY, "base": _LIST,
@@ -206,7 +207,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     n = g["n_agents"]
     if n < 2:
         raise ScenarioError(f"graph.n_agents = {n}: a team needs at least 2 agents")
-    a, b = _one_graph(g, n, "graph")
+    a, b, times = _graphs(g, n, horizon, save_every)
 
     # Robot, true parameters per agent.
     r = cfg["robot"]
@@ -290,13 +291,90 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
 
     as_ = lambda x: jnp.asarray(x, dtype)
     params = Params(
-        graph=Graph(as_(a), as_(b)), gains=Gains(**{k: as_(v) for k, v in gains.items()}),
+        graph=Graph(as_(a), as_(b)) if times is None else SwitchingGraph(as_(a), as_(b), as_(times)),
+        gains=Gains(**{k: as_(v) for k, v in gains.items()}),
         leader=Circle(as_(center), as_(radius), as_(omega), as_(phase)),
         a_k=as_(a_k), a_d=as_(a_d), base=as_(base), w0=as_(w0), mu0=as_(mu0),
         robot=robot, controller=controller, sign_eps=sign_eps, tau_max=None if tau_max is None else as_(tau_max))
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)
+
+
+#: The keys of one graph in ``graph.schedule`` and ``graph.switching.set``
+#: (``start``: schedule only); those of :data:`INHERITED` default to ``[graph]``'s.
+GRAPH_ENTRY = {"start": _NUM, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST, "leader_weight": _NUM,
+               "directed": _BOOL, "note": _STR}
+INHERITED = ("leader_access", "leader_weight", "directed", "allow_indefinite_h")
+
+
+def _graphs(g: dict, n: int, horizon: float, save_every: float):
+    """``(A, b, times)`` of the ``[graph]`` table: one graph, ``(N, N), (N,),
+    None``; or with ``schedule`` or ``switching`` (which replace the table's own
+    ``edges``/``adjacency``) the sequence in force, ``(K, N, N), (K, N), (K − 1,)``
+    switch times, all on the save grid."""
+    if "schedule" in g and "switching" in g:
+        raise ScenarioError("graph: give one of 'schedule' (graphs with start times) or 'switching' (random), not both")
+    if "schedule" not in g and "switching" not in g:
+        a, b = _one_graph(g, n, "graph")
+        return a, b, None
+    key = "schedule" if "schedule" in g else "switching"
+    entries = g["schedule"] if key == "schedule" else g["switching"].get("set")
+    where = "graph.schedule" if key == "schedule" else "graph.switching.set"
+    if not entries or not all(isinstance(e, dict) for e in entries):
+        raise ScenarioError(f"{where} must be a non-empty list of graph tables, e.g. "
+                            "[{start = 0.0, edges = [[1, 2], [2, 3]], leader_access = [1]}, ...]")
+    graphs = []
+    for i, e in enumerate(entries):
+        at = f"{where}[{i + 1}]"
+        _check_keys(e, GRAPH_ENTRY if key == "schedule" else {k: v for k, v in GRAPH_ENTRY.items() if k != "start"},
+                    at + ".")
+        graphs.append(_one_graph({k: g[k] for k in INHERITED if k in g} | e, n, at))
+    grid = lambda t: round(t / save_every)
+    on_grid = lambda t: abs(t / save_every - grid(t)) <= 1e-9 * max(1.0, t / save_every)
+    if key == "schedule":
+        starts = [e.get("start") for e in entries]
+        if starts[0] not in (None, 0, 0.0):
+            raise ScenarioError(f"graph.schedule[1].start = {starts[0]}: the first graph is in force from t = 0")
+        starts[0] = 0.0
+        for i, t in enumerate(starts[1:], 2):
+            if t is None:
+                raise ScenarioError(f"graph.schedule[{i}].start is missing: the time (s) from which it is in force")
+            if not on_grid(t):
+                raise ScenarioError(f"graph.schedule[{i}].start = {t} is not a multiple of save_every = {save_every}: "
+                                    "switch times are save times (the integrators end a step there); use "
+                                    f"{grid(t) * save_every:g}, or a finer save_every")
+            if not 0 < t < horizon:
+                raise ScenarioError(f"graph.schedule[{i}].start = {t} must lie inside (0, horizon = {horizon})")
+        if any(b <= a for a, b in zip(starts, starts[1:])):
+            raise ScenarioError(f"graph.schedule starts must increase strictly, got {starts}")
+        order, times = list(range(len(graphs))), [grid(t) * save_every for t in starts[1:]]
+    else:
+        sw = g["switching"]
+        if len(graphs) < 2:
+            raise ScenarioError("graph.switching.set needs at least 2 graphs to switch among")
+        if "dwell" not in sw:
+            raise ScenarioError("graph.switching.dwell is missing: the minimum time (s) between switches")
+        dwell = _positive(sw["dwell"], "graph.switching.dwell", strict=True)
+        order, times = _random_switching(len(graphs), dwell, sw.get("seed", 0), horizon, save_every)
+    a = np.stack([graphs[k][0] for k in order])
+    b = np.stack([graphs[k][1] for k in order])
+    return a, b, np.asarray(times, dtype=np.float64)
+
+
+def _random_switching(k: int, dwell: float, seed: int, horizon: float, save_every: float):
+    """``(order, times)``: graph indices in force and the switch times between
+    them, drawn once from ``seed``: the first graph uniform, each dwell time
+    uniform on ``[dwell, 2 dwell]`` rounded up to the save grid, each next graph
+    uniform among the other ``k − 1``."""
+    rng = np.random.default_rng(seed)
+    order, times, m, n_int = [int(rng.integers(k))], [], 0, round(horizon / save_every)
+    while True:
+        m += math.ceil(rng.uniform(dwell, 2 * dwell) / save_every - 1e-9)
+        if m >= n_int:
+            return order, times
+        order.append((order[-1] + 1 + int(rng.integers(k - 1))) % k)
+        times.append(m * save_every)
 
 
 def _one_graph(g: dict, n: int, where: str) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from mrmjax import _closed_form as closed_form
 from mrmjax._controller import (filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity,
                                 saturate)
-from mrmjax._graph import Graph, consensus_error
+from mrmjax._graph import consensus_error
 from mrmjax._linalg import sr_inverse
 from mrmjax._observer import observer, switching_gain as _switching_gain, switching_rates
 
@@ -62,7 +62,8 @@ class Params:
     """Everything fixed during a rollout.
 
     Attributes:
-      graph: adjacency and leader access.
+      graph: a :class:`~mrmjax.Graph`, or a :class:`~mrmjax.SwitchingGraph` (the
+        rollout and :func:`evaluate` take the graph in force at the time).
       gains: :class:`Gains`.
       leader: a leader pytree (:class:`mrmjax.Circle`, :class:`mrmjax.LeaderFunction`).
       a_k, a_d: TRUE kinematic (N, n_k) and dynamic (N, n_d) parameters; the
@@ -77,7 +78,7 @@ class Params:
         (spec section 10); None (default): no limits.
     """
 
-    graph: Graph
+    graph: Any
     gains: Gains
     leader: Any
     a_k: jax.Array
@@ -150,6 +151,7 @@ def evaluate(params: Params, state: State, t: jax.Array, signs=None) -> tuple[St
     the generic pipeline :func:`evaluate_generic`. ``signs`` (N, n_x), if
     given, holds the observer's ``sgn`` at its values that are not NaN.
     """
+    params = params.replace(graph=params.graph.active(t))  # a SwitchingGraph's in force at t; a Graph itself
     if closed_form.applies(params):
         return closed_form.c29_field(params, state, t, signs)
     return evaluate_generic(params, state, t, signs)
@@ -243,7 +245,7 @@ def _filters_at_start(params: Params, s: State, t0: jax.Array) -> State:
     robot = params.robot
     x, _ = measure(params, s)
     x0 = params.leader.derivatives(t0, 0)[0]
-    e = consensus_error(params.graph, x, x0)
+    e = consensus_error(params.graph.active(t0), x, x0)
     qd_mr = jax.vmap(lambda q_, ak, v, e_: reference_velocity(robot, q_, ak, v, e_, params.gains.k5, params.w0, params.mu0)[0])(
         s.q, s.ahat_k, s.vhat, e)
     return s.replace(z=x, qd_mr=qd_mr)

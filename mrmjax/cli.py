@@ -102,9 +102,14 @@ def check_report(source) -> tuple[list[str], bool]:
                  f"c2 = sup‖φ̇_d‖ = {c2:.6g}, c1 + c2 = {c1 + c2:.6g}")
     if not cond1:
         lines.append(f"       mend: raise gains.k3 above {c1 + c2:.4g} (or slow the leader: c1, c2 grow with k1 and ω)")
-    graphs = [(np.asarray(p.graph.adjacency), np.asarray(p.graph.leader_access))]
-    for i, (a, b) in enumerate(graphs):
-        label = f"graph {i + 1} of {len(graphs)}" if len(graphs) > 1 else "graph"
+    graphs = _distinct_graphs(p.graph)
+    if len(graphs) > 1 or hasattr(p.graph, "times"):
+        ok = False
+        lines.append(f"[n/a] switching graph: {len(graphs)} distinct graphs, {np.size(p.graph.times)} switches. The paper's "
+                     "proofs are for one fixed graph: no guarantee applies to the switched system, even where every "
+                     "graph below meets the conditions")
+    for i, (a, b, t) in enumerate(graphs):
+        label = f"graph {i + 1} of {len(graphs)} (first in force at t = {t:g} s)" if len(graphs) > 1 else "graph"
         mre = min_real_eig_h(a, b)
         if not is_symmetric(a):
             ok = False
@@ -134,6 +139,19 @@ def check_report(source) -> tuple[list[str], bool]:
                          "or add edges / leader links to raise λmin(H)")
     lines.append("These are sufficient conditions: a scenario that fails them may still converge.")
     return lines, ok
+
+
+def _distinct_graphs(graph) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """``(A, b, first time in force)`` of each distinct graph a scenario uses."""
+    if not hasattr(graph, "times"):
+        return [(np.asarray(graph.adjacency), np.asarray(graph.leader_access), 0.0)]
+    out, seen = [], set()
+    for a, b, t in zip(np.asarray(graph.adjacency), np.asarray(graph.leader_access), [0.0, *np.asarray(graph.times)]):
+        key = (a.tobytes(), b.tobytes())
+        if key not in seen:
+            seen.add(key)
+            out.append((a, b, float(t)))
+    return out
 
 
 def cmd_check(args) -> int:

@@ -118,7 +118,7 @@ def test_directed_cycle_h_and_its_eigenvalues():
     assert mrmjax.min_real_eig_h(a, full) == pytest.approx(beta, abs=1e-12)  # k = 0: 1 + β − 1
 
 
-def test_directed_consensus_uses_row_i():
+def test_directed_consensus_uses_row_i(sim2):
     """Σ_j A_ij (z_i − z_j) + b_i (z_i − z0): row i of A is what agent i hears,
     in the generic term and in the closed-form path's (one team and a batch)."""
     from mrmjax._closed_form import _layout
@@ -131,8 +131,7 @@ def test_directed_consensus_uses_row_i():
     z, z0 = rng.normal(size=(4, 2)), np.array([0.3, -0.2])
     manual = np.array([sum(a[i, j] * (z[i] - z[j]) for j in range(4)) + b[i] * (z[i] - z0) for i in range(4)])
     np.testing.assert_allclose(mrmjax.consensus_error(g, z, z0), manual, atol=1e-13)
-    sc = mrmjax.load_scenario("sim2")
-    p = sc.params.replace(graph=g)
+    p = sim2.params.replace(graph=g)
     y = {("q", 0): z[:, 0]}
     _, cons, _ = _layout(p, y, 0.0, False, 1)
     np.testing.assert_allclose(cons(z[:, 0], z0[0]), manual[:, 0], atol=1e-13)
