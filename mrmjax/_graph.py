@@ -21,10 +21,12 @@ class GraphError(ValueError):
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Graph:
-    """Undirected follower graph plus the virtual leader's edges.
+    """Follower graph plus the virtual leader's edges.
 
     Attributes:
-      adjacency: ``A`` (N, N), symmetric, zero diagonal, entries ≥ 0.
+      adjacency: ``A`` (N, N), zero diagonal, entries ≥ 0; ``A_ij > 0`` means
+        agent ``i`` receives from agent ``j`` (row ``i`` is what ``i`` hears).
+        Symmetric for the paper's undirected graphs (spec sections 1 and 10).
       leader_access: ``b`` (N,), ``b_i = a_i0 ≥ 0``.
     """
 
@@ -35,15 +37,56 @@ class Graph:
     def n_agents(self) -> int:
         return self.adjacency.shape[-1]
 
+    def active(self, t) -> "Graph":
+        """The graph in force at ``t``: this one (see :class:`SwitchingGraph`)."""
+        return self
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SwitchingGraph:
+    """A piecewise-constant sequence of graphs (spec section 10): graph ``k``
+    is in force on ``[times[k-1], times[k])`` (graph 0 from the start).
+
+    A rollout takes the graph of each save interval at the interval's middle
+    (:meth:`active`), so a switch time acts at the nearest save time: the
+    scenario parser requires them on the save grid, where both integrators
+    end a step; no step then straddles a switch. A sample saved at a switch
+    time reports the graph of the interval it ends.
+
+    Attributes:
+      adjacency: (K, N, N), each as :attr:`Graph.adjacency`.
+      leader_access: (K, N).
+      times: (K − 1,) switch times in seconds, increasing.
+    """
+
+    adjacency: jax.Array
+    leader_access: jax.Array
+    times: jax.Array
+
+    @property
+    def n_agents(self) -> int:
+        return self.adjacency.shape[-1]
+
+    def active(self, t) -> Graph:
+        """The :class:`Graph` in force at ``t`` (right-continuous); leading
+        batch axes of the leaves are kept."""
+        k = jnp.sum(self.times <= t, axis=-1)
+        pick = lambda a, extra: jnp.take_along_axis(a, k.reshape(k.shape + (1,) * (extra + 1)), axis=k.ndim)[
+            (slice(None),) * k.ndim + (0,)]
+        return Graph(pick(self.adjacency, 2), pick(self.leader_access, 1))
+
 
 def laplacian(adjacency: jax.Array) -> jax.Array:
-    """``L = D − A``."""
-    return jnp.diag(jnp.sum(adjacency, -1)) - adjacency
+    """``L = diag(A 1) − A`` (in-degrees on the diagonal for a directed graph);
+    leading batch axes (a stack of graphs) are kept."""
+    return jnp.sum(adjacency, -1)[..., None] * jnp.eye(adjacency.shape[-1], dtype=adjacency.dtype) - adjacency
 
 
 def h_matrix(graph: Graph) -> jax.Array:
-    """``H = L + diag(b)`` (Lemma 2)."""
-    return laplacian(graph.adjacency) + jnp.diag(graph.leader_access)
+    """``H = L + diag(b)`` (Lemma 2); of every graph of a :class:`SwitchingGraph`, (K, N, N)."""
+    b = graph.leader_access
+    return laplacian(graph.adjacency) + b[..., None] * jnp.eye(b.shape[-1], dtype=b.dtype)
 
 
 def consensus_error(graph: Graph, z: jax.Array, z0: jax.Array) -> jax.Array:
@@ -56,8 +99,39 @@ def consensus_error(graph: Graph, z: jax.Array, z0: jax.Array) -> jax.Array:
 
 
 def lambda_min_h(graph: Graph) -> jax.Array:
-    """Smallest eigenvalue of ``H`` (Lemma 3's ``λmin(H)``)."""
+    """Smallest eigenvalue of a symmetric ``H`` (Lemma 3's ``λmin(H)``); for a
+    directed graph use :func:`min_real_eig_h`."""
     return jnp.linalg.eigvalsh(h_matrix(graph))[..., 0]
+
+
+def min_real_eig_h(adjacency, leader_access) -> float:
+    """``min Re λ(H)`` of any graph, directed or not (NumPy, eager): positive
+    iff every agent is reached from the leader by a directed path (spec
+    section 10)."""
+    a = np.asarray(adjacency, np.float64)
+    h = np.diag(a.sum(-1)) - a + np.diag(np.asarray(leader_access, np.float64))
+    return float(np.linalg.eigvals(h).real.min())
+
+
+def is_symmetric(adjacency) -> bool:
+    """Whether ``A`` is symmetric (an undirected graph) to 1e-12."""
+    a = np.asarray(adjacency, np.float64)
+    return bool(np.allclose(a, a.T, rtol=0, atol=1e-12))
+
+
+def unreached(adjacency, leader_access) -> list[int]:
+    """The agents (0-based) that no directed path from the leader reaches:
+    information flows from ``j`` to ``i`` where ``A_ij > 0``, and from the
+    leader to ``i`` where ``b_i > 0``."""
+    a, b = np.asarray(adjacency), np.asarray(leader_access)
+    seen, stack = set(np.nonzero(b > 0)[0].tolist()), list(np.nonzero(b > 0)[0].tolist())
+    while stack:
+        j = stack.pop()
+        for i in np.nonzero(a[:, j] > 0)[0].tolist():
+            if i not in seen:
+                seen.add(i)
+                stack.append(i)
+    return [i for i in range(a.shape[0]) if i not in seen]
 
 
 def _components(a: np.ndarray) -> list[list[int]]:
@@ -78,13 +152,16 @@ def _components(a: np.ndarray) -> list[list[int]]:
     return comps
 
 
-def validate(adjacency, leader_access, *, allow_indefinite: bool = False, where: str = "graph") -> tuple[np.ndarray, np.ndarray]:
+def validate(adjacency, leader_access, *, allow_indefinite: bool = False, directed: bool = False,
+             where: str = "graph") -> tuple[np.ndarray, np.ndarray]:
     """Check a graph eagerly and return it as float64 NumPy arrays.
 
     Raises :class:`GraphError` naming what is wrong and how to mend it: shapes,
-    non-finite or negative weights, self-loops, asymmetry, a disconnected graph
-    or no agent with leader access (the last two make ``H`` singular, Lemma 2,
-    unless ``allow_indefinite``).
+    non-finite or negative weights (all named), self-loops, asymmetry (unless
+    ``directed``), a disconnected graph or no agent with leader access
+    (undirected: ``H`` singular, Lemma 2), agents no directed path from the
+    leader reaches (directed: ``H`` has an eigenvalue with real part ≤ 0);
+    the last three unless ``allow_indefinite``.
     """
     a = np.asarray(adjacency, dtype=np.float64)
     b = np.asarray(leader_access, dtype=np.float64)
@@ -99,18 +176,27 @@ def validate(adjacency, leader_access, *, allow_indefinite: bool = False, where:
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         raise GraphError(f"{where}: adjacency and leader_access must be finite (found NaN or inf)")
     if np.any(a < 0):
-        i, j = np.argwhere(a < 0)[0]
-        raise GraphError(f"{where}.adjacency[{i + 1},{j + 1}] = {a[i, j]} is negative; weights must be ≥ 0")
+        shown = ", ".join(f"A[{i + 1},{j + 1}] = {a[i, j]:g}" for i, j in np.argwhere(a < 0))
+        raise GraphError(f"{where}.adjacency has negative weights ({shown}, 1-based); weights must be ≥ 0")
     if np.any(b < 0):
-        raise GraphError(f"{where}.leader_access has a negative weight {b.min()}; weights must be ≥ 0")
+        shown = ", ".join(f"b[{i + 1}] = {b[i]:g}" for i in np.nonzero(b < 0)[0])
+        raise GraphError(f"{where}.leader_access has negative weights ({shown}, 1-based); weights must be ≥ 0")
     if np.any(np.diag(a) != 0):
         i = int(np.nonzero(np.diag(a))[0][0])
         raise GraphError(f"{where}.adjacency has a self-loop at agent {i + 1}; set the diagonal to 0")
-    if not np.allclose(a, a.T, rtol=0, atol=1e-12):
+    if not directed and not is_symmetric(a):
         i, j = np.argwhere(~np.isclose(a, a.T, rtol=0, atol=1e-12))[0]
         raise GraphError(f"{where}.adjacency is not symmetric: A[{i + 1},{j + 1}] = {a[i, j]} but "
-                         f"A[{j + 1},{i + 1}] = {a[j, i]}; the paper's graphs are undirected, so give each edge both ways")
-    if not allow_indefinite:
+                         f"A[{j + 1},{i + 1}] = {a[j, i]}; the paper's graphs are undirected, so give each edge both "
+                         "ways, or set directed = true (A[i,j] > 0: agent i receives from agent j)")
+    if directed and not allow_indefinite:
+        missing = unreached(a, b)
+        if missing:
+            raise GraphError(f"{where}: agents {', '.join(str(i + 1) for i in missing)} are reached by no directed path "
+                             "from the leader (A[i,j] > 0 carries j → i, leader_access carries the leader → i), so "
+                             "H has an eigenvalue with real part ≤ 0: add an edge into them from a reached agent or "
+                             "the leader (or set allow_indefinite_h = true to simulate anyway)")
+    elif not allow_indefinite:
         comps = _components(a)
         if len(comps) > 1:
             shown = "; ".join("{" + ", ".join(str(i + 1) for i in c) + "}" for c in comps)
@@ -122,15 +208,17 @@ def validate(adjacency, leader_access, *, allow_indefinite: bool = False, where:
     return a, b
 
 
-def make_graph(adjacency, leader_access, *, allow_indefinite: bool = False) -> Graph:
+def make_graph(adjacency, leader_access, *, allow_indefinite: bool = False, directed: bool = False) -> Graph:
     """A validated :class:`Graph` (see :func:`validate`)."""
-    a, b = validate(adjacency, leader_access, allow_indefinite=allow_indefinite)
+    a, b = validate(adjacency, leader_access, allow_indefinite=allow_indefinite, directed=directed)
     return Graph(jnp.asarray(a), jnp.asarray(b))
 
 
 # -- generators -----------------------------------------------------------------
-def from_edges(n: int, edges, *, one_based: bool = True) -> np.ndarray:
-    """Adjacency with unit weights from an undirected edge list."""
+def from_edges(n: int, edges, *, one_based: bool = True, directed: bool = False) -> np.ndarray:
+    """Adjacency from an edge list ``[i, j]`` or ``[i, j, weight]`` (weight 1
+    by default): both ``A_ij`` and ``A_ji``, or with ``directed`` only
+    ``A_ij`` (``i ← j``: agent ``i`` receives from agent ``j``)."""
     a = np.zeros((n, n))
     off = 1 if one_based else 0
     for e in edges:
@@ -141,7 +229,9 @@ def from_edges(n: int, edges, *, one_based: bool = True) -> np.ndarray:
             raise GraphError(f"edge {list(e)} names an agent outside 1..{n}" if one_based else
                              f"edge {list(e)} names an agent outside 0..{n - 1}")
         w = float(e[2]) if len(e) == 3 else 1.0
-        a[i, j] = a[j, i] = w
+        a[i, j] = w
+        if not directed:
+            a[j, i] = w
     return a
 
 

@@ -66,6 +66,8 @@ def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", hori
     m = scenario_metrics(data["t"], data, h, sc.horizon, plant=sc.params.controller != "observer")
     m["wall_s"] = round(wall, 3)
     m["controller"] = sc.params.controller
+    if sc.params.tau_max is not None:  # [implementation] tau_max: the fraction of the horizon saturated, per agent
+        m["saturated_fraction"] = [round(float(v), 6) for v in np.asarray(h.saturated)]
     if figures:
         kind, first, graph = PAPER_FIGURES.get(sc.name, (sc.params.controller, None, None))
         if sc.params.controller == "observer":
@@ -162,24 +164,19 @@ def cmd_animate(args) -> int:
 
 
 def check_report(source) -> tuple[list[str], bool]:
-    """Lemma 2 and Lemma 3's conditions with their numbers; ``(lines, all_ok)``."""
+    """Lemma 2 and Lemma 3's conditions with their numbers, for each graph the
+    scenario uses; ``(lines, all_ok)``. A directed graph is outside the
+    paper's theory: its lines say so and report ``min Re λ(H)``, and it is
+    not ok."""
     import mrmjax
+    from mrmjax._graph import is_symmetric, min_real_eig_h, unreached
 
     # Load even an indefinite H, so that Lemma 2's failure is reported with its number.
     sc = mrmjax.load_scenario(source, overrides={"graph": {"allow_indefinite_h": True}})
     p, g = sc.params, sc.params.gains
-    h = np.asarray(mrmjax.h_matrix(p.graph))
-    eig = np.linalg.eigvalsh(h)
-    lam = float(eig[0])
     k1, k2, k3 = float(g.k1), float(g.k2), float(g.k3)
     c1, c2 = mrmjax.observer_bounds(p.leader, k1, sc.horizon)
     lines, ok = [f"scenario {sc.name}: N = {p.n_agents}, controller {p.controller}, horizon {sc.horizon:g} s"], True
-    lemma2 = lam > 1e-12
-    ok &= lemma2
-    lines.append(f"[{'ok' if lemma2 else 'FAIL'}] Lemma 2: H = L + diag(b) positive definite, λmin(H) = {lam:.6g} "
-                 f"(eigenvalues {np.array2string(eig, precision=4)})")
-    if not lemma2:
-        lines.append("       mend: connect the graph and give at least one agent leader access")
     cond1 = k3 > c1 + c2
     ok &= cond1
     lines.append(f"[{'ok' if cond1 else 'FAIL'}] Lemma 3: k3 > c1 + c2: k3 = {k3:g}, c1 = sup‖φ_d‖ = {c1:.6g}, "
@@ -188,16 +185,56 @@ def check_report(source) -> tuple[list[str], bool]:
     if not cond1:
         lines.append(f"       mend: raise gains.k3 above {c1 + c2:.4g} (or slow the leader: c1, c2 grow with k1 and "
                      "the leader's 2nd to 4th derivatives)")
-    bound = 4 * k2 * lam
-    cond2 = k1 < bound
-    ok &= cond2
-    lines.append(f"[{'ok' if cond2 else 'FAIL'}] Lemma 3: k1 < 4 k2 λmin(H): k1 = {k1:g}, 4 k2 λmin(H) = {bound:.6g}")
-    if not cond2:
-        need = k1 / (4 * lam) if lam > 0 else float("inf")
-        lines.append(f"       mend: lower gains.k1 below {bound:.4g}, or raise gains.k2 above {need:.4g}, "
-                     "or add edges / leader links to raise λmin(H)")
+    graphs = _distinct_graphs(p.graph)
+    if len(graphs) > 1 or hasattr(p.graph, "times"):
+        ok = False
+        lines.append(f"[n/a] switching graph: {len(graphs)} distinct graphs, {np.size(p.graph.times)} switches. The paper's "
+                     "proofs are for one fixed graph: no guarantee applies to the switched system, even where every "
+                     "graph below meets the conditions")
+    for i, (a, b, t) in enumerate(graphs):
+        label = f"graph {i + 1} of {len(graphs)} (first in force at t = {t:g} s)" if len(graphs) > 1 else "graph"
+        mre = min_real_eig_h(a, b)
+        if not is_symmetric(a):
+            ok = False
+            missing = unreached(a, b)
+            reach = (f"agents {', '.join(str(j + 1) for j in missing)} not reached from the leader" if missing
+                     else "every agent reached from the leader by a directed path")
+            lines.append(f"[n/a] {label}: directed, {reach}, min Re λ(H) = {mre:.6g}. Lemma 2 and Lemma 3 need an "
+                         "undirected connected graph: no guarantee of the paper applies")
+            continue
+        h = np.asarray(mrmjax.h_matrix(mrmjax.Graph(a, b)))
+        eig = np.linalg.eigvalsh(h)
+        lam = float(eig[0])
+        lemma2 = lam > 1e-12
+        ok &= lemma2
+        lines.append(f"[{'ok' if lemma2 else 'FAIL'}] {label}: undirected; Lemma 2: H = L + diag(b) positive definite, "
+                     f"λmin(H) = {lam:.6g} = min Re λ(H) (eigenvalues {np.array2string(eig, precision=4)})")
+        if not lemma2:
+            lines.append("       mend: connect the graph and give at least one agent leader access")
+        bound = 4 * k2 * lam
+        cond2 = k1 < bound
+        ok &= cond2
+        lines.append(f"[{'ok' if cond2 else 'FAIL'}] {label}: Lemma 3: k1 < 4 k2 λmin(H): k1 = {k1:g}, "
+                     f"4 k2 λmin(H) = {bound:.6g}")
+        if not cond2:
+            need = k1 / (4 * lam) if lam > 0 else float("inf")
+            lines.append(f"       mend: lower gains.k1 below {bound:.4g}, or raise gains.k2 above {need:.4g}, "
+                         "or add edges / leader links to raise λmin(H)")
     lines.append("These are sufficient conditions: a scenario that fails them may still converge.")
     return lines, ok
+
+
+def _distinct_graphs(graph) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """``(A, b, first time in force)`` of each distinct graph a scenario uses."""
+    if not hasattr(graph, "times"):
+        return [(np.asarray(graph.adjacency), np.asarray(graph.leader_access), 0.0)]
+    out, seen = [], set()
+    for a, b, t in zip(np.asarray(graph.adjacency), np.asarray(graph.leader_access), [0.0, *np.asarray(graph.times)]):
+        key = (a.tobytes(), b.tobytes())
+        if key not in seen:
+            seen.add(key)
+            out.append((a, b, float(t)))
+    return out
 
 
 def cmd_check(args) -> int:
