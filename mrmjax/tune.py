@@ -31,6 +31,7 @@ import optax
 
 import mrmjax
 from mrmjax._config import INT, LIST, NUM, STR, check_keys, is_number, merge as _merge
+from mrmjax._graph import is_symmetric
 from mrmjax._integrate import RK4
 from mrmjax._scenario import Scenario, ScenarioError
 from mrmjax._system import GAIN_NAMES, Gains, initial_state, measure
@@ -117,6 +118,11 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
         raise TuneError("scenario: tuning needs a controller (c29 or c43), not an observer-only scenario")
     if cfg["sign_eps"] <= 0:
         raise TuneError("sign_eps must be > 0: the exact sgn has no useful gradient")
+    graph = base.params.graph
+    if cfg["objective"]["lemma3"] > 0 and (hasattr(graph, "times") or not is_symmetric(graph.adjacency)):
+        raise TuneError("objective.lemma3 penalises Lemma 3's k1 < 4 k2 λmin(H), which holds for one fixed undirected "
+                        "graph only; the scenario's graph is " + ("switching" if hasattr(graph, "times") else "directed")
+                        + ": set objective.lemma3 = 0")
     for k in ("steps", "batch"):
         if cfg["optimizer"][k] < 1:
             raise TuneError(f"optimizer.{k} must be ≥ 1")

@@ -185,6 +185,18 @@ def test_bad_tune_files(raw, match):
         tune.load_config(raw)
 
 
+def test_lemma3_penalty_refused_on_a_directed_graph(tmp_path):
+    """Lemma 3's penalty uses λmin(H) of an undirected graph: on a directed one
+    the tuner says so (without the penalty it loads)."""
+    f = tmp_path / "directed.toml"
+    f.write_text('extends = "sim2"\n[graph]\ndirected = true\nedges = [[2, 1], [3, 2], [4, 3], [1, 4]]\n'
+                 'leader_access = [1]\n')
+    raw = {"scenario": str(f), "tune": ["k4"], "objective": {"lemma3": 1.0}}
+    with pytest.raises(tune.TuneError, match="graph is directed: set objective.lemma3 = 0"):
+        tune.load_config(raw)
+    assert tune.load_config({**raw, "objective": {"lemma3": 0.0}}).tune == ("k4",)
+
+
 def test_example_file_loads():
     cfg = tune.load_config("experiments/tune/small.toml")
     assert cfg.tune == ("k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2") and cfg.integrator.checkpoint
