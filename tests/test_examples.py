@@ -47,9 +47,9 @@ def test_example_runs(name, tmp_path, monkeypatch, capsys):
         assert (tmp_path / "out" / f).stat().st_size > 0, f
     if name == "custom_graph":
         cfg = json.loads((tmp_path / "out" / "custom_graph.scenario.json").read_text())
-        assert cfg["graph"]["edges"] == [[1, 2], [2, 3], [3, 4]] and "[ok] Lemma 2" in out
+        assert cfg["graph"]["edges"] == [[1, 2], [2, 3], [3, 4]] and "[ok] graph: undirected; Lemma 2" in out
     if name == "urdf_robot":
-        assert "a_d: 4 base parameters of 20" in out and "[ok] Lemma 3: k1 < 4 k2" in out
+        assert "a_d: 4 base parameters of 20" in out and "[ok] graph: Lemma 3: k1 < 4 k2" in out
 
 
 def test_readme_urdf_team_scenario():
