@@ -25,6 +25,7 @@ from mrmjax._linalg import sr_inverse  # noqa: E402
 from mrmjax._observer import observer, sign  # noqa: E402
 from mrmjax._rollout import Health, Solution, default_save, rollout, rollout_batch, simulate  # noqa: E402
 from mrmjax._scenario import BUILTIN, EMBEDDED, Scenario, ScenarioError, load_scenario, parse_scenario, read_config  # noqa: E402
-from mrmjax._system import CONTROLLERS, GAIN_NAMES, Aux, Gains, Params, State, evaluate, initial_state, measure, vector_field  # noqa: E402
+from mrmjax._field import evaluate, system_for, vector_field  # noqa: E402
+from mrmjax._system import CONTROLLERS, GAIN_NAMES, Aux, Gains, Params, State, initial_state, measure  # noqa: E402
 
 __version__ = "0.1.0"

@@ -1,9 +1,9 @@
 """The network vector field of controller (29) for planar two-link arms, in
 closed form on structure-of-arrays components (the hot path).
 
-:func:`mrmjax._system.evaluate` uses this instead of the generic pipeline when
-the robot is :class:`~mrmjax.robots.PlanarTwoLink` and the controller is
-``"c29"``. It is the same vector field, term for term (tests compare the two
+:func:`mrmjax._field.system_for` chooses this instead of the generic pipeline
+when the robot is :class:`~mrmjax.robots.PlanarTwoLink` and the controller is
+``"c29"`` (:func:`c29_system`). It is the same vector field, term for term (tests compare the two
 to round-off, and their gradients): every 2×2 product, the singularity-robust
 inverse, its exact time derivative (what ``jax.jvp`` gives the generic path)
 by the product and quotient rules, and the plant's solve by Cramer's rule.
@@ -19,23 +19,14 @@ otherwise recompute inside every consumer (sin and cos most of all).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
+from mrmjax._integrate import fusion_barrier  # noqa: F401  (re-exported: the barrier the hot path relies on)
 from mrmjax._observer import frozen_sign, switching_rates
-
-
-def fusion_barrier(t: jax.Array, xs):
-    """``xs`` unchanged, through a ``lax.cond`` on ``t == t``.
-
-    XLA cannot fold the predicate, so it materialises ``xs`` once instead of
-    fusing (and recomputing) their producers into each consumer; if ``t`` is
-    NaN the result is NaN, as everything would be then.
-    ``jax.lax.optimization_barrier`` does not stop this fusion on the CPU
-    (measured: no change). Under a ``vmap`` that batches ``t`` the ``cond``
-    becomes a ``select``: still correct, no barrier. Differentiable.
-    """
-    return jax.lax.cond(t == t, lambda x: x, lambda x: jax.tree.map(lambda a: a * jnp.nan, x), xs)
+from mrmjax._system import Aux, Params, StateField, System
 
 
 def applies(params) -> bool:
@@ -108,10 +99,50 @@ def c29_switching(params, y: dict, dy: dict, t, batch_params: bool = False):
 
 def c29_field(params, state, t, signs=None):
     """``(dstate/dt, aux)`` of controller (29)/(30) with observer (8)-(9), on a
-    :class:`~mrmjax.State` (what :func:`mrmjax._system.evaluate` returns)."""
+    :class:`~mrmjax.State` (what :func:`mrmjax.evaluate` returns)."""
     frozen = None if signs is None else (signs[..., 0], signs[..., 1])
     dy, aux = c29_rates(params, unpack(state), t, signs=frozen)
     return pack(dy, jax.tree.map(jnp.zeros_like, state)), aux
+
+
+@dataclasses.dataclass(frozen=True)
+class ColumnField:
+    """The fixed-step :class:`~mrmjax._system.Field` of controller (29) on columns
+    (:func:`unpack`): ``(N,)`` each, or with ``batch_minor`` ``(N, B)`` for a
+    batch of ``B`` networks (every ``params`` leaf with a leading batch axis
+    if ``batch_params``)."""
+
+    params: Params
+    batch_minor: bool = False
+    batch_params: bool = False
+
+    def to_y(self, state):
+        y = unpack(state)
+        return {k: jnp.moveaxis(v, 0, -1) for k, v in y.items()} if self.batch_minor else y  # (B, N) -> (N, B)
+
+    def to_state(self, y, like):
+        return pack({k: jnp.moveaxis(v, -1, 0) for k, v in y.items()} if self.batch_minor else y, like)
+
+    def rates(self, y, t, signs=None):
+        return c29_rates(self.params, y, t, self.batch_params, signs)
+
+    def switching(self, y, dy, t):
+        return c29_switching(self.params, y, dy, t, self.batch_params)
+
+    def per_member(self, tree):
+        axis = 0 if self.batch_minor else None
+        return jnp.min(jnp.stack([jnp.min(a, axis=axis) for a in jax.tree.leaves(tree)]), axis=axis and 0)
+
+    def agent_shape(self, y):
+        return y["q", 0].shape
+
+
+def c29_system(params):
+    """The :class:`~mrmjax._system.System` of controller (29) on planar arms:
+    :func:`c29_field` on the State (adaptive steps), columns for fixed steps,
+    batch-minor columns for a batch."""
+    return System(state=StateField(params, c29_field), fixed=ColumnField(params),
+                  batched=lambda batch_params: ColumnField(params, True, batch_params))
 
 
 def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
@@ -129,8 +160,6 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
     layout). ``signs``, if given, is a pair of arrays shaped like the columns,
     the observer's ``sgn`` held per task-space component where not NaN.
     """
-    from mrmjax._system import Aux
-
     g = params.gains
     gravity = params.robot.gravity
     t_bar = t if jnp.ndim(t) == 0 else t.reshape(-1)[0]

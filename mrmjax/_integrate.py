@@ -241,6 +241,19 @@ def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_flo
     return y1, e, aux, h_taken, (unflat(pending), unflat(still))
 
 
+def fusion_barrier(t: jax.Array, xs):
+    """``xs`` unchanged, through a ``lax.cond`` on ``t == t``.
+
+    XLA cannot fold the predicate, so it materialises ``xs`` once instead of
+    fusing (and recomputing) their producers into each consumer; if ``t`` is
+    NaN the result is NaN, as everything would be then.
+    ``jax.lax.optimization_barrier`` does not stop this fusion on the CPU
+    (measured: no change). Under a ``vmap`` that batches ``t`` the ``cond``
+    becomes a ``select``: still correct, no barrier. Differentiable.
+    """
+    return jax.lax.cond(t == t, lambda x: x, lambda x: jax.tree.map(lambda a: a * jnp.nan, x), xs)
+
+
 def _axpy(a, x, y):
     return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
 
@@ -249,7 +262,7 @@ def rk4_step(f, y, t, h, barrier=None):
     """One classical RK4 step; returns ``(y(t + h), aux at (y, t))``.
 
     ``barrier(t, k)``, if given, is applied to each stage derivative but the
-    last (see :func:`mrmjax._closed_form.fusion_barrier`).
+    last (see :func:`fusion_barrier`).
     """
     bar = (lambda k: barrier(t, k)) if barrier else (lambda k: k)
     k1, aux = f(y, t)

@@ -15,10 +15,10 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from mrmjax import _closed_form as closed_form
-from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, located_dp5_step, rk4_step, segments,
-                               spectral_radius, switched_rk4_step, tree_finite, tree_norm)
-from mrmjax._system import Params, State, evaluate, measure, observer_switching, switching, switching_gain
+from mrmjax._field import system_for
+from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, fusion_barrier, located_dp5_step, rk4_step,
+                               segments, spectral_radius, switched_rk4_step, tree_finite, tree_norm)
+from mrmjax._system import Field, Params, State, measure
 
 
 @jax.tree_util.register_dataclass
@@ -67,7 +67,7 @@ def default_save(params: Params, state: State, t: jax.Array) -> dict:
     ahat_d, ahat_k``."""
     lead = params.leader.derivatives(t, 1)
     x, _ = measure(params, state)
-    _, aux = evaluate(params, state, t)
+    _, aux = system_for(params).state.rates(state, t)
     return dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=aux.tau,
                 vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
 
@@ -103,32 +103,19 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     """
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))
-    f = lambda y, t: evaluate(params, y, t)
-    n = params.n_agents
+    system = system_for(params)
     first = save(params, state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
-        # The closed-form hot path integrates the state as separate columns
-        # (structure of arrays); `save` and the result still see a State.
-        if closed_form.applies(params):
-            f = lambda y, t, signs=None: closed_form.c29_rates(params, y, t, signs=signs)
-            sw = lambda y, dy, t: closed_form.c29_switching(params, y, dy, t)
-            as_state = lambda y: closed_form.pack(y, state0)
-            y0 = closed_form.unpack(state0)
-        else:
-            f = lambda y, t, signs=None: evaluate(params, y, t, signs)
-            sw = lambda y, dy, t: switching(params, y, dy, t)
-            as_state, y0 = (lambda y: y), state0
-        one = lambda tree: jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
-        y, min_w, peak, saved, counts = _fixed_steps(f, y0, (n,), horizon, save_every, integrator,
-                                                     lambda y, t: save(params, as_state(y), t), first, dtype,
-                                                     _switches(params, integrator, sw, one))
-        y = as_state(y)
+        field = system.fixed
+        y, min_w, peak, saved, counts = _fixed_steps(field, field.to_y(state0), horizon, save_every, integrator,
+                                                     lambda y, t: save(params, field.to_state(y, state0), t), first,
+                                                     dtype, _locates(params, integrator))
+        y = field.to_state(y, state0)
     elif isinstance(integrator, Adaptive):
-        f = lambda y, t, signs=None: evaluate(params, y, t, signs)
         located = integrator.locate_switches and params.sign_eps == 0.0
-        sw = (lambda y, t, signs: observer_switching(params, y, t, signs)) if located else None
-        y, min_w, peak, saved, counts = _spectral(f, sw, params, state0, n_int, save_every, integrator, save, first, dtype)
+        y, min_w, peak, saved, counts = _spectral(system.state, located, params, state0, n_int, save_every, integrator,
+                                                  save, first, dtype)
     else:
         raise TypeError(f"integrator must be RK4 or Adaptive, got {type(integrator).__name__}")
 
@@ -143,27 +130,28 @@ def _health(finite, counts, min_w, peak, w0) -> Health:
                   accepted_steps=accepted, rejected_steps=rejected, min_step=min_h, peak_torque=peak)
 
 
-def _switches(params, integrator: RK4, sw, per_member):
-    """``(switching, per_member)`` for :func:`switched_rk4_step` where the
-    integrator locates the observer's switches and the sign is exact; else None."""
-    return (sw, per_member) if integrator.locate_switches and params.sign_eps == 0.0 else None
+def _locates(params, integrator: RK4) -> bool:
+    """Whether fixed steps locate the observer's switches (:func:`switched_rk4_step`):
+    asked for, and the sign exact."""
+    return integrator.locate_switches and params.sign_eps == 0.0
 
 
-def _fixed_steps(f, y0, w_shape, horizon, save_every, integrator: RK4, save_at, first, dtype, switches=None):
+def _fixed_steps(field: Field, y0, horizon, save_every, integrator: RK4, save_at, first, dtype, located=False):
     """The RK4 plan of :func:`segments` as scans over save intervals of scans
-    over steps: ``(y, min_w, peak, saved, counts)``; ``save_at(y, t)`` records
-    a sample, ``w_shape`` is the shape of ``aux.w``; ``f(y, t, signs=None)``.
-    With ``switches = (switching, per_member)`` every step is a
-    :func:`switched_rk4_step`."""
+    over steps of ``field`` from ``y0`` (its layout): ``(y, min_w, peak, saved,
+    counts)``; ``save_at(y, t)`` records a sample. With ``located`` every step
+    is a :func:`switched_rk4_step`."""
     inf = jnp.asarray(jnp.inf, dtype)
     # With checkpointing, each RK4 step is rematerialised too: the backward
     # pass keeps one state per step of the interval it is in, not every
     # stage's intermediates.
-    if switches is None:
-        step = lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)
+    f = field.rates
+    if located:
+        step = lambda y, t, h: switched_rk4_step(f, field.switching, field.per_member, y, t, h, fusion_barrier)
     else:
-        step = lambda y, t, h: switched_rk4_step(f, *switches, y, t, h, closed_form.fusion_barrier)
+        step = lambda y, t, h: rk4_step(f, y, t, h, fusion_barrier)
     step = jax.checkpoint(step) if integrator.checkpoint else step
+    w_shape = field.agent_shape(y0)
     y, min_w, peak, steps, min_h, chunks = y0, jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), 0, inf, []
     offset = 0
     for n_seg, n_sub, h in segments(integrator, horizon, save_every):
@@ -212,29 +200,28 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     ``states`` (and of every ``params`` leaf with ``batch_params``); every leaf
     of the :class:`Solution` has that leading batch axis.
 
-    Controller (29) on planar arms with :class:`RK4` takes the hot path with
-    the batch as the MINOR axis of every column, ``(N, B)``, so element-wise
-    loops run over the batch, not over the N agents; the results equal
-    ``vmap(rollout)`` to round-off. Anything else is ``vmap(rollout)``.
+    With :class:`RK4`, a network whose :class:`~mrmjax._system.System` has a
+    batch-minor field (controller (29) on planar arms: the closed-form hot
+    path) integrates the batch as the MINOR axis of every column, ``(N, B)``,
+    so element-wise loops run over the batch, not over the N agents; the
+    results equal ``vmap(rollout)`` to round-off. Anything else is
+    ``vmap(rollout)``.
     """
     p_axis = 0 if batch_params else None
     one = lambda p, s: rollout(p, s, horizon, save_every=save_every, integrator=integrator, save=save)
-    if not (isinstance(integrator, RK4) and closed_form.applies(params)):
+    system = system_for(params)
+    if not (isinstance(integrator, RK4) and system.batched is not None):
         return jax.vmap(one, in_axes=(p_axis, 0))(params, states)
+    field = system.batched(batch_params)
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(states))
-    batch, n = states.q.shape[0], params.n_agents
-    minor = lambda y: {k: jnp.moveaxis(v, 0, -1) for k, v in y.items()}  # (B, N) -> (N, B)
-    as_states = lambda y: closed_form.pack({k: jnp.moveaxis(v, -1, 0) for k, v in y.items()}, states)
+    batch = states.q.shape[0]
     save_all = lambda st, t: jax.vmap(lambda p, s: save(p, s, t), in_axes=(p_axis, 0))(params, st)
-    f = lambda y, t, signs=None: closed_form.c29_rates(params, y, t, batch_params, signs)
-    sw = lambda y, dy, t: closed_form.c29_switching(params, y, dy, t, batch_params)
-    per_member = lambda tree: jnp.min(jnp.stack([jnp.min(a, axis=0) for a in jax.tree.leaves(tree)]), axis=0)
     first = save_all(states, jnp.asarray(0.0, dtype))
-    y, min_w, peak, saved, counts = _fixed_steps(f, minor(closed_form.unpack(states)), (n, batch), horizon, save_every,
-                                                 integrator, lambda y, t: save_all(as_states(y), t), first, dtype,
-                                                 _switches(params, integrator, sw, per_member))
-    final = as_states(y)
+    y, min_w, peak, saved, counts = _fixed_steps(field, field.to_y(states), horizon, save_every, integrator,
+                                                 lambda y, t: save_all(field.to_state(y, states), t), first, dtype,
+                                                 _locates(params, integrator))
+    final = field.to_state(y, states)
     saved = jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), saved)  # (T + 1, B, ...) -> (B, T + 1, ...)
     member_finite = lambda a: jnp.all(jnp.isfinite(a).reshape(batch, -1), axis=1)
     finite = jnp.all(jnp.stack([member_finite(a) for a in jax.tree.leaves((final, saved))]), axis=0)
@@ -244,13 +231,13 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     return Solution(ts=ts, ys=saved, final=final, health=health)
 
 
-def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
-    """Adaptive stepping inside the scan: a ``while_loop`` per save interval.
-
-    ``f(y, t, signs=None)``; with ``switches(y, t, signs) -> (σ, σ̇, σ̈)`` every step
-    is a :func:`located_dp5_step` (it ends at the observer's first sign
-    switch), else a :func:`dp5_step`."""
-    n = params.n_agents
+def _spectral(field: Field, located, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
+    """Adaptive stepping of ``field`` (on the State) inside the scan: a
+    ``while_loop`` per save interval. With ``located`` every step is a
+    :func:`located_dp5_step` (it ends at the observer's first sign switch,
+    from ``field.observer_switching``), else a :func:`dp5_step`."""
+    f = field.rates
+    switches = field.observer_switching if located else None
     horizon = n_int * save_every
     c = jnp.asarray(STABILITY_LIMIT, dtype)
     leaves, tdef = jax.tree.flatten(state0)
@@ -271,7 +258,7 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
     else:
         # A located step never shorter than t resolves (float32 at t = 20 s: 16 eps t ≈ 4e-5).
         h_floor = 16 * eps * horizon
-        gain = switching_gain(params, state0)
+        gain = field.switching_gain(state0)
         step = lambda y, t, h, mode: located_dp5_step(f, switches, gain, y, t, h, mode,
                                                       max(opts.h_switch_min, h_floor), h_floor)
         # Where some v̄ starts exactly at 0, hold the sign it moves towards: that of σ̇ (which does not
@@ -282,7 +269,7 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
                     jax.tree.map(lambda a: jnp.zeros(a.shape, bool), s0))
 
     def err_norm(y, y1, e):
-        skip = lambda s: s.replace(vhat=None, xi=None)
+        skip = field.error_part
         scale = lambda a, b, d: jnp.max(jnp.abs(d) / (atol + rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))), initial=0.0)
         ratios = jax.tree.map(scale, skip(y), skip(y1), skip(e))
         return jnp.max(jnp.stack(jax.tree.leaves(ratios)))
@@ -335,7 +322,8 @@ def _spectral(f, switches, params, state0, n_int, save_every, opts: Adaptive, sa
         stalled = stalled | stop
         return (y, pending, v, rho, h_err, mw, pt, acc, rej, min_h, stalled), save(params, y, t_end)
 
-    init = (state0, pending0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.zeros((n,), dtype), jnp.asarray(0),
+    w_shape = field.agent_shape(state0)
+    init = (state0, pending0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full(w_shape, jnp.inf, dtype), jnp.zeros(w_shape, dtype), jnp.asarray(0),
             jnp.asarray(0), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
     (y, _, _, _, _, mw, pt, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
     saved = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)

@@ -1,6 +1,14 @@
 """The network: parameters, state, and the vector field as a pipeline of pure
 stages (measurement → observer → controller → adaptation → plant).
 
+Like diffrax's ``ODETerm``, a :class:`Field` is all a rollout knows of what it
+integrates: how a :class:`State` is laid out for integration (``to_y`` /
+``to_state``), the rates ``rates(y, t, signs) -> (dy, aux)``, the observer's
+switching functions that the located integrators end their steps at, and the
+per-agent shape of what ``aux`` reports. A :class:`System` holds a network's
+fields in the forms the integrators take; :func:`mrmjax._field.system_for`
+chooses it.
+
 Parameters hold what a rollout does not change (true robots, gains, graph,
 leader, damping); state holds what it integrates. Both are pytrees with the
 agent axis first; only the robot model, the controller's name and the sign
@@ -10,12 +18,11 @@ smoothing are static.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Callable, Protocol
 
 import jax
 import jax.numpy as jnp
 
-from mrmjax import _closed_form as closed_form
 from mrmjax._controller import filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity
 from mrmjax._graph import Graph, consensus_error
 from mrmjax._linalg import sr_inverse
@@ -136,19 +143,6 @@ def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
     return x, jnp.einsum("nij,nj->ni", j, state.qd)
 
 
-def evaluate(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:
-    """The vector field and what it computes on the way: ``(dstate/dt, aux)``.
-
-    Controller (29) on planar two-link arms takes the closed-form hot path
-    (:mod:`mrmjax._closed_form`, the same field to round-off); everything else
-    the generic pipeline :func:`evaluate_generic`. ``signs`` (N, n_x), if
-    given, holds the observer's ``sgn`` at its values that are not NaN.
-    """
-    if closed_form.applies(params):
-        return closed_form.c29_field(params, state, t, signs)
-    return evaluate_generic(params, state, t, signs)
-
-
 def switching(params: Params, state: State, deriv: State, t: jax.Array):
     """``(σ, σ̇, σ̈)``, each (N, n_x): the observer's switching functions
     ``v̄`` (9) at ``state`` and their one-sided derivatives along ``deriv``
@@ -175,7 +169,7 @@ def switching_gain(params: Params, state: State) -> jax.Array:
 
 
 def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:
-    """:func:`evaluate` through the robot interface, for any robot and controller:
+    """:func:`mrmjax.evaluate` through the robot interface, for any robot and controller:
     measurement, observer, the per-agent laws ``vmap``ped, plant."""
     robot, g, graph = params.robot, params.gains, params.graph
     lead = params.leader.derivatives(t, 1)
@@ -212,9 +206,100 @@ def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> 
     return deriv, Aux(tau, w)
 
 
-def vector_field(params: Params, state: State, t: jax.Array) -> State:
-    """``dstate/dt = f(params, state, t)`` for the whole network."""
-    return evaluate(params, state, t)[0]
+class Field(Protocol):
+    """The vector field of one network (or a batch of them) in one layout ``y``."""
+
+    def to_y(self, state: State) -> Any:
+        """The integrated representation of ``state``."""
+
+    def to_state(self, y: Any, like: State) -> State:
+        """The :class:`~mrmjax.State` of ``y``; leaves ``y`` does not integrate are ``like``'s."""
+
+    def rates(self, y: Any, t: jax.Array, signs=None) -> tuple[Any, Aux]:
+        """``(dy/dt, aux)``; ``signs`` (shaped like the switching functions)
+        holds the observer's ``sgn`` where it is not NaN."""
+
+    def switching(self, y: Any, dy: Any, t: jax.Array):
+        """``(σ, σ̇, σ̈)``: the observer's switching functions at ``y`` and
+        their one-sided derivatives along the rates ``dy``."""
+
+    def observer_switching(self, y: Any, t: jax.Array, signs=None):
+        """:meth:`switching` with the observer's own rates (``signs`` held):
+        the observer alone, not the whole field."""
+
+    def switching_gain(self, y: Any) -> jax.Array:
+        """``∂σ̈/∂sgn``, ``(n, n)`` over the flattened switching functions."""
+
+    def per_member(self, tree) -> jax.Array:
+        """The minimum of a tree shaped like the switching functions per
+        trajectory: a scalar, or ``(B,)`` for a batch."""
+
+    def agent_shape(self, y: Any) -> tuple:
+        """The shape of ``aux.w``: ``(N,)``, or ``(N, B)`` batch minor."""
+
+    def error_part(self, y: Any) -> Any:
+        """The part of ``y`` that an adaptive error test controls (all but the
+        observer's ``v̂, ξ``, spec section 7)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StateField:
+    """A :class:`Field` on the :class:`~mrmjax.State` itself.
+
+    ``evaluate(params, state, t, signs) -> (dstate, aux)`` is the vector field
+    (default: the generic pipeline :func:`mrmjax._system.evaluate_generic`); the
+    switching functions are the observer's (robot-independent)."""
+
+    params: Params
+    evaluate: Callable = evaluate_generic
+
+    def to_y(self, state):
+        return state
+
+    def to_state(self, y, like):
+        return y
+
+    def rates(self, y, t, signs=None):
+        return self.evaluate(self.params, y, t, signs)
+
+    def switching(self, y, dy, t):
+        return switching(self.params, y, dy, t)
+
+    def observer_switching(self, y, t, signs=None):
+        return observer_switching(self.params, y, t, signs)
+
+    def switching_gain(self, y):
+        return switching_gain(self.params, y)
+
+    def per_member(self, tree):
+        return jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
+
+    def agent_shape(self, y):
+        return y.q.shape[:-1]
+
+    def error_part(self, y):
+        return y.replace(vhat=None, xi=None)
+
+
+@dataclasses.dataclass(frozen=True)
+class System:
+    """One network's field in the forms the integrators take.
+
+    Attributes:
+      state: the :class:`Field` on the :class:`~mrmjax.State` (the adaptive
+        integrator's, whose power iteration and error norm are defined on the
+        State's leaves; :func:`evaluate`; what a sample records).
+      fixed: the :class:`Field` fixed-step integration runs on (its fastest
+        layout; ``state`` where there is no other). A fixed-step field needs
+        ``to_y, to_state, rates, switching, per_member, agent_shape`` only.
+      batched: ``batched(batch_params) -> Field`` on a batch of networks with
+        the batch as the MINOR axis of every array, or None: a batch is then
+        ``vmap`` of one rollout.
+    """
+
+    state: Field
+    fixed: Field
+    batched: Callable[[bool], Field] | None = None
 
 
 def initial_state(params: Params, q, qd, vhat, ahat_k, ahat_d, t0: float = 0.0) -> State:

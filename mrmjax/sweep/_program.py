@@ -36,7 +36,8 @@ from mrmjax._graph import Graph, lambda_min_h
 from mrmjax._integrate import RK4, segments
 from mrmjax._leader import Circle
 from mrmjax._rollout import default_save, rollout, rollout_batch
-from mrmjax._system import Gains, Params, evaluate, initial_state, measure
+from mrmjax._field import evaluate
+from mrmjax._system import Gains, Params, initial_state, measure
 from mrmjax.robots import PlanarTwoLink
 from mrmjax.sweep._config import SweepSpec
 from mrmjax.sweep._sample import Draw

@@ -1,0 +1,36 @@
+"""Which field a network gets: :func:`system_for`, the one place that looks
+at the robot and the controller to choose a :class:`~mrmjax._system.System`
+(:mod:`mrmjax._system` says what that is). A new robot, controller or
+execution model that needs its own field is a new branch here, not a change
+to ``mrmjax._rollout`` or ``mrmjax._integrate``.
+"""
+
+from __future__ import annotations
+
+import jax
+
+from mrmjax import _closed_form as closed_form
+from mrmjax._system import Aux, Params, State, StateField, System
+
+
+def system_for(params: Params) -> System:
+    """The :class:`System` of ``params``: the one place that chooses a field by
+    robot and controller. Controller (29) on planar two-link arms takes the
+    closed form (:mod:`mrmjax._closed_form`, the same field to round-off);
+    everything else the generic pipeline."""
+    if closed_form.applies(params):
+        return closed_form.c29_system(params)
+    generic = StateField(params)
+    return System(state=generic, fixed=generic)
+
+
+def evaluate(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:
+    """The vector field and what it computes on the way: ``(dstate/dt, aux)``
+    (:func:`system_for`'s choice). ``signs`` (N, n_x), if given, holds the
+    observer's ``sgn`` at its values that are not NaN."""
+    return system_for(params).state.rates(state, t, signs)
+
+
+def vector_field(params: Params, state: State, t: jax.Array) -> State:
+    """``dstate/dt = f(params, state, t)`` for the whole network."""
+    return evaluate(params, state, t)[0]
