@@ -20,7 +20,7 @@ from mrmjax._graph import (  # noqa: E402
     Graph, GraphError, complete, consensus_error, from_edges, h_matrix, lambda_min_h, laplacian, make_graph,
     paper_graph, path, random_connected, ring, star, validate)
 from mrmjax._integrate import RK4, Adaptive, rk4_step, spectral_radius  # noqa: E402
-from mrmjax._leader import Circle, LeaderFunction, observer_bounds, paper_circle  # noqa: E402
+from mrmjax._leader import Circle, LeaderFunction, PlaneCircle, observer_bounds, paper_circle, plane_circle  # noqa: E402
 from mrmjax._linalg import sr_inverse  # noqa: E402
 from mrmjax._observer import observer, sign  # noqa: E402
 from mrmjax._rollout import Health, Solution, default_save, rollout, rollout_batch, simulate  # noqa: E402

@@ -1,8 +1,8 @@
 """The virtual leader ``X0(t)`` (spec sections 3 and 8).
 
 A leader is a pytree with a ``derivatives(t, order)`` method returning the
-stack ``[X0, Ẋ0, Ẍ0, ...]`` of shape ``(order + 1, n_x)``. :class:`Circle` has
-them in closed form; :class:`LeaderFunction` wraps any JAX function of ``t``
+stack ``[X0, Ẋ0, Ẍ0, ...]`` of shape ``(order + 1, n_x)``. :class:`Circle` (2-D)
+and :class:`PlaneCircle` (3-D) have them in closed form; :class:`LeaderFunction` wraps any JAX function of ``t``
 and gets them by forward-mode autodiff.
 """
 
@@ -42,6 +42,46 @@ class Circle:
 
 def paper_circle(dtype=jnp.float64) -> Circle:
     return Circle(jnp.asarray([1.0, 1.0], dtype), jnp.asarray(0.5, dtype), jnp.asarray(1.0, dtype), jnp.asarray(0.0, dtype))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PlaneCircle:
+    """A circle in a plane of space: ``X0(t) = center + radius (cos(ω t + φ) u
+    + sin(ω t + φ) v)`` with ``u, v`` orthonormal (3,) axes of the plane
+    (:func:`plane_circle` builds them from its normal)."""
+
+    center: jax.Array
+    radius: jax.Array
+    omega: jax.Array
+    phase: jax.Array
+    u: jax.Array
+    v: jax.Array
+
+    def derivatives(self, t: jax.Array, order: int = 1) -> jax.Array:
+        """``(order + 1, 3)``; for an array ``t``, ``(order + 1, 3) + t.shape``."""
+        theta = self.omega * t + self.phase
+        ex = lambda a: jnp.reshape(a, a.shape + (1,) * jnp.ndim(t))
+        c, s = jnp.cos(theta), jnp.sin(theta)
+        out = [ex(self.center) + self.radius * (ex(self.u) * c + ex(self.v) * s)]
+        for k in range(1, order + 1):  # a quarter turn per derivative, as for Circle
+            c, s = -s, c
+            out.append(self.radius * self.omega**k * (ex(self.u) * c + ex(self.v) * s))
+        return jnp.stack(out)
+
+
+def plane_circle(center, radius, omega, phase, normal=(0.0, 0.0, 1.0), dtype=jnp.float64) -> PlaneCircle:
+    """A :class:`PlaneCircle` about ``normal``: ``u`` is the base x axis projected
+    onto the plane (the y axis where the normal is near x), ``v = n × u``; the
+    circle runs counter-clockwise seen from the tip of ``normal``."""
+    n = np.asarray(normal, float)
+    n = n / np.linalg.norm(n)
+    e = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = e - (e @ n) * n
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    as_ = lambda x: jnp.asarray(x, dtype)
+    return PlaneCircle(as_(center), as_(radius), as_(omega), as_(phase), as_(u), as_(v))
 
 
 @jax.tree_util.register_dataclass

@@ -22,12 +22,12 @@ import numpy as np
 from mrmjax import robots
 from mrmjax._graph import Graph, GraphError, from_edges, validate
 from mrmjax._integrate import RK4, Adaptive
-from mrmjax._leader import Circle
+from mrmjax._leader import Circle, plane_circle
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
-#: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model.
-EMBEDDED = BUILTIN + ("planar2_generic",)
+#: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model, mixed3 a mixed team.
+EMBEDDED = BUILTIN + ("planar2_generic", "mixed3")
 
 #: Defaults for what a file may omit: the paper's gains and arm, spec section 8.
 DEFAULTS: dict[str, Any] = {
@@ -51,12 +51,14 @@ SCHEMA: dict[str, Any] = {
     "extends": _STR, "name": _STR, "description": _STR, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
     "graph": {"n_agents": _INT, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST,
               "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "note": _STR},
-    "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM},
+    "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _NUM, "phase": _NUM, "normal": _LIST},
     "robot": {"model": _STR, "gravity": ANY, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
               "lg1": ANY, "lg2": ANY, "base": _LIST,
               # serial arms (model = "dh" or "urdf"), spec section 9
               "convention": _STR, "table": _LIST, "file": _STR, "base_link": _STR, "tip_link": _STR, "tool": _LIST,
-              "parameters": _STR, "base_map": _LIST, "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL},
+              "parameters": _STR, "base_map": _LIST, "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL,
+              # a mixed team: [[robot.group]] tables, each a robot table with agents, ahat_k, ahat_d
+              "group": _LIST},
     "gains": {k: _NUM for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
@@ -65,6 +67,12 @@ SCHEMA: dict[str, Any] = {
                    "n_power_init": _INT, "max_steps": _INT, "dt": _NUM, "schedule": _LIST, "checkpoint": _BOOL,
                    "locate_switches": _BOOL, "h_switch_min": _NUM},
 }
+
+
+#: A ``[[robot.group]]`` table: a ``[robot]`` table of one model, its agents
+#: (1-based) and their initial estimates (the models' parameter vectors differ).
+GROUP_SCHEMA: dict[str, Any] = {**{k: v for k, v in SCHEMA["robot"].items() if k != "group"},
+                                "agents": _LIST, "ahat_k": _LIST, "ahat_d": _LIST}
 
 
 class ScenarioError(ValueError):
@@ -115,9 +123,16 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
             raise ScenarioError(f"{where}: not valid TOML: {err}") from None
     _check_keys(cfg, SCHEMA, "")
     rob = cfg.get("robot", {})
-    if "file" in rob and not isinstance(source, dict):  # a robot file is relative to the scenario file
-        rob["file"] = str(pathlib.Path(where).parent / rob["file"]) if where not in EMBEDDED else str(
-            importlib.resources.files("mrmjax.scenarios").joinpath(rob["file"]))
+    tables = [rob]
+    for i, grp in enumerate(rob.get("group", [])):
+        if not isinstance(grp, dict):
+            raise ScenarioError(f"{where}: robot.group[{i + 1}] must be a table ([[robot.group]]), got {grp!r}")
+        _check_keys(grp, GROUP_SCHEMA, f"robot.group[{i + 1}].")
+        tables.append(grp)
+    for tab in tables:
+        if "file" in tab and not isinstance(source, dict):  # a robot file is relative to the scenario file
+            tab["file"] = str(pathlib.Path(where).parent / tab["file"]) if where not in EMBEDDED else str(
+                importlib.resources.files("mrmjax.scenarios").joinpath(tab["file"]))
     parent = cfg.pop("extends", None)
     if parent is not None and parent not in EMBEDDED and not isinstance(source, dict):
         sibling = pathlib.Path(where).parent / parent  # a relative path is relative to the extending file
@@ -132,7 +147,8 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
 
 
 def _model(cfg: dict) -> str | None:
-    return cfg.get("robot", {}).get("model")
+    rob = cfg.get("robot", {})
+    return "group" if "group" in rob else rob.get("model")
 
 
 def _check_keys(cfg: dict, schema: dict, prefix: str) -> None:
@@ -184,6 +200,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     defaults = DEFAULTS
     if _model(cfg) in SERIAL_MODELS:  # the paper arm's defaults are not a serial arm's
         defaults = {**DEFAULTS, "robot": {"gravity": False}}
+    elif _model(cfg) == "group":  # each group has its own model
+        defaults = {**DEFAULTS, "robot": {}}
     cfg = _merge(defaults, cfg)
     name = cfg.get("name", pathlib.Path(str(source)).stem if not isinstance(source, dict) else "scenario")
 
@@ -227,40 +245,39 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
 
     # Robot, true parameters per agent.
     r = cfg["robot"]
-    if r["model"] in SERIAL_MODELS:
-        robot = serial_robot(r)
-        ak_nom, ad_nom = (np.asarray(x) for x in robot.nominal_params())
-        body = {"a_k": [ak_nom] * n, "a_d": [ad_nom] * n}
+    init = cfg.get("initial", {})
+    if "group" in r:
+        robot, a_k, a_d, estimates = _mixed_team(r, n, controller, init)
     else:
-        extra = sorted(set(r) & set(SERIAL_KEYS["dh"] + SERIAL_KEYS["urdf"]) - {"model", "gravity", "g", "base"})
-        if r["model"] == "planar2" and extra:
-            raise ScenarioError(f"robot.{extra[0]} applies to model = 'dh' or 'urdf', not 'planar2'")
-        if not isinstance(r["gravity"], bool):
-            raise ScenarioError(f"'robot.gravity' must be a boolean for model 'planar2', got {r['gravity']!r}")
-        try:
-            robot = robots.get(r["model"], gravity=r["gravity"], g=float(r["g"]))
-        except ValueError as err:
-            raise ScenarioError(f"{err}, or a serial arm: {', '.join(SERIAL_MODELS)}") from None
-        body = {}
-        for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
-            arr = _array(r[key], (n,), f"robot.{key}", broadcast_from=())
-            if np.any(arr <= 0):
-                raise ScenarioError(f"robot.{key} must be > 0 for every agent, got {arr.tolist()}")
-            body[key] = arr
-    base = _array(r.get("base", [0.0] * robot.n_x), (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
+        robot, a_k, a_d = _robot_rows(r, n, "robot")
+        estimates = None
+    if "group" in r and "base" in r and any("base" in grp for grp in r["group"]):
+        raise ScenarioError("robot.base and robot.group[i].base: give the bases in one place")
+    if "group" in r and "base" not in r:
+        base = np.zeros((n, robot.n_x))
+        for grp, idx in zip(r["group"], robot.agents):
+            base[list(idx)] = _array(grp.get("base", [0.0] * robot.n_x), (len(idx), robot.n_x),
+                                     f"robot.group[{robot.agents.index(idx) + 1}].base", broadcast_from=(robot.n_x,))
+    else:
+        base = _array(r.get("base", [0.0] * robot.n_x), (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
 
     # Leader.
     lead = cfg["leader"]
     if lead.get("kind", "circle") != "circle":
         raise ScenarioError(f"leader.kind = {lead['kind']!r}: TOML scenarios support 'circle'; "
                             "pass a mrmjax.LeaderFunction in Python for any other trajectory")
-    if robot.n_x != 2:
-        raise ScenarioError(f"robot: a spatial arm has a {robot.n_x}-D task, and TOML scenarios offer only the planar "
-                            "circle leader; build Params in Python with a mrmjax.LeaderFunction of dimension "
-                            f"{robot.n_x}")
-    center = _array(lead["center"], (2,), "leader.center")
+    if robot.n_x not in (2, 3):
+        raise ScenarioError(f"robot: a {robot.n_x}-D task; TOML circle leaders are 2-D or 3-D: build Params in "
+                            f"Python with a mrmjax.LeaderFunction of dimension {robot.n_x}")
+    if robot.n_x == 2 and "normal" in lead:
+        raise ScenarioError("leader.normal applies to a 3-D task (a circle in a plane of space); this task is 2-D")
+    center = _array(lead["center"], (robot.n_x,), "leader.center")
     radius = _positive(lead["radius"], "leader.radius", strict=False)
     omega, phase = float(lead["omega"]), float(lead.get("phase", 0.0))
+    if robot.n_x == 3:
+        normal = _array(lead.get("normal", [0.0, 0.0, 1.0]), (3,), "leader.normal")
+        if not np.linalg.norm(normal) > 0:
+            raise ScenarioError("leader.normal must be a non-zero vector (the normal of the circle's plane)")
 
     # Gains, damping, observer.
     gains = {k: _positive(v, f"gains.{k}", strict=False) for k, v in cfg["gains"].items()}
@@ -269,7 +286,6 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     sign_eps = _positive(cfg["observer"]["sign_eps"], "observer.sign_eps", strict=False)
 
     # Initial state.
-    init = cfg.get("initial", {})
     need = ("vhat",) if controller == "observer" else ("q", "qd", "vhat")
     for key in need:
         if key not in init:
@@ -279,16 +295,17 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     q = _array(init.get("q", q0), (n, robot.n_q), "initial.q")
     qd = _array(init.get("qd", [[0.0] * robot.n_q] * n), (n, robot.n_q), "initial.qd")
     vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat")
-    a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
-    a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
-    if controller != "observer":
+    if estimates is not None:
+        ahat_k, ahat_d = estimates
+    elif controller != "observer":
         for key in ("ahat_k", "ahat_d"):
             if key not in init:
                 raise ScenarioError(f"initial.{key} is missing: the controller's initial estimate (one vector shared "
                                     f"by every agent, or one row per agent); the paper's are ahat_k = [1.1, 0.9], "
                                     f"ahat_d = [4.0, 0.5, 0.5]")
-    ahat_k = _array(init.get("ahat_k", a_k), (n, robot.n_k), "initial.ahat_k", broadcast_from=(robot.n_k,))
-    ahat_d = _array(init.get("ahat_d", a_d), (n, robot.n_d), "initial.ahat_d", broadcast_from=(robot.n_d,))
+    if estimates is None:
+        ahat_k = _array(init.get("ahat_k", a_k), (n, robot.n_k), "initial.ahat_k", broadcast_from=(robot.n_k,))
+        ahat_d = _array(init.get("ahat_d", a_d), (n, robot.n_d), "initial.ahat_d", broadcast_from=(robot.n_d,))
 
     integrator = _integrator(cfg["integrator"])
     if cfg["integrator"].get("locate_switches", False) and sign_eps > 0:
@@ -298,12 +315,103 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     as_ = lambda x: jnp.asarray(x, dtype)
     params = Params(
         graph=Graph(as_(a), as_(b)), gains=Gains(**{k: as_(v) for k, v in gains.items()}),
-        leader=Circle(as_(center), as_(radius), as_(omega), as_(phase)),
+        leader=(Circle(as_(center), as_(radius), as_(omega), as_(phase)) if robot.n_x == 2 else
+                plane_circle(center, radius, omega, phase, normal, dtype)),
         a_k=as_(a_k), a_d=as_(a_d), base=as_(base), w0=as_(w0), mu0=as_(mu0),
         robot=robot, controller=controller, sign_eps=sign_eps)
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)
+
+
+def _robot_rows(r: dict, n: int, where: str):
+    """``(robot, a_k, a_d)`` of ``n`` agents of the model in table ``r``
+    (``where`` names it in errors); the TRUE parameters, one row per agent."""
+    if r.get("model") is None:
+        raise ScenarioError(f"{where}.model is missing: 'planar2', or a serial arm: {', '.join(SERIAL_MODELS)}")
+    if r["model"] in SERIAL_MODELS:
+        try:
+            robot = serial_robot(r)
+        except ScenarioError as err:
+            raise ScenarioError(str(err) if where == "robot" else f"{where}: {err}") from None
+        ak_nom, ad_nom = (np.asarray(x) for x in robot.nominal_params())
+        return robot, np.stack([ak_nom] * n), np.stack([ad_nom] * n)
+    extra = sorted(set(r) & set(SERIAL_KEYS["dh"] + SERIAL_KEYS["urdf"]) - {"model", "gravity", "g", "base"})
+    if r["model"] == "planar2" and extra:
+        raise ScenarioError(f"{where}.{extra[0]} applies to model = 'dh' or 'urdf', not 'planar2'")
+    if not isinstance(r["gravity"], bool):
+        raise ScenarioError(f"'{where}.gravity' must be a boolean for model 'planar2', got {r['gravity']!r}")
+    try:
+        robot = robots.get(r["model"], gravity=r["gravity"], g=float(r["g"]))
+    except ValueError as err:
+        raise ScenarioError(f"{err}, or a serial arm: {', '.join(SERIAL_MODELS)}") from None
+    body = {}
+    for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
+        arr = _array(r[key], (n,), f"{where}.{key}", broadcast_from=())
+        if np.any(arr <= 0):
+            raise ScenarioError(f"{where}.{key} must be > 0 for every agent, got {arr.tolist()}")
+        body[key] = arr
+    a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    return robot, a_k, a_d
+
+
+def _mixed_team(r: dict, n: int, controller: str, init: dict):
+    """``(MixedTeam, a_k, a_d, (ahat_k, ahat_d))`` from ``[[robot.group]]``
+    tables: every agent in exactly one group, one task dimension; the arrays
+    are as wide as the widest model, zero-padded."""
+    extra = sorted(set(r) - {"group", "base"})
+    if extra:
+        raise ScenarioError(f"robot.{extra[0]}: with [[robot.group]] tables, each group describes its model; "
+                            "move the key into the groups (robot.base may stay, for every agent)")
+    for key in ("ahat_k", "ahat_d"):
+        if key in init:
+            raise ScenarioError(f"initial.{key}: a mixed team's models have different parameters; give each "
+                                f"group's {key} in its [[robot.group]] table")
+    groups = r["group"]
+    if not groups:
+        raise ScenarioError("robot.group is empty: give one [[robot.group]] table per model, with its agents")
+    owner, models, agents, rows = {}, [], [], []
+    for gi, grp in enumerate(groups):
+        where = f"robot.group[{gi + 1}]"
+        ids = grp.get("agents")
+        if not (isinstance(ids, list) and ids and all(isinstance(i, int) and not isinstance(i, bool) for i in ids)):
+            raise ScenarioError(f"{where}.agents must list this model's agents (integers 1..{n}), got {ids!r}")
+        for i in ids:
+            if not 1 <= i <= n:
+                raise ScenarioError(f"{where}.agents names agent {i}, outside 1..{n} (graph.n_agents = {n})")
+            if i in owner:
+                raise ScenarioError(f"agent {i} is in robot.group[{owner[i] + 1}] and in {where}: "
+                                    "give every agent exactly one group")
+            owner[i] = gi
+        table = {k: v for k, v in grp.items() if k not in ("agents", "ahat_k", "ahat_d", "base")}
+        if table.get("model") == "planar2":
+            table = _merge({k: v for k, v in DEFAULTS["robot"].items() if k != "base"}, table)
+        robot, a_k, a_d = _robot_rows(table, len(ids), where)
+        if models and robot.n_x != models[0].n_x:
+            raise ScenarioError(f"a team's models must share the task dimension n_x (spec section 9): "
+                                f"robot.group[1] has n_x = {models[0].n_x}, {where} has n_x = {robot.n_x}")
+        est = []
+        for key, width, true in (("ahat_k", robot.n_k, a_k), ("ahat_d", robot.n_d, a_d)):
+            if key not in grp and controller != "observer":
+                raise ScenarioError(f"{where}.{key} is missing: this model's initial estimate, {width} numbers "
+                                    f"(shared by its agents) or one row per agent")
+            est.append(_array(grp.get(key, true), (len(ids), width), f"{where}.{key}", broadcast_from=(width,)))
+        models.append(robot)
+        agents.append(tuple(i - 1 for i in ids))
+        rows.append((a_k, a_d, *est))
+    missing = sorted(set(range(1, n + 1)) - set(owner))
+    if missing:
+        raise ScenarioError(f"agents {missing} are in no robot.group: give every agent exactly one group")
+    team = robots.MixedTeam(tuple(models), tuple(agents))
+    out = []
+    for k, width in enumerate((team.n_k, team.n_d, team.n_k, team.n_d)):
+        per_agent = [None] * n
+        for idx, row in zip(agents, rows):
+            for j, i in enumerate(idx):
+                per_agent[i] = row[k][j]
+        out.append(team.pad(per_agent, width))
+    return team, out[0], out[1], (out[2], out[3])
 
 
 SERIAL_MODELS = ("dh", "urdf", "mjcf")

@@ -27,6 +27,7 @@ from mrmjax._controller import filtered_velocity_law, forward_dynamics, measured
 from mrmjax._graph import Graph, consensus_error
 from mrmjax._linalg import sr_inverse
 from mrmjax._observer import observer, switching_gain as _switching_gain, switching_rates
+from mrmjax.robots.team import per_agent
 
 CONTROLLERS = ("observer", "c29", "c43")
 GAIN_NAMES = ("k1", "k2", "k3", "k4", "k5", "k6", "alpha", "gamma1", "gamma2", "gamma3", "gamma4", "lambda1")
@@ -75,7 +76,7 @@ class Params:
         controllers never read them.
       base: (N, n_x) known base offsets of the arms.
       w0, mu0: singularity-robust inverse (spec section 6).
-      robot: the robot model (static).
+      robot: the robot model, or a :class:`~mrmjax.robots.MixedTeam` (static).
       controller: ``"observer"`` (plant frozen), ``"c29"`` or ``"c43"`` (static).
       sign_eps: 0 for the exact ``sgn``; > 0 for ``tanh(x/eps)`` (static).
     """
@@ -137,9 +138,8 @@ class Aux:
 
 def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
     """Task-space position and velocity with the TRUE kinematics, Eqs. (4)-(5)."""
-    robot = params.robot
-    x = jax.vmap(robot.forward_kinematics)(state.q, params.a_k) + params.base
-    j = jax.vmap(robot.jacobian)(state.q, params.a_k)
+    x = per_agent(params.robot, lambda r, q, ak: r.forward_kinematics(q, ak), state.q, params.a_k) + params.base
+    j = per_agent(params.robot, lambda r, q, ak: r.jacobian(q, ak), state.q, params.a_k)
     return x, jnp.einsum("nij,nj->ni", j, state.qd)
 
 
@@ -181,27 +181,27 @@ def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> 
 
     zeros = jax.tree.map(jnp.zeros_like, state)
     if params.controller == "observer":
-        w = jax.vmap(lambda q, ak: sr_inverse(robot.jacobian(q, ak), params.w0, params.mu0)[1])(state.q, state.ahat_k)
+        w = per_agent(robot, lambda r, q, ak: sr_inverse(r.jacobian(q, ak), params.w0, params.mu0)[1], state.q, state.ahat_k)
         return zeros.replace(vhat=dvhat, xi=dxi), Aux(jnp.zeros_like(state.q), w)
 
     x, xdot = measure(params, state)
     e = consensus_error(graph, x, x0)
     if params.controller == "c29":
         de = consensus_error(graph, xdot, xd0)
-        law = lambda *a: measured_velocity_law(robot, g, params.w0, params.mu0, *a)
-        tau, dak, dad, w = jax.vmap(law)(state.q, state.qd, state.vhat, dvhat, state.ahat_k, state.ahat_d, e, de, xdot)
+        law = lambda r, *a: measured_velocity_law(r, g, params.w0, params.mu0, *a)
+        tau, dak, dad, w = per_agent(robot, law, state.q, state.qd, state.vhat, dvhat, state.ahat_k, state.ahat_d, e, de, xdot)
         extra = {}
     elif params.controller == "c43":
-        jhat = jax.vmap(robot.jacobian)(state.q, state.ahat_k)
+        jhat = per_agent(robot, lambda r, q, ak: r.jacobian(q, ak), state.q, state.ahat_k)
         e_hat_dot = consensus_error(graph, jnp.einsum("nij,nj->ni", jhat, state.qd), xd0)
-        law = lambda *a: filtered_velocity_law(robot, g, params.w0, params.mu0, *a)
-        tau, dak, dad, dz, dw, qdd_mr, w = jax.vmap(law)(
-            state.q, state.qd, x, state.vhat, dvhat, state.ahat_k, state.ahat_d, state.z, state.W, state.qd_mr, e, e_hat_dot)
+        law = lambda r, *a: filtered_velocity_law(r, g, params.w0, params.mu0, *a)
+        tau, dak, dad, dz, dw, qdd_mr, w = per_agent(
+            robot, law, state.q, state.qd, x, state.vhat, dvhat, state.ahat_k, state.ahat_d, state.z, state.W, state.qd_mr, e, e_hat_dot)
         extra = dict(z=dz, W=dw, qd_mr=qdd_mr)
     else:
         raise ValueError(f"controller {params.controller!r} is unknown; choose one of {CONTROLLERS}")
 
-    qdd = jax.vmap(lambda q, qd, tau_, ad: forward_dynamics(robot, q, qd, tau_, ad))(state.q, state.qd, tau, params.a_d)
+    qdd = per_agent(robot, forward_dynamics, state.q, state.qd, tau, params.a_d)
     deriv = zeros.replace(q=state.qd, qd=qdd, vhat=dvhat, xi=dxi, ahat_d=dad, ahat_k=dak, **extra)
     return deriv, Aux(tau, w)
 
@@ -322,6 +322,6 @@ def _filters_at_start(params: Params, s: State, t0: jax.Array) -> State:
     x, _ = measure(params, s)
     x0 = params.leader.derivatives(t0, 0)[0]
     e = consensus_error(params.graph, x, x0)
-    qd_mr = jax.vmap(lambda q_, ak, v, e_: reference_velocity(robot, q_, ak, v, e_, params.gains.k5, params.w0, params.mu0)[0])(
-        s.q, s.ahat_k, s.vhat, e)
+    qd_mr = per_agent(robot, lambda r, q_, ak, v, e_: reference_velocity(r, q_, ak, v, e_, params.gains.k5, params.w0,
+                                                                          params.mu0)[0], s.q, s.ahat_k, s.vhat, e)
     return s.replace(z=x, qd_mr=qd_mr)

@@ -31,3 +31,25 @@ def test_circle_derivatives_broadcast_over_array_t():
     # The quarter-turn recursion is the k-th derivative of cos and sin.
     t = jnp.asarray(0.7)
     np.testing.assert_allclose(c.derivatives(t, 4)[4], 0.5 * jnp.stack([jnp.cos(t), jnp.sin(t)]), atol=1e-15)
+
+
+def test_plane_circle_in_its_plane_and_its_derivatives():
+    """A circle in a tilted plane: every point at ``radius`` from the centre
+    in the plane ⟂ normal, counter-clockwise seen from the normal, and its
+    derivatives (also over an array ``t``) those of autodiff; with normal z it
+    is the planar circle with z = centre z."""
+    n = np.array([0.3, -0.2, 1.0])
+    c = mrmjax.plane_circle([0.4, 0.1, 0.5], 0.2, 1.3, 0.4, n)
+    ts = jnp.linspace(0.0, 5.0, 7)
+    x = c.derivatives(ts, 1)
+    rel = x[0] - c.center[:, None]
+    np.testing.assert_allclose(np.linalg.norm(rel, axis=0), 0.2, rtol=1e-14)
+    np.testing.assert_allclose(n @ np.asarray(rel), 0.0, atol=1e-14)
+    assert np.all(np.cross(rel.T, x[1].T) @ n > 0)
+    fn = lambda t: c.center + 0.2 * (jnp.cos(1.3 * t + 0.4) * c.u + jnp.sin(1.3 * t + 0.4) * c.v)
+    both = jax.jit(lambda t: (c.derivatives(t, 4), mrmjax.LeaderFunction(fn).derivatives(t, 4)))(jnp.asarray(0.9))
+    np.testing.assert_allclose(*both, atol=1e-13)
+    np.testing.assert_allclose(c.derivatives(ts, 2)[:, :, 3], c.derivatives(ts[3], 2), atol=1e-15)
+    flat = mrmjax.plane_circle([1.0, 1.0, 0.3], 0.5, 1.0, 0.0)
+    np.testing.assert_allclose(flat.derivatives(jnp.asarray(0.7), 3)[:, :2], mrmjax.paper_circle().derivatives(jnp.asarray(0.7), 3),
+                               atol=1e-15)

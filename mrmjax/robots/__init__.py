@@ -2,7 +2,8 @@
 :class:`mrmjax.robots.Robot`; :func:`get` looks one up by its scenario name.
 
 Any serial arm with revolute joints: :func:`from_dh` (a DH table) and
-:func:`from_urdf` (a URDF chain), :func:`from_mjcf` (an MJCF chain, a subset) build a :class:`SerialArm` (spec section 9).
+:func:`from_urdf` (a URDF chain), :func:`from_mjcf` (an MJCF chain, a subset) build a :class:`SerialArm` (spec section 9);
+a :class:`MixedTeam` mixes models of one task dimension in one team.
 """
 
 from mrmjax.robots._base import Robot
@@ -10,6 +11,7 @@ from mrmjax.robots.planar2 import PlanarTwoLink
 from mrmjax.robots.serial import ModelError, SerialArm, base_parameters, from_dh
 from mrmjax.robots.urdf import from_urdf
 from mrmjax.robots.mjcf import from_mjcf
+from mrmjax.robots.team import MixedTeam
 
 MODELS = {"planar2": PlanarTwoLink}
 
@@ -21,5 +23,5 @@ def get(name: str, **options) -> Robot:
     return MODELS[name](**options)
 
 
-__all__ = ["Robot", "PlanarTwoLink", "SerialArm", "ModelError", "MODELS", "base_parameters", "from_dh", "from_mjcf", "from_urdf",
+__all__ = ["Robot", "PlanarTwoLink", "SerialArm", "MixedTeam", "ModelError", "MODELS", "base_parameters", "from_dh", "from_mjcf", "from_urdf",
            "get"]
