@@ -11,6 +11,7 @@ import jax
 
 from mrmjax import _closed_form as closed_form
 from mrmjax._system import Aux, Params, State, StateField, System
+from mrmjax.robots import PlanarTwoLink
 
 
 def system_for(params: Params) -> System:
@@ -20,7 +21,9 @@ def system_for(params: Params) -> System:
     everything else the generic pipeline."""
     if closed_form.applies(params):
         return closed_form.c29_system(params)
-    generic = StateField(params)
+    # The paper's hand-derived arm is cheap to compile; a general model's field
+    # is large, so an adaptive step holds it once, its stages in a loop.
+    generic = StateField(params, unroll=isinstance(params.robot, PlanarTwoLink))
     return System(state=generic, fixed=generic)
 
 

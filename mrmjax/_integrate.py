@@ -139,16 +139,20 @@ _DP_E = tuple(b - b4 for b, b4 in zip(_DP_B, (5179 / 57600, 0.0, 7571 / 16695, 3
                                                187 / 2100, 1 / 40)))
 
 
-def dp5_step(f, y, t, h):
+def dp5_step(f, y, t, h, unroll: bool = True):
     """One Dormand–Prince step: ``(y5, y5 − y4, aux at (y, t))``."""
     k1, aux = f(y, t)
-    y1, e = _dp5_from(f, y, t, h, k1)
+    y1, e = _dp5_from(f, y, t, h, k1, unroll)
     return y1, e, aux
 
 
-def _dp5_from(f, y, t, h, k1):
+def _dp5_from(f, y, t, h, k1, unroll: bool = True):
     """Dormand–Prince over ``h`` from ``y`` at ``t`` whose first stage ``k1`` is
-    known: ``(y5, y5 − y4)``."""
+    known: ``(y5, y5 − y4)``. ``unroll=False`` evaluates the six further
+    stages in a loop, so the compiled program holds ``f`` once, not six
+    times (the same step to round-off: compile time for an expensive ``f``)."""
+    if not unroll:
+        return _dp5_looped(f, y, t, h, k1)
     ks = [k1]
     for c, row in zip(_DP_C[1:], _DP_A[1:]):
         yi = y
@@ -160,7 +164,23 @@ def _dp5_from(f, y, t, h, k1):
     return _axpy(h, comb(_DP_B), y), jax.tree.map(lambda e: h * e, comb(_DP_E))
 
 
-def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_floor=0.0):
+def _dp5_looped(f, y, t, h, k1):
+    """:func:`_dp5_from` with the stages as a ``fori_loop`` over a stacked (7, ...) buffer."""
+    a = jnp.asarray([row + (0.0,) * (6 - len(row)) for row in _DP_A[1:]], jnp.result_type(h))  # (6, 6)
+    c = jnp.asarray(_DP_C[1:], jnp.result_type(h))
+    ks = jax.tree.map(lambda k: jnp.zeros((7,) + k.shape, k.dtype).at[0].set(k), k1)
+
+    def stage(i, ks):
+        yi = jax.tree.map(lambda yy, kk: yy + h * jnp.tensordot(a[i], kk[:6], axes=1), y, ks)
+        ki = f(yi, t + c[i] * h)[0]
+        return jax.tree.map(lambda kk, k: kk.at[i + 1].set(k), ks, ki)
+
+    ks = jax.lax.fori_loop(0, 6, stage, ks)
+    comb = lambda w: jax.tree.map(lambda kk: jnp.tensordot(jnp.asarray(w, kk.dtype), kk, axes=1), ks)
+    return _axpy(h, comb(_DP_B), y), jax.tree.map(lambda e: h * e, comb(_DP_E))
+
+
+def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_floor=0.0, unroll: bool = True):
     """One Dormand–Prince step that ends at the observer's first sign switch
     inside it and holds every sign over the step, or its Filippov value where
     the observer slides (the adaptive counterpart of :func:`switched_rk4_step`).
@@ -187,7 +207,7 @@ def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_flo
     resolution of ``t``) is not located but sampled at the stages.
 
     ``f(y, t, signs)`` holds the sign at the values of ``signs`` (shaped like
-    ``σ``) that are not NaN. ``mode = (pending, sliding)``: the held values
+    ``σ``) that are not NaN; ``unroll`` as in :func:`_dp5_from`. ``mode = (pending, sliding)``: the held values
     (NaN: none) and the sliding mask, both shaped like ``σ``. One trajectory:
     vmap it for a batch.
 
@@ -233,7 +253,7 @@ def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_flo
     # Not located, or a sign 0 held (v̄ = 0 with nowhere to go): sampled at the stages.
     signs = unflat(jnp.where((c & ~located & (r < h_taken)) | ((u == 0) & ~still), jnp.nan, u))
     k1, aux = f(y, t, signs)
-    y1, e = _dp5_from(lambda y_, t_: f(y_, t_, signs), y, t, h_taken, k1)
+    y1, e = _dp5_from(lambda y_, t_: f(y_, t_, signs), y, t, h_taken, k1, unroll)
     # Every component whose zero is the step's end (to round-off: symmetric teams switch together) flips.
     tie = 64 * jnp.finfo(dtype).eps * h_taken
     ends = located & (r <= h_taken + tie) & (h_sw <= h)

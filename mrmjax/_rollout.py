@@ -253,14 +253,14 @@ def _spectral(field: Field, located, params, state0, n_int, save_every, opts: Ad
         pending0 = jnp.zeros((), dtype)
 
         def step(y, t, h, pending):
-            y1, e, aux = dp5_step(f, y, t, h)
+            y1, e, aux = dp5_step(f, y, t, h, field.unroll)
             return y1, e, aux, h, pending
     else:
         # A located step never shorter than t resolves (float32 at t = 20 s: 16 eps t ≈ 4e-5).
         h_floor = 16 * eps * horizon
         gain = field.switching_gain(state0)
         step = lambda y, t, h, mode: located_dp5_step(f, switches, gain, y, t, h, mode,
-                                                      max(opts.h_switch_min, h_floor), h_floor)
+                                                      max(opts.h_switch_min, h_floor), h_floor, field.unroll)
         # Where some v̄ starts exactly at 0, hold the sign it moves towards: that of σ̇ (which does not
         # depend on the signs), or where σ̇ = 0 too, of σ̈ with sgn(0) = 0 (Simulation 1 (b), agent 4).
         s0, s1, s2 = switches(state0, jnp.asarray(0.0, dtype), None)

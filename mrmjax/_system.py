@@ -241,6 +241,9 @@ class Field(Protocol):
         """The part of ``y`` that an adaptive error test controls (all but the
         observer's ``v̂, ξ``, spec section 7)."""
 
+    #: Whether an adaptive step traces its stages apart (else in a loop).
+    unroll: bool
+
 
 @dataclasses.dataclass(frozen=True)
 class StateField:
@@ -248,10 +251,13 @@ class StateField:
 
     ``evaluate(params, state, t, signs) -> (dstate, aux)`` is the vector field
     (default: the generic pipeline :func:`mrmjax._system.evaluate_generic`); the
-    switching functions are the observer's (robot-independent)."""
+    switching functions are the observer's (robot-independent). ``unroll``:
+    whether an adaptive step traces its stages apart (False: in a loop, one
+    copy of an expensive field in the compiled program)."""
 
     params: Params
     evaluate: Callable = evaluate_generic
+    unroll: bool = True
 
     def to_y(self, state):
         return state

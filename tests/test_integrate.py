@@ -178,3 +178,22 @@ def test_default_adaptive_converges_on_simulation_1_before_3_s():
 
     ref = run(mrmjax.RK4(dt=5e-5, locate_switches=True))
     assert np.abs(run(mrmjax.Adaptive()) - ref).max() < 1e-5
+
+
+def test_dp5_stages_in_a_loop_equal_the_unrolled_step():
+    """``unroll=False`` (a general robot's adaptive step: its field traced once)
+    is the same Dormand–Prince step as the unrolled one, to round-off, on a
+    pytree field whose every stage matters (y' = A y + sin 3t, w' = -w u_1), with
+    an embedded error estimate of order h^5."""
+    from mrmjax._integrate import dp5_step
+    a = jnp.array([[-0.3, 2.0], [-1.1, -0.2]])
+    f = lambda y, t: ({"u": a @ y["u"] + jnp.sin(3 * t), "w": -y["w"] * y["u"][0]}, None)
+    y0 = {"u": jnp.array([0.7, -0.4]), "w": jnp.array([1.3])}
+    both = jax.jit(lambda h: [dp5_step(f, y0, 0.2, h, unroll)[:2] for unroll in (True, False)])
+    errs = []
+    for h in (0.2, 0.1):
+        (y1, e1), (y2, e2) = both(jnp.asarray(h))
+        for x, z in zip(jax.tree.leaves((y1, e1)), jax.tree.leaves((y2, e2))):
+            np.testing.assert_allclose(x, z, rtol=1e-14, atol=1e-15)
+        errs.append(float(jnp.max(jnp.abs(e1["u"]))))
+    assert 16 < errs[0] / errs[1] < 64  # the embedded estimate is O(h^5)
