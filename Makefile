@@ -26,6 +26,7 @@ test-fast: $(BIN)/.installed
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/run.py
 	$(BIN)/python benchmarks/sweep_small.py
+	$(BIN)/python benchmarks/generic_path.py
 
 bench-sweep: $(BIN)/.installed
 	$(BIN)/python benchmarks/sweep_small.py

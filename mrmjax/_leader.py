@@ -29,15 +29,22 @@ class Circle:
 
     def derivatives(self, t: jax.Array, order: int = 1) -> jax.Array:
         """``(order + 1, 2)``; for an array ``t``, ``(order + 1, 2) + t.shape``."""
-        theta = self.omega * t + self.phase
         center = jnp.reshape(self.center, self.center.shape + (1,) * jnp.ndim(t))
-        c, s = jnp.cos(theta), jnp.sin(theta)
-        out = [center + self.radius * jnp.stack([c, s])]
-        # d^k/dt^k [cos, sin](θ) = ω^k [cos, sin](θ + k π/2): the pair rotates by a quarter turn each time.
-        for k in range(1, order + 1):
-            c, s = -s, c
-            out.append(self.radius * self.omega**k * jnp.stack([c, s]))
-        return jnp.stack(out)
+        out = _turns(self, t, order)
+        return jnp.stack([center + out[0]] + out[1:])
+
+
+def _turns(circle, t, order: int) -> list:
+    """``[r [cos, sin](θ), r ω [cos, sin](θ + π/2), ...]``, ``θ = ω t + φ``, each
+    ``(2,) + t.shape``: d^k/dt^k [cos, sin](θ) = ω^k [cos, sin](θ + k π/2), the
+    pair turning a quarter turn each time."""
+    theta = circle.omega * t + circle.phase
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    out = [circle.radius * jnp.stack([c, s])]
+    for k in range(1, order + 1):
+        c, s = -s, c
+        out.append(circle.radius * circle.omega**k * jnp.stack([c, s]))
+    return out
 
 
 def paper_circle(dtype=jnp.float64) -> Circle:
@@ -60,14 +67,9 @@ class PlaneCircle:
 
     def derivatives(self, t: jax.Array, order: int = 1) -> jax.Array:
         """``(order + 1, 3)``; for an array ``t``, ``(order + 1, 3) + t.shape``."""
-        theta = self.omega * t + self.phase
         ex = lambda a: jnp.reshape(a, a.shape + (1,) * jnp.ndim(t))
-        c, s = jnp.cos(theta), jnp.sin(theta)
-        out = [ex(self.center) + self.radius * (ex(self.u) * c + ex(self.v) * s)]
-        for k in range(1, order + 1):  # a quarter turn per derivative, as for Circle
-            c, s = -s, c
-            out.append(self.radius * self.omega**k * (ex(self.u) * c + ex(self.v) * s))
-        return jnp.stack(out)
+        out = [ex(self.u) * cs[0] + ex(self.v) * cs[1] for cs in _turns(self, t, order)]
+        return jnp.stack([ex(self.center) + out[0]] + out[1:])
 
 
 def plane_circle(center, radius, omega, phase, normal=(0.0, 0.0, 1.0), dtype=jnp.float64) -> PlaneCircle:

@@ -1,0 +1,69 @@
+"""The generic (autodiff-regressor) path against the closed form: compile time
+and RK4 throughput of a batch of teams, per embedded scenario (issue 11 item 7).
+
+For each scenario and dtype: one RK4 rollout of ``--steps`` steps of 25 µs from t = 0 over
+a batch of ``--batch`` perturbed teams (``mrmjax.rollout_batch``: the closed
+form's batch-minor path for sim2, ``vmap`` of the generic field otherwise),
+compiled apart from the run; agent-steps/s from the median of repeats, XLA's
+flops per agent-step. ``python benchmarks/generic_path.py [--batch 4096]``
+writes ``benchmarks/generic_path.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import _common as C  # noqa: E402
+
+import mrmjax  # noqa: E402
+
+HERE = pathlib.Path(__file__).parent
+SCENARIOS = ("sim2", "planar2_generic", "mixed3")
+
+
+def measure(name: str, dtype, batch: int, steps: int, repeats: int) -> dict:
+    sc = mrmjax.load_scenario(name, dtype=dtype)
+    states = C.perturbed(sc.state0, batch)
+    h = 2.5e-5  # the stiff start's step: every member stays finite from t = 0
+    integ = mrmjax.RK4(dt=h)
+    fn = lambda p, s: mrmjax.rollout_batch(p, s, steps * h, save_every=steps * h, integrator=integ,
+                                           save=C.x_save).final.q
+    compiled, compile_s = C.compile_fn(fn, sc.params, states)
+    tm = C.time_call(compiled, sc.params, states, repeats=repeats)
+    agent_steps = batch * sc.params.n_agents * steps
+    flops = C.flops_of(compiled)
+    return dict(scenario=name, dtype=jnp.dtype(dtype).name, batch=batch, n_agents=sc.params.n_agents, steps=steps,
+                compile_s=round(compile_s, 2), seconds=tm, agent_steps_per_s=agent_steps / tm["median"],
+                flops_per_agent_step=None if flops is None else flops / agent_steps,
+                path="closed form" if mrmjax.system_for(sc.params).batched else "generic")
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
+    ap.add_argument("--dtypes", nargs="*", default=["float32", "float64"])
+    ap.add_argument("--out", default=str(HERE / "generic_path.json"))
+    args = ap.parse_args(argv)
+    rows = []
+    for name in args.scenarios:
+        for dname in args.dtypes:
+            r = measure(name, getattr(jnp, dname), args.batch, args.steps, args.repeats)
+            rows.append(r)
+            print(f"{name:>16} {dname}: compile {r['compile_s']:.1f} s, {r['agent_steps_per_s']:.3g} agent-steps/s "
+                  f"({r['path']}), {r['flops_per_agent_step'] or float('nan'):.3g} flops/agent-step", flush=True)
+    res = dict(machine=C.machine(), rows=rows)
+    C.write_json(pathlib.Path(args.out), res)
+    return res
+
+
+if __name__ == "__main__":
+    main()
