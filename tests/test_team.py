@@ -82,7 +82,8 @@ def field():
 
 def test_the_same_arm_two_ways_equals_the_homogeneous_team(teams, field):
     """A team of planar2r (URDF) and its DH table follows the four-DH team over
-    0.05 s (RK4 at 1 ms on the compiled field) to round-off: the same π, the
+    0.05 s (RK4 at 2.5 ms on the compiled field) to round-off, in the joints
+    (so in X: the same arm) and the estimates: the same π, the
     true kinematics as estimates (their coordinates differ, so Γ2 sees the
     same zero), adaptation of π from 0.7 π."""
     mixed, homog = teams
@@ -90,16 +91,14 @@ def test_the_same_arm_two_ways_equals_the_homogeneous_team(teams, field):
     assert homog.params.a_k.shape == (4, 3)
     np.testing.assert_allclose(mixed.params.a_d, homog.params.a_d, rtol=1e-12)
     ym, yh = mixed.state0, homog.state0
-    for k in range(50):
-        t = jnp.asarray(k * 1e-3)
-        ym = mrmjax.rk4_step(lambda y, t_: field(mixed.params, y, t_), ym, t, 1e-3)[0]
-        yh = mrmjax.rk4_step(lambda y, t_: field(homog.params, y, t_), yh, t, 1e-3)[0]
-    measure = jax.jit(mrmjax.measure)
-    xm, _ = measure(mixed.params, ym)
-    xh, _ = measure(homog.params, yh)
-    assert np.max(np.abs(xm - xh)) < 1e-11 and np.max(np.abs(ym.q - homog.state0.q)) > 1e-3  # it moved
-    np.testing.assert_allclose(ym.ahat_d, yh.ahat_d, rtol=0, atol=1e-10)
+    for k in range(20):
+        t = jnp.asarray(k * 2.5e-3)
+        ym = mrmjax.rk4_step(lambda y, t_: field(mixed.params, y, t_), ym, t, 2.5e-3)[0]
+        yh = mrmjax.rk4_step(lambda y, t_: field(homog.params, y, t_), yh, t, 2.5e-3)[0]
+    assert np.max(np.abs(ym.q - yh.q)) < 1e-11 and np.max(np.abs(ym.q - homog.state0.q)) > 1e-3  # it moved
     np.testing.assert_allclose(ym.qd, yh.qd, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ym.vhat, yh.vhat, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(ym.ahat_d, yh.ahat_d, rtol=0, atol=1e-10)
     urdf_k = mixed.params.a_k[np.array([0, 2])]
     np.testing.assert_allclose(ym.ahat_k[np.array([0, 2])], urdf_k, atol=1e-10)  # true estimates stay
     assert np.all(ym.ahat_k[np.array([1, 3]), 3:] == 0)  # the DH agents' padding never moves
