@@ -15,12 +15,12 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from mrmjax import _closed_form as closed_form
-from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, located_dp5_step, rk4_step, segments,
-                               spectral_radius, switched_rk4_step, tree_finite, tree_norm)
 from mrmjax._controller import saturate
+from mrmjax._field import system_for
 from mrmjax._graph import SwitchingGraph
-from mrmjax._system import Params, State, evaluate, measure, observer_switching, switching, switching_gain
+from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, fusion_barrier, located_dp5_step, rk4_step,
+                               segments, spectral_radius, switched_rk4_step, tree_finite, tree_norm)
+from mrmjax._system import Params, State, measure
 
 
 @jax.tree_util.register_dataclass
@@ -76,7 +76,7 @@ def default_save(params: Params, state: State, t: jax.Array) -> dict:
     ``tau_applied`` (what the plant receives)."""
     lead = params.leader.derivatives(t, 1)
     x, _ = measure(params, state)
-    _, aux = evaluate(params, state, t)
+    _, aux = system_for(params).state.rates(state, t)
     out = dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=aux.tau,
                vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
     if params.tau_max is not None:
@@ -123,39 +123,28 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     """
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))
-    n = params.n_agents
     first = save(_in_force(params, 0.0), state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
-        # The closed-form hot path integrates the state as separate columns
-        # (structure of arrays); `save` and the result still see a State.
-        hot = closed_form.applies(params)
-        as_state = (lambda y: closed_form.pack(y, state0)) if hot else (lambda y: y)
-        y0 = closed_form.unpack(state0) if hot else state0
-        one = lambda tree: jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
+        layout = system_for(params).fixed  # the layout does not depend on the graph in force
 
         def fields(t_mid):
             p = _in_force(params, t_mid)
-            if hot:
-                f = lambda y, t, signs=None: closed_form.c29_rates(p, y, t, signs=signs)
-                sw = lambda y, dy, t: closed_form.c29_switching(p, y, dy, t)
-            else:
-                f = lambda y, t, signs=None: evaluate(p, y, t, signs)
-                sw = lambda y, dy, t: switching(p, y, dy, t)
-            return f, lambda y, t: save(p, as_state(y), t), _switches(p, integrator, sw, one)
+            field = system_for(p).fixed
+            return field, lambda y, t: save(p, field.to_state(y, state0), t)
 
-        y, stats, saved, counts = _fixed_steps(fields, y0, (n,), horizon, save_every, integrator, first, dtype,
-                                               params.tau_max)
-        y = as_state(y)
+        y, stats, saved, counts = _fixed_steps(fields, layout.to_y(state0), horizon, save_every, integrator, first,
+                                               dtype, _locates(params, integrator), params.tau_max)
+        y = layout.to_state(y, state0)
     elif isinstance(integrator, Adaptive):
         located = integrator.locate_switches and params.sign_eps == 0.0
 
         def fields(t_mid):
             p = _in_force(params, t_mid)
-            f = lambda y, t, signs=None: evaluate(p, y, t, signs)
-            return p, f, (lambda y, t, signs: observer_switching(p, y, t, signs)) if located else None
+            return p, system_for(p).state
 
-        y, stats, saved, counts = _spectral(fields, params, state0, n_int, save_every, integrator, save, first, dtype)
+        y, stats, saved, counts = _spectral(fields, located, params, state0, n_int, save_every, integrator,
+                                            save, first, dtype)
     else:
         raise TypeError(f"integrator must be RK4 or Adaptive, got {type(integrator).__name__}")
 
@@ -179,41 +168,46 @@ def _in_force(params: Params, t) -> Params:
     return params.replace(graph=params.graph.active(t))
 
 
-def _switches(params, integrator: RK4, sw, per_member):
-    """``(switching, per_member)`` for :func:`switched_rk4_step` where the
-    integrator locates the observer's switches and the sign is exact; else None."""
-    return (sw, per_member) if integrator.locate_switches and params.sign_eps == 0.0 else None
+def _locates(params, integrator: RK4) -> bool:
+    """Whether fixed steps locate the observer's switches (:func:`switched_rk4_step`):
+    asked for, and the sign exact."""
+    return integrator.locate_switches and params.sign_eps == 0.0
 
 
-def _fixed_steps(fields, y0, w_shape, horizon, save_every, integrator: RK4, first, dtype, tau_max=None):
+def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype, located=False, tau_max=None):
     """The RK4 plan of :func:`segments` as scans over save intervals of scans
-    over steps: ``(y, (min_w, peak, saturated time), saved, counts)``.
+    over steps from ``y0`` (the fields' layout): ``(y, (min_w, peak, saturated
+    time), saved, counts)``.
 
-    ``fields(t) -> (f, save_at, switches)`` with the graph in force at ``t``
-    (the middle of a save interval): ``f(y, t, signs=None)`` the field,
-    ``save_at(y, t)`` records a sample, with ``switches = (switching,
-    per_member)`` every step is a :func:`switched_rk4_step`. ``w_shape`` is
-    the shape of ``aux.w``, ``tau_max`` laid out like ``aux.tau`` (or None)."""
+    ``fields(t) -> (field, save_at)`` with the graph in force at ``t`` (the
+    middle of a save interval): the :class:`~mrmjax._system.Field` integrated
+    there, and ``save_at(y, t)``, which records a sample. With ``located``
+    every step is a :func:`switched_rk4_step`. ``tau_max`` is laid out like
+    ``aux.tau`` (or None)."""
     inf = jnp.asarray(jnp.inf, dtype)
 
-    def stepper(f, switches):
+    def stepper(field):
         # With checkpointing, each RK4 step is rematerialised too: the backward
         # pass keeps one state per step of the interval it is in, not every
         # stage's intermediates.
-        if switches is None:
-            step = lambda y, t, h: rk4_step(f, y, t, h, closed_form.fusion_barrier)
+        f = field.rates
+        if located:
+            step = lambda y, t, h: switched_rk4_step(f, field.switching, field.per_member, y, t, h, fusion_barrier)
         else:
-            step = lambda y, t, h: switched_rk4_step(f, *switches, y, t, h, closed_form.fusion_barrier)
+            step = lambda y, t, h: rk4_step(f, y, t, h, fusion_barrier)
         return jax.checkpoint(step) if integrator.checkpoint else step
-    y, stats, steps, min_h, chunks = y0, (jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype)), 0, inf, []
+
+    w_shape = fields(jnp.asarray(0.0, dtype))[0].agent_shape(y0)
+    stats = (jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
+    y, steps, min_h, chunks = y0, 0, inf, []
     offset = 0
     for n_seg, n_sub, h in segments(integrator, horizon, save_every):
         h_arr = jnp.asarray(h, dtype)
 
         def interval(carry, k, n_sub=n_sub, h_arr=h_arr):
             t_k = k * jnp.asarray(save_every, dtype)
-            f, save_at, switches = fields(t_k + 0.5 * jnp.asarray(save_every, dtype))
-            step = stepper(f, switches)
+            field, save_at = fields(t_k + 0.5 * jnp.asarray(save_every, dtype))
+            step = stepper(field)
 
             def sub(c, j):
                 y, (mw, pt, st) = c
@@ -255,36 +249,36 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     ``states`` (and of every ``params`` leaf with ``batch_params``); every leaf
     of the :class:`Solution` has that leading batch axis.
 
-    Controller (29) on planar arms with :class:`RK4` takes the hot path with
-    the batch as the MINOR axis of every column, ``(N, B)``, so element-wise
-    loops run over the batch, not over the N agents; the results equal
-    ``vmap(rollout)`` to round-off. Anything else is ``vmap(rollout)``.
+    With :class:`RK4`, a network whose :class:`~mrmjax._system.System` has a
+    batch-minor field (controller (29) on planar arms: the closed-form hot
+    path) integrates the batch as the MINOR axis of every column, ``(N, B)``,
+    so element-wise loops run over the batch, not over the N agents; the
+    results equal ``vmap(rollout)`` to round-off. Anything else is
+    ``vmap(rollout)``.
     """
     p_axis = 0 if batch_params else None
     one = lambda p, s: rollout(p, s, horizon, save_every=save_every, integrator=integrator, save=save)
-    if not (isinstance(integrator, RK4) and closed_form.applies(params)):
+    system = system_for(params)
+    if not (isinstance(integrator, RK4) and system.batched is not None):
         return jax.vmap(one, in_axes=(p_axis, 0))(params, states)
+    layout = system.batched(batch_params)  # the layout does not depend on the graph in force
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(states))
-    batch, n = states.q.shape[0], params.n_agents
-    minor = lambda y: {k: jnp.moveaxis(v, 0, -1) for k, v in y.items()}  # (B, N) -> (N, B)
-    as_states = lambda y: closed_form.pack({k: jnp.moveaxis(v, -1, 0) for k, v in y.items()}, states)
+    batch = states.q.shape[0]
     save_all = lambda p, st, t: jax.vmap(lambda p_, s: save(p_, s, t), in_axes=(p_axis, 0))(p, st)
-    per_member = lambda tree: jnp.min(jnp.stack([jnp.min(a, axis=0) for a in jax.tree.leaves(tree)]), axis=0)
 
     def fields(t_mid):
         p = _in_force(params, t_mid)
-        f = lambda y, t, signs=None: closed_form.c29_rates(p, y, t, batch_params, signs)
-        sw = lambda y, dy, t: closed_form.c29_switching(p, y, dy, t, batch_params)
-        return f, lambda y, t: save_all(p, as_states(y), t), _switches(p, integrator, sw, per_member)
+        field = system_for(p).batched(batch_params)
+        return field, lambda y, t: save_all(p, field.to_state(y, states), t)
 
     first = save_all(_in_force(params, 0.0), states, jnp.asarray(0.0, dtype))
     tau_max = params.tau_max
     if tau_max is not None:  # (N, n_q) or, batched, (B, N, n_q): laid out like the columns' aux.tau, (N, B, n_q)
         tau_max = jnp.moveaxis(tau_max, 0, 1) if batch_params else tau_max[:, None, :]
-    y, stats, saved, counts = _fixed_steps(fields, minor(closed_form.unpack(states)), (n, batch), horizon, save_every,
-                                           integrator, first, dtype, tau_max)
-    final = as_states(y)
+    y, stats, saved, counts = _fixed_steps(fields, layout.to_y(states), horizon, save_every, integrator, first, dtype,
+                                           _locates(params, integrator), tau_max)
+    final = layout.to_state(y, states)
     saved = jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), saved)  # (T + 1, B, ...) -> (B, T + 1, ...)
     member_finite = lambda a: jnp.all(jnp.isfinite(a).reshape(batch, -1), axis=1)
     finite = jnp.all(jnp.stack([member_finite(a) for a in jax.tree.leaves((final, saved))]), axis=0)
@@ -294,23 +288,22 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     return Solution(ts=ts, ys=saved, final=final, health=health)
 
 
-def _spectral(fields, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
+def _spectral(fields, located, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
     """Adaptive stepping inside the scan: a ``while_loop`` per save interval.
 
-    ``fields(t) -> (params, f, switches)`` with the graph in force at ``t``
-    (the middle of a save interval): ``f(y, t, signs=None)``; with
-    ``switches(y, t, signs) -> (σ, σ̇, σ̈)`` every step is a
-    :func:`located_dp5_step` (it ends at the observer's first sign switch),
-    else a :func:`dp5_step`."""
-    n = params.n_agents
+    ``fields(t) -> (params, field)`` with the graph in force at ``t`` (the
+    middle of a save interval): the :class:`~mrmjax._system.Field` (on the
+    State) integrated there. With ``located`` every step is a
+    :func:`located_dp5_step` (it ends at the observer's first sign switch,
+    from ``field.observer_switching``), else a :func:`dp5_step`."""
+    p0, field0 = fields(jnp.asarray(0.0, dtype))
     horizon = n_int * save_every
     c = jnp.asarray(STABILITY_LIMIT, dtype)
     leaves, tdef = jax.tree.flatten(state0)
     keys = jax.random.split(jax.random.PRNGKey(0), len(leaves))
     v0 = jax.tree.unflatten(tdef, [jax.random.normal(k, l.shape, dtype) for k, l in zip(keys, leaves)])
     v0 = jax.tree.map(lambda a: a / tree_norm(v0), v0)
-    p0, f0, switches0 = fields(jnp.asarray(0.0, dtype))
-    rho0, v0 = spectral_radius(f0, state0, jnp.asarray(0.0, dtype), v0, opts.n_power_init)
+    rho0, v0 = spectral_radius(field0.rates, state0, jnp.asarray(0.0, dtype), v0, opts.n_power_init)
     # Error control on everything but the observer (spec section 7), never
     # tighter than the dtype resolves (float32: 50 eps ≈ 6e-6).
     eps = float(jnp.finfo(dtype).eps)
@@ -318,29 +311,29 @@ def _spectral(fields, params, state0, n_int, save_every, opts: Adaptive, save, f
     # A located step never shorter than t resolves (float32 at t = 20 s: 16 eps t ≈ 4e-5).
     h_floor = 16 * eps * horizon
     switched_graph = isinstance(params.graph, SwitchingGraph)
-    gain0 = None if switches0 is None else switching_gain(p0, state0)
+    gain0 = field0.switching_gain(state0) if located else None
 
-    def stepper(p, f, switches):
-        if switches is None:
+    def stepper(field):
+        if not located:
             def step(y, t, h, pending):
-                y1, e, aux = dp5_step(f, y, t, h)
+                y1, e, aux = dp5_step(field.rates, y, t, h, field.unroll)
                 return y1, e, aux, h, pending
             return step
-        gain = switching_gain(p, state0) if switched_graph else gain0  # ∂σ̈/∂sgn depends on the graph only
-        return lambda y, t, h, mode: located_dp5_step(f, switches, gain, y, t, h, mode,
-                                                      max(opts.h_switch_min, h_floor), h_floor)
+        gain = field.switching_gain(state0) if switched_graph else gain0  # ∂σ̈/∂sgn depends on the graph only
+        return lambda y, t, h, mode: located_dp5_step(field.rates, field.observer_switching, gain, y, t, h, mode,
+                                                      max(opts.h_switch_min, h_floor), h_floor, field.unroll)
 
-    def fresh_mode(switches, y, t):
+    def fresh_mode(field, y, t):
         # Where some v̄ is exactly 0, hold the sign it moves towards: that of σ̇ (which does not
         # depend on the signs), or where σ̇ = 0 too, of σ̈ with sgn(0) = 0 (Simulation 1 (b), agent 4).
-        s0, s1, s2 = switches(y, t, None)
+        s0, s1, s2 = field.observer_switching(y, t, None)
         towards = lambda a, b, c: jnp.where(a == 0, jnp.where(b != 0, jnp.sign(b), jnp.sign(c)), jnp.nan)
         return jax.tree.map(towards, s0, s1, s2), jax.tree.map(lambda a: jnp.zeros(a.shape, bool), s0)
 
-    pending0 = jnp.zeros((), dtype) if switches0 is None else fresh_mode(switches0, state0, jnp.asarray(0.0, dtype))
+    pending0 = fresh_mode(field0, state0, jnp.asarray(0.0, dtype)) if located else jnp.zeros((), dtype)
 
     def err_norm(y, y1, e):
-        skip = lambda s: s.replace(vhat=None, xi=None)
+        skip = field0.error_part
         scale = lambda a, b, d: jnp.max(jnp.abs(d) / (atol + rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))), initial=0.0)
         ratios = jax.tree.map(scale, skip(y), skip(y1), skip(e))
         return jnp.max(jnp.stack(jax.tree.leaves(ratios)))
@@ -349,12 +342,12 @@ def _spectral(fields, params, state0, n_int, save_every, opts: Adaptive, save, f
         y, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, stalled = carry
         t_end = (k + 1) * jnp.asarray(save_every, dtype)
         t_start = k * jnp.asarray(save_every, dtype)
-        p, f, switches = fields(0.5 * (t_start + t_end))
-        step = stepper(p, f, switches)
-        if switched_graph and switches is not None:  # a new graph moves every v̄: its pending and sliding signs start afresh
+        p, field = fields(0.5 * (t_start + t_end))
+        f, step = field.rates, stepper(field)
+        if switched_graph and located:  # a new graph moves every v̄: its pending and sliding signs start afresh
             times = params.graph.times
             new = jnp.any((times > t_start - 0.5 * save_every) & (times <= t_start + 0.5 * save_every))
-            pending = jax.tree.map(lambda a, b: jnp.where(new, a, b), fresh_mode(switches, y, t_start), pending)
+            pending = jax.tree.map(lambda a, b: jnp.where(new, a, b), fresh_mode(field, y, t_start), pending)
 
         def cond(s):
             return (s[1] < t_end) & ~s[-1]
@@ -400,7 +393,9 @@ def _spectral(fields, params, state0, n_int, save_every, opts: Adaptive, save, f
         stalled = stalled | stop
         return (y, pending, v, rho, h_err, mw, pt, st, acc, rej, min_h, stalled), save(p, y, t_end)
 
-    init = (state0, pending0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full((n,), jnp.inf, dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), dtype), jnp.asarray(0),
+    w_shape = field0.agent_shape(state0)
+    init = (state0, pending0, v0, rho0, jnp.asarray(opts.h_max, dtype), jnp.full(w_shape, jnp.inf, dtype), jnp.zeros(w_shape, dtype),
+            jnp.zeros(w_shape, dtype), jnp.asarray(0),
             jnp.asarray(0), jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
     (y, _, _, _, _, mw, pt, st, acc, rej, min_h, stalled), out = jax.lax.scan(interval, init, jnp.arange(n_int, dtype=dtype))
     saved = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)

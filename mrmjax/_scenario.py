@@ -26,8 +26,9 @@ from mrmjax._leader import LeaderError, leader_from_config
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
-#: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model, spatial3 a PUMA 560 team.
-EMBEDDED = BUILTIN + ("planar2_generic", "spatial3")
+#: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model, spatial3 a
+#: PUMA 560 team, mixed3 a mixed team of two 3-DOF models.
+EMBEDDED = BUILTIN + ("planar2_generic", "spatial3", "mixed3")
 
 #: Defaults for what a file may omit: the paper's gains and arm, spec section 8.
 DEFAULTS: dict[str, Any] = {
@@ -60,7 +61,9 @@ SCHEMA: dict[str, Any] = {
               "lg1": ANY, "lg2": ANY, "base": _LIST,
               # serial arms (model = "dh" or "urdf"), spec section 9
               "convention": _STR, "table": _LIST, "file": _STR, "base_link": _STR, "tip_link": _STR, "tool": _LIST,
-              "parameters": _STR, "base_map": _LIST, "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL},
+              "parameters": _STR, "base_map": _LIST, "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL,
+              # a mixed team: [[robot.group]] tables, each a robot table with agents, ahat_k, ahat_d
+              "group": _LIST},
     "gains": {k: _NUM for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
@@ -71,6 +74,12 @@ SCHEMA: dict[str, Any] = {
                    "n_power_init": _INT, "max_steps": _INT, "dt": _NUM, "schedule": _LIST, "checkpoint": _BOOL,
                    "locate_switches": _BOOL, "h_switch_min": _NUM},
 }
+
+
+#: A ``[[robot.group]]`` table: a ``[robot]`` table of one model, its agents
+#: (1-based) and their initial estimates (the models' parameter vectors differ).
+GROUP_SCHEMA: dict[str, Any] = {**{k: v for k, v in SCHEMA["robot"].items() if k != "group"},
+                                "agents": _LIST, "ahat_k": _LIST, "ahat_d": _LIST}
 
 
 class ScenarioError(ValueError):
@@ -121,9 +130,16 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
             raise ScenarioError(f"{where}: not valid TOML: {err}") from None
     _check_keys(cfg, SCHEMA, "")
     rob = cfg.get("robot", {})
-    if "file" in rob and not isinstance(source, dict):  # a robot file is relative to the scenario file
-        rob["file"] = str(pathlib.Path(where).parent / rob["file"]) if where not in EMBEDDED else str(
-            importlib.resources.files("mrmjax.scenarios").joinpath(rob["file"]))
+    tables = [rob]
+    for i, grp in enumerate(rob.get("group", [])):
+        if not isinstance(grp, dict):
+            raise ScenarioError(f"{where}: robot.group[{i + 1}] must be a table ([[robot.group]]), got {grp!r}")
+        _check_keys(grp, GROUP_SCHEMA, f"robot.group[{i + 1}].")
+        tables.append(grp)
+    for tab in tables:
+        if "file" in tab and not isinstance(source, dict):  # a robot file is relative to the scenario file
+            tab["file"] = str(pathlib.Path(where).parent / tab["file"]) if where not in EMBEDDED else str(
+                importlib.resources.files("mrmjax.scenarios").joinpath(tab["file"]))
     parent = cfg.pop("extends", None)
     if parent is not None and parent not in EMBEDDED and not isinstance(source, dict):
         sibling = pathlib.Path(where).parent / parent  # a relative path is relative to the extending file
@@ -136,7 +152,8 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
 
 
 def _model(cfg: dict) -> str | None:
-    return cfg.get("robot", {}).get("model")
+    rob = cfg.get("robot", {})
+    return "group" if "group" in rob else rob.get("model")
 
 
 def _kind(cfg: dict) -> str | None:
@@ -207,6 +224,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     defaults = DEFAULTS
     if _model(cfg) in SERIAL_MODELS:  # the paper arm's defaults are not a serial arm's
         defaults = {**DEFAULTS, "robot": {"gravity": False}}
+    elif _model(cfg) == "group":  # each group has its own model
+        defaults = {**DEFAULTS, "robot": {}}
     if _kind(cfg) not in (None, "circle"):  # another kind of leader replaces the default circle
         defaults = {**defaults, "leader": {}}
     cfg = _merge(defaults, cfg)
@@ -234,27 +253,21 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
 
     # Robot, true parameters per agent.
     r = cfg["robot"]
-    if r["model"] in SERIAL_MODELS:
-        robot = serial_robot(r)
-        ak_nom, ad_nom = (np.asarray(x) for x in robot.nominal_params())
-        body = {"a_k": [ak_nom] * n, "a_d": [ad_nom] * n}
+    init = cfg.get("initial", {})
+    if "group" in r:
+        robot, a_k, a_d, estimates = _mixed_team(r, n, controller, init)
     else:
-        extra = sorted(set(r) & set(SERIAL_KEYS["dh"] + SERIAL_KEYS["urdf"]) - {"model", "gravity", "g", "base"})
-        if r["model"] == "planar2" and extra:
-            raise ScenarioError(f"robot.{extra[0]} applies to model = 'dh' or 'urdf', not 'planar2'")
-        if not isinstance(r["gravity"], bool):
-            raise ScenarioError(f"'robot.gravity' must be a boolean for model 'planar2', got {r['gravity']!r}")
-        try:
-            robot = robots.get(r["model"], gravity=r["gravity"], g=float(r["g"]))
-        except ValueError as err:
-            raise ScenarioError(f"{err}, or a serial arm: {', '.join(SERIAL_MODELS)}") from None
-        body = {}
-        for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
-            arr = _array(r[key], (n,), f"robot.{key}", broadcast_from=())
-            if np.any(arr <= 0):
-                raise ScenarioError(f"robot.{key} must be > 0 for every agent, got {arr.tolist()}")
-            body[key] = arr
-    base = _array(r.get("base", [0.0] * robot.n_x), (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
+        robot, a_k, a_d = _robot_rows(r, n, "robot")
+        estimates = None
+    if "group" in r and "base" in r and any("base" in grp for grp in r["group"]):
+        raise ScenarioError("robot.base and robot.group[i].base: give the bases in one place")
+    if "group" in r and "base" not in r:
+        base = np.zeros((n, robot.n_x))
+        for grp, idx in zip(r["group"], robot.agents):
+            base[list(idx)] = _array(grp.get("base", [0.0] * robot.n_x), (len(idx), robot.n_x),
+                                     f"robot.group[{robot.agents.index(idx) + 1}].base", broadcast_from=(robot.n_x,))
+    else:
+        base = _array(r.get("base", [0.0] * robot.n_x), (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
 
     # Leader.
     try:
@@ -269,7 +282,6 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     sign_eps = _positive(cfg["observer"]["sign_eps"], "observer.sign_eps", strict=False)
 
     # Initial state.
-    init = cfg.get("initial", {})
     need = ("vhat",) if controller == "observer" else ("q", "qd", "vhat")
     for key in need:
         if key not in init:
@@ -279,10 +291,14 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     q = _array(init.get("q", q0), (n, robot.n_q), "initial.q")
     qd = _array(init.get("qd", [[0.0] * robot.n_q] * n), (n, robot.n_q), "initial.qd")
     vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat")
-    a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
-    a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
-    ahat_k = _estimate(init, "ahat_k", a_k, controller)
-    ahat_d = _estimate(init, "ahat_d", a_d, controller)
+    if estimates is not None:
+        if any(f"{k}_error" in init for k in ("ahat_k", "ahat_d")):
+            raise ScenarioError("initial.ahat_k_error, ahat_d_error: with [[robot.group]] tables each group gives "
+                                "its own ahat_k, ahat_d")
+        ahat_k, ahat_d = estimates
+    else:
+        ahat_k = _estimate(init, "ahat_k", a_k, controller)
+        ahat_d = _estimate(init, "ahat_d", a_d, controller)
 
     integrator = _integrator(cfg["integrator"])
     if cfg["integrator"].get("locate_switches", False) and sign_eps > 0:
@@ -435,6 +451,96 @@ def _one_graph(g: dict, n: int, where: str) -> tuple[np.ndarray, np.ndarray]:
         return validate(a, b, allow_indefinite=g.get("allow_indefinite_h", False), directed=directed, where=where)
     except GraphError as err:
         raise ScenarioError(str(err)) from None
+
+
+def _robot_rows(r: dict, n: int, where: str):
+    """``(robot, a_k, a_d)`` of ``n`` agents of the model in table ``r``
+    (``where`` names it in errors); the TRUE parameters, one row per agent."""
+    if r.get("model") is None:
+        raise ScenarioError(f"{where}.model is missing: 'planar2', or a serial arm: {', '.join(SERIAL_MODELS)}")
+    if r["model"] in SERIAL_MODELS:
+        try:
+            robot = serial_robot(r)
+        except ScenarioError as err:
+            raise ScenarioError(str(err) if where == "robot" else f"{where}: {err}") from None
+        ak_nom, ad_nom = (np.asarray(x) for x in robot.nominal_params())
+        return robot, np.stack([ak_nom] * n), np.stack([ad_nom] * n)
+    extra = sorted(set(r) & set(SERIAL_KEYS["dh"] + SERIAL_KEYS["urdf"]) - {"model", "gravity", "g", "base"})
+    if r["model"] == "planar2" and extra:
+        raise ScenarioError(f"{where}.{extra[0]} applies to model = 'dh' or 'urdf', not 'planar2'")
+    if not isinstance(r["gravity"], bool):
+        raise ScenarioError(f"'{where}.gravity' must be a boolean for model 'planar2', got {r['gravity']!r}")
+    try:
+        robot = robots.get(r["model"], gravity=r["gravity"], g=float(r["g"]))
+    except ValueError as err:
+        raise ScenarioError(f"{err}, or a serial arm: {', '.join(SERIAL_MODELS)}") from None
+    body = {}
+    for key in ("l1", "l2", "m1", "m2", "lg1", "lg2"):
+        arr = _array(r[key], (n,), f"{where}.{key}", broadcast_from=())
+        if np.any(arr <= 0):
+            raise ScenarioError(f"{where}.{key} must be > 0 for every agent, got {arr.tolist()}")
+        body[key] = arr
+    a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    return robot, a_k, a_d
+
+
+def _mixed_team(r: dict, n: int, controller: str, init: dict):
+    """``(MixedTeam, a_k, a_d, (ahat_k, ahat_d))`` from ``[[robot.group]]``
+    tables: every agent in exactly one group, one task dimension; the arrays
+    are as wide as the widest model, zero-padded."""
+    extra = sorted(set(r) - {"group", "base"})
+    if extra:
+        raise ScenarioError(f"robot.{extra[0]}: with [[robot.group]] tables, each group describes its model; "
+                            "move the key into the groups (robot.base may stay, for every agent)")
+    for key in ("ahat_k", "ahat_d"):
+        if key in init:
+            raise ScenarioError(f"initial.{key}: a mixed team's models have different parameters; give each "
+                                f"group's {key} in its [[robot.group]] table")
+    groups = r["group"]
+    if not groups:
+        raise ScenarioError("robot.group is empty: give one [[robot.group]] table per model, with its agents")
+    owner, models, agents, rows = {}, [], [], []
+    for gi, grp in enumerate(groups):
+        where = f"robot.group[{gi + 1}]"
+        ids = grp.get("agents")
+        if not (isinstance(ids, list) and ids and all(isinstance(i, int) and not isinstance(i, bool) for i in ids)):
+            raise ScenarioError(f"{where}.agents must list this model's agents (integers 1..{n}), got {ids!r}")
+        for i in ids:
+            if not 1 <= i <= n:
+                raise ScenarioError(f"{where}.agents names agent {i}, outside 1..{n} (graph.n_agents = {n})")
+            if i in owner:
+                raise ScenarioError(f"agent {i} is in robot.group[{owner[i] + 1}] and in {where}: "
+                                    "give every agent exactly one group")
+            owner[i] = gi
+        table = {k: v for k, v in grp.items() if k not in ("agents", "ahat_k", "ahat_d", "base")}
+        if table.get("model") == "planar2":
+            table = _merge({k: v for k, v in DEFAULTS["robot"].items() if k != "base"}, table)
+        robot, a_k, a_d = _robot_rows(table, len(ids), where)
+        if models and robot.n_x != models[0].n_x:
+            raise ScenarioError(f"a team's models must share the task dimension n_x (spec section 9): "
+                                f"robot.group[1] has n_x = {models[0].n_x}, {where} has n_x = {robot.n_x}")
+        est = []
+        for key, width, true in (("ahat_k", robot.n_k, a_k), ("ahat_d", robot.n_d, a_d)):
+            if key not in grp and controller != "observer":
+                raise ScenarioError(f"{where}.{key} is missing: this model's initial estimate, {width} numbers "
+                                    f"(shared by its agents) or one row per agent")
+            est.append(_array(grp.get(key, true), (len(ids), width), f"{where}.{key}", broadcast_from=(width,)))
+        models.append(robot)
+        agents.append(tuple(i - 1 for i in ids))
+        rows.append((a_k, a_d, *est))
+    missing = sorted(set(range(1, n + 1)) - set(owner))
+    if missing:
+        raise ScenarioError(f"agents {missing} are in no robot.group: give every agent exactly one group")
+    team = robots.MixedTeam(tuple(models), tuple(agents))
+    out = []
+    for k, width in enumerate((team.n_k, team.n_d, team.n_k, team.n_d)):
+        per_agent = [None] * n
+        for idx, row in zip(agents, rows):
+            for j, i in enumerate(idx):
+                per_agent[i] = row[k][j]
+        out.append(team.pad(per_agent, width))
+    return team, out[0], out[1], (out[2], out[3])
 
 
 SERIAL_MODELS = ("dh", "urdf", "mjcf")

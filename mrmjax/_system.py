@@ -1,6 +1,14 @@
 """The network: parameters, state, and the vector field as a pipeline of pure
 stages (measurement → observer → controller → adaptation → plant).
 
+Like diffrax's ``ODETerm``, a :class:`Field` is all a rollout knows of what it
+integrates: how a :class:`State` is laid out for integration (``to_y`` /
+``to_state``), the rates ``rates(y, t, signs) -> (dy, aux)``, the observer's
+switching functions that the located integrators end their steps at, and the
+per-agent shape of what ``aux`` reports. A :class:`System` holds a network's
+fields in the forms the integrators take; :func:`mrmjax._field.system_for`
+chooses it.
+
 Parameters hold what a rollout does not change (true robots, gains, graph,
 leader, damping); state holds what it integrates. Both are pytrees with the
 agent axis first; only the robot model, the controller's name and the sign
@@ -10,17 +18,17 @@ smoothing are static.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Callable, Protocol
 
 import jax
 import jax.numpy as jnp
 
-from mrmjax import _closed_form as closed_form
 from mrmjax._controller import (filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity,
                                 saturate)
 from mrmjax._graph import consensus_error
 from mrmjax._linalg import sr_inverse
 from mrmjax._observer import observer, switching_gain as _switching_gain, switching_rates
+from mrmjax.robots.team import per_agent
 
 CONTROLLERS = ("observer", "c29", "c43")
 GAIN_NAMES = ("k1", "k2", "k3", "k4", "k5", "k6", "alpha", "gamma1", "gamma2", "gamma3", "gamma4", "lambda1")
@@ -70,7 +78,7 @@ class Params:
         controllers never read them.
       base: (N, n_x) known base offsets of the arms.
       w0, mu0: singularity-robust inverse (spec section 6).
-      robot: the robot model (static).
+      robot: the robot model, or a :class:`~mrmjax.robots.MixedTeam` (static).
       controller: ``"observer"`` (plant frozen), ``"c29"`` or ``"c43"`` (static).
       sign_eps: 0 for the exact ``sgn``; > 0 for ``tanh(x/eps)`` (static).
       tau_max: (N, n_q) torque limits: the plant receives
@@ -137,24 +145,9 @@ class Aux:
 
 def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
     """Task-space position and velocity with the TRUE kinematics, Eqs. (4)-(5)."""
-    robot = params.robot
-    x = jax.vmap(robot.forward_kinematics)(state.q, params.a_k) + params.base
-    j = jax.vmap(robot.jacobian)(state.q, params.a_k)
+    x = per_agent(params.robot, lambda r, q, ak: r.forward_kinematics(q, ak), state.q, params.a_k) + params.base
+    j = per_agent(params.robot, lambda r, q, ak: r.jacobian(q, ak), state.q, params.a_k)
     return x, jnp.einsum("nij,nj->ni", j, state.qd)
-
-
-def evaluate(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:
-    """The vector field and what it computes on the way: ``(dstate/dt, aux)``.
-
-    Controller (29) on planar two-link arms takes the closed-form hot path
-    (:mod:`mrmjax._closed_form`, the same field to round-off); everything else
-    the generic pipeline :func:`evaluate_generic`. ``signs`` (N, n_x), if
-    given, holds the observer's ``sgn`` at its values that are not NaN.
-    """
-    params = params.replace(graph=params.graph.active(t))  # a SwitchingGraph's in force at t; a Graph itself
-    if closed_form.applies(params):
-        return closed_form.c29_field(params, state, t, signs)
-    return evaluate_generic(params, state, t, signs)
 
 
 def switching(params: Params, state: State, deriv: State, t: jax.Array):
@@ -183,7 +176,7 @@ def switching_gain(params: Params, state: State) -> jax.Array:
 
 
 def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:
-    """:func:`evaluate` through the robot interface, for any robot and controller:
+    """:func:`mrmjax.evaluate` through the robot interface, for any robot and controller:
     measurement, observer, the per-agent laws ``vmap``ped, plant."""
     robot, g, graph = params.robot, params.gains, params.graph
     lead = params.leader.derivatives(t, 1)
@@ -195,35 +188,131 @@ def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> 
 
     zeros = jax.tree.map(jnp.zeros_like, state)
     if params.controller == "observer":
-        w = jax.vmap(lambda q, ak: sr_inverse(robot.jacobian(q, ak), params.w0, params.mu0)[1])(state.q, state.ahat_k)
+        w = per_agent(robot, lambda r, q, ak: sr_inverse(r.jacobian(q, ak), params.w0, params.mu0)[1], state.q, state.ahat_k)
         return zeros.replace(vhat=dvhat, xi=dxi), Aux(jnp.zeros_like(state.q), w)
 
     x, xdot = measure(params, state)
     e = consensus_error(graph, x, x0)
     if params.controller == "c29":
         de = consensus_error(graph, xdot, xd0)
-        law = lambda *a: measured_velocity_law(robot, g, params.w0, params.mu0, *a)
-        tau, dak, dad, w = jax.vmap(law)(state.q, state.qd, state.vhat, dvhat, state.ahat_k, state.ahat_d, e, de, xdot)
+        law = lambda r, *a: measured_velocity_law(r, g, params.w0, params.mu0, *a)
+        tau, dak, dad, w = per_agent(robot, law, state.q, state.qd, state.vhat, dvhat, state.ahat_k, state.ahat_d, e, de, xdot)
         extra = {}
     elif params.controller == "c43":
-        jhat = jax.vmap(robot.jacobian)(state.q, state.ahat_k)
+        jhat = per_agent(robot, lambda r, q, ak: r.jacobian(q, ak), state.q, state.ahat_k)
         e_hat_dot = consensus_error(graph, jnp.einsum("nij,nj->ni", jhat, state.qd), xd0)
-        law = lambda *a: filtered_velocity_law(robot, g, params.w0, params.mu0, *a)
-        tau, dak, dad, dz, dw, qdd_mr, w = jax.vmap(law)(
-            state.q, state.qd, x, state.vhat, dvhat, state.ahat_k, state.ahat_d, state.z, state.W, state.qd_mr, e, e_hat_dot)
+        law = lambda r, *a: filtered_velocity_law(r, g, params.w0, params.mu0, *a)
+        tau, dak, dad, dz, dw, qdd_mr, w = per_agent(
+            robot, law, state.q, state.qd, x, state.vhat, dvhat, state.ahat_k, state.ahat_d, state.z, state.W, state.qd_mr, e, e_hat_dot)
         extra = dict(z=dz, W=dw, qd_mr=qdd_mr)
     else:
         raise ValueError(f"controller {params.controller!r} is unknown; choose one of {CONTROLLERS}")
 
-    applied = saturate(tau, params.tau_max)
-    qdd = jax.vmap(lambda q, qd, tau_, ad: forward_dynamics(robot, q, qd, tau_, ad))(state.q, state.qd, applied, params.a_d)
+    qdd = per_agent(robot, forward_dynamics, state.q, state.qd, saturate(tau, params.tau_max), params.a_d)
     deriv = zeros.replace(q=state.qd, qd=qdd, vhat=dvhat, xi=dxi, ahat_d=dad, ahat_k=dak, **extra)
     return deriv, Aux(tau, w)
 
 
-def vector_field(params: Params, state: State, t: jax.Array) -> State:
-    """``dstate/dt = f(params, state, t)`` for the whole network."""
-    return evaluate(params, state, t)[0]
+class Field(Protocol):
+    """The vector field of one network (or a batch of them) in one layout ``y``."""
+
+    def to_y(self, state: State) -> Any:
+        """The integrated representation of ``state``."""
+
+    def to_state(self, y: Any, like: State) -> State:
+        """The :class:`~mrmjax.State` of ``y``; leaves ``y`` does not integrate are ``like``'s."""
+
+    def rates(self, y: Any, t: jax.Array, signs=None) -> tuple[Any, Aux]:
+        """``(dy/dt, aux)``; ``signs`` (shaped like the switching functions)
+        holds the observer's ``sgn`` where it is not NaN."""
+
+    def switching(self, y: Any, dy: Any, t: jax.Array):
+        """``(σ, σ̇, σ̈)``: the observer's switching functions at ``y`` and
+        their one-sided derivatives along the rates ``dy``."""
+
+    def observer_switching(self, y: Any, t: jax.Array, signs=None):
+        """:meth:`switching` with the observer's own rates (``signs`` held):
+        the observer alone, not the whole field."""
+
+    def switching_gain(self, y: Any) -> jax.Array:
+        """``∂σ̈/∂sgn``, ``(n, n)`` over the flattened switching functions."""
+
+    def per_member(self, tree) -> jax.Array:
+        """The minimum of a tree shaped like the switching functions per
+        trajectory: a scalar, or ``(B,)`` for a batch."""
+
+    def agent_shape(self, y: Any) -> tuple:
+        """The shape of ``aux.w``: ``(N,)``, or ``(N, B)`` batch minor."""
+
+    def error_part(self, y: Any) -> Any:
+        """The part of ``y`` that an adaptive error test controls (all but the
+        observer's ``v̂, ξ``, spec section 7)."""
+
+    #: Whether an adaptive step traces its stages apart (else in a loop).
+    unroll: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class StateField:
+    """A :class:`Field` on the :class:`~mrmjax.State` itself.
+
+    ``evaluate(params, state, t, signs) -> (dstate, aux)`` is the vector field
+    (default: the generic pipeline :func:`mrmjax._system.evaluate_generic`); the
+    switching functions are the observer's (robot-independent). ``unroll``:
+    whether an adaptive step traces its stages apart (False: in a loop, one
+    copy of an expensive field in the compiled program)."""
+
+    params: Params
+    evaluate: Callable = evaluate_generic
+    unroll: bool = True
+
+    def to_y(self, state):
+        return state
+
+    def to_state(self, y, like):
+        return y
+
+    def rates(self, y, t, signs=None):
+        return self.evaluate(self.params, y, t, signs)
+
+    def switching(self, y, dy, t):
+        return switching(self.params, y, dy, t)
+
+    def observer_switching(self, y, t, signs=None):
+        return observer_switching(self.params, y, t, signs)
+
+    def switching_gain(self, y):
+        return switching_gain(self.params, y)
+
+    def per_member(self, tree):
+        return jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
+
+    def agent_shape(self, y):
+        return y.q.shape[:-1]
+
+    def error_part(self, y):
+        return y.replace(vhat=None, xi=None)
+
+
+@dataclasses.dataclass(frozen=True)
+class System:
+    """One network's field in the forms the integrators take.
+
+    Attributes:
+      state: the :class:`Field` on the :class:`~mrmjax.State` (the adaptive
+        integrator's, whose power iteration and error norm are defined on the
+        State's leaves; :func:`evaluate`; what a sample records).
+      fixed: the :class:`Field` fixed-step integration runs on (its fastest
+        layout; ``state`` where there is no other). A fixed-step field needs
+        ``to_y, to_state, rates, switching, per_member, agent_shape`` only.
+      batched: ``batched(batch_params) -> Field`` on a batch of networks with
+        the batch as the MINOR axis of every array, or None: a batch is then
+        ``vmap`` of one rollout.
+    """
+
+    state: Field
+    fixed: Field
+    batched: Callable[[bool], Field] | None = None
 
 
 def initial_state(params: Params, q, qd, vhat, ahat_k, ahat_d, t0: float = 0.0) -> State:
@@ -246,6 +335,6 @@ def _filters_at_start(params: Params, s: State, t0: jax.Array) -> State:
     x, _ = measure(params, s)
     x0 = params.leader.derivatives(t0, 0)[0]
     e = consensus_error(params.graph.active(t0), x, x0)
-    qd_mr = jax.vmap(lambda q_, ak, v, e_: reference_velocity(robot, q_, ak, v, e_, params.gains.k5, params.w0, params.mu0)[0])(
-        s.q, s.ahat_k, s.vhat, e)
+    qd_mr = per_agent(robot, lambda r, q_, ak, v, e_: reference_velocity(r, q_, ak, v, e_, params.gains.k5, params.w0,
+                                                                          params.mu0)[0], s.q, s.ahat_k, s.vhat, e)
     return s.replace(z=x, qd_mr=qd_mr)
