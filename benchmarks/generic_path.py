@@ -24,7 +24,7 @@ import _common as C  # noqa: E402
 import mrmjax  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
-SCENARIOS = ("sim2", "planar2_generic", "mixed3")
+SCENARIOS = ("sim2", "planar2_generic", "spatial3", "mixed3")
 
 
 def measure(name: str, dtype, batch: int, steps: int, repeats: int) -> dict:
