@@ -296,7 +296,7 @@ def _spectral(fields, located, params, state0, n_int, save_every, opts: Adaptive
     State) integrated there. With ``located`` every step is a
     :func:`located_dp5_step` (it ends at the observer's first sign switch,
     from ``field.observer_switching``), else a :func:`dp5_step`."""
-    p0, field0 = fields(jnp.asarray(0.0, dtype))
+    _, field0 = fields(jnp.asarray(0.0, dtype))
     horizon = n_int * save_every
     c = jnp.asarray(STABILITY_LIMIT, dtype)
     leaves, tdef = jax.tree.flatten(state0)
