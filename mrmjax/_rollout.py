@@ -84,8 +84,25 @@ def default_save(params: Params, state: State, t: jax.Array) -> dict:
     return out
 
 
+@jax.custom_jvp
+def _max_joint(a):
+    return jnp.max(a, axis=-1)
+
+
+@_max_joint.defjvp
+def _max_joint_jvp(primals, tangents):
+    # jnp.max's own derivative divides by the number of entries equal to the
+    # maximum, which XLA can make 0 (an infinite gradient) by computing the
+    # entries twice and rounding the copies differently (measured: controller
+    # (43)'s peak-torque gradient at XLA's optimisation level 0). The entry at
+    # argmax carries the whole derivative instead; the value is jnp.max's.
+    (a,), (da,) = primals, tangents
+    return _max_joint(a), jnp.take_along_axis(da, jnp.argmax(a, axis=-1, keepdims=True), axis=-1)[..., 0]
+
+
 def _peak(aux):
-    return jnp.max(jnp.abs(aux.tau), axis=-1)
+    """The largest ``|τ|`` per agent (its derivative: :func:`_max_joint`)."""
+    return _max_joint(jnp.abs(aux.tau))
 
 
 def _saturated(aux, tau_max):

@@ -165,3 +165,33 @@ def test_torque_closes_loop_property(sim2):
         lhs = robot.inertia(q, p.a_d[i]) @ rdot[i] + robot.coriolis(q, qd, p.a_d[i]) @ r[i]
         rhs = yd @ (s.ahat_d[i] - p.a_d[i]) - g.alpha * r[i]
         np.testing.assert_allclose(lhs, rhs, rtol=1e-9, atol=1e-8)
+
+
+#: The gains each law's equations contain (spec sections 3-5).
+USED = {"sim2": ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"],
+        "sim3": ["k1", "k2", "k3", "k5", "k6", "alpha", "gamma1", "gamma3", "gamma4", "lambda1"]}
+
+
+@pytest.mark.parametrize("name", ["sim2", "sim3"])
+def test_each_gain_reaches_only_its_laws(name):
+    """No cross-wiring: the gradient of the whole field (every rate and τ,
+    weighted at random) with respect to the gains is non-zero for each gain the
+    controller's equations contain and exactly zero for every other, at a
+    random state away from singularities and switching surfaces (the
+    rollout-level gradients are checked against central differences in
+    tests/test_tune.py)."""
+    sc = mrmjax.load_scenario(name)
+    rng = np.random.default_rng(7)
+    state = jax.tree.map(lambda a: a + 0.1 * rng.standard_normal(a.shape), sc.state0)
+    weights = jax.tree.map(lambda a: rng.standard_normal(a.shape), state)
+    w_tau = rng.standard_normal(state.q.shape)
+
+    def probe(gains):
+        d, aux = mrmjax.evaluate(sc.params.replace(gains=gains), state, jnp.asarray(0.3))
+        return sum(jnp.vdot(w, a) for w, a in zip(jax.tree.leaves(weights), jax.tree.leaves(d))) + jnp.vdot(w_tau, aux.tau)
+
+    grads = jax.grad(probe)(sc.params.gains)
+    assert float(jnp.min(jnp.abs(mrmjax.evaluate(sc.params, state, jnp.asarray(0.3))[1].w))) > 1e-2
+    for k in mrmjax.GAIN_NAMES:
+        g = float(getattr(grads, k))
+        assert np.isfinite(g) and (g != 0.0) == (k in USED[name]), (k, g)

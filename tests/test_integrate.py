@@ -74,13 +74,15 @@ def test_fixed_rk4_at_1e3_diverges_and_is_reported(sim2):
 
 
 def test_adaptive_stall_is_reported(sim3):
-    """A step floor the stiff start of Simulation 3 cannot meet (its smallest
-    steps are ~1.6e-6 s) stalls the trajectory: NaN and a flag."""
-    opts = mrmjax.Adaptive(h_min=2e-5)
-    sol = mrmjax.simulate(sim3.params, sim3.state0, 0.05, integrator=opts)
+    """A start stiffer than the step floor allows stalls the trajectory: NaN
+    and a flag. With α = 1e10 the stability limit asks for steps far below
+    ``h_min`` = 1e-11 s at once; the paper's α = 20 runs through its stiff
+    start with steps down to ~1.6e-6 s. Both at 1.5 s with the default
+    integrator: the program of test_adaptive_agrees_with_fixed_schedule[sim3]."""
+    stiff = sim3.params.replace(gains=sim3.params.gains.replace(alpha=jnp.asarray(1e10)))
+    sol = mrmjax.simulate(stiff, sim3.state0, 1.5, integrator=mrmjax.Adaptive())
     assert bool(sol.health.stalled) and bool(sol.health.nonfinite)
-    assert np.all(np.isnan(np.asarray(sol.final.q)))
-    # 1.5 s, the program of test_adaptive_agrees_with_fixed_schedule[sim3].
+    assert int(sol.health.accepted_steps) == 0 and np.all(np.isnan(np.asarray(sol.final.q)))
     ok = mrmjax.simulate(sim3.params, sim3.state0, 1.5, integrator=mrmjax.Adaptive())
     assert not bool(ok.health.stalled) and float(ok.health.min_step) < 2e-5
 

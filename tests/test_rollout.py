@@ -50,13 +50,15 @@ def test_one_compile_serves_two_graphs(sim2):
     assert not np.allclose(qa, qb)
 
 
-@pytest.mark.parametrize("name", ["sim2", "sim3"])
-def test_grad_every_gain(name):
-    """jax.grad of a tracking cost through the checkpointed rollout: finite
-    for every gain, non-zero for each gain the controller uses and exactly
-    zero for the others (no cross-wiring; smoothed sign); for (29), α and k4
-    against central differences of the same cost."""
-    sc = mrmjax.load_scenario(name, overrides={"observer": {"sign_eps": 0.05}})
+def test_grad_every_gain_c29():
+    """jax.grad of a tracking cost through one checkpointed rollout of
+    controller (29): finite for every gain, non-zero for each gain the
+    controller uses and exactly zero for the others (smoothed sign); α and k4
+    against central differences of the same cost. Controller (43)'s batch
+    gradient is vmap of this rollout's, checked gain by gain against central
+    differences in tests/test_tune.py; cross-wiring of both laws, field by
+    field, in tests/test_controller.py."""
+    sc = mrmjax.load_scenario("sim2", overrides={"observer": {"sign_eps": 0.05}})
 
     def cost(gains):
         p = sc.params.replace(gains=gains)
@@ -67,16 +69,14 @@ def test_grad_every_gain(name):
     grads = jax.jit(jax.grad(cost))(g0)
     for k in mrmjax.GAIN_NAMES:
         assert np.isfinite(float(getattr(grads, k))), k
-    used = {"sim2": ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"],
-            "sim3": ["k1", "k2", "k3", "k5", "k6", "alpha", "gamma1", "gamma3", "gamma4", "lambda1"]}[name]
+    used = ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"]
     for k in mrmjax.GAIN_NAMES:  # the gains the controller uses, and only those, reach the cost
         assert (float(getattr(grads, k)) != 0.0) == (k in used), (k, float(getattr(grads, k)))
-    if name == "sim2":
-        f = jax.jit(cost)
-        for k in ("alpha", "k4"):
-            d = 1e-4 * float(getattr(g0, k))
-            fd = (f(g0.replace(**{k: getattr(g0, k) + d})) - f(g0.replace(**{k: getattr(g0, k) - d}))) / (2 * d)
-            assert float(getattr(grads, k)) == pytest.approx(float(fd), rel=1e-5), k
+    f = jax.jit(cost)
+    for k in ("alpha", "k4"):
+        d = 1e-4 * float(getattr(g0, k))
+        fd = (f(g0.replace(**{k: getattr(g0, k) + d})) - f(g0.replace(**{k: getattr(g0, k) - d}))) / (2 * d)
+        assert float(getattr(grads, k)) == pytest.approx(float(fd), rel=1e-5), k
 
 
 def test_float32_runs_and_is_close_to_float64():

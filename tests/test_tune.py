@@ -117,16 +117,18 @@ def test_lemma3_penalty():
 
 @pytest.fixture(scope="module")
 def tiny_grad():
-    """One compiled gradient for the tuner-logic tests below."""
-    return tune.make_grad(_cfg(optimizer={"steps": 3, "batch": 2}))
+    """One compiled gradient for the tuner-logic tests below: that of
+    test_gradient_matches_finite_differences_per_gain[sim2] (the optimiser's
+    settings are not in it; loaded from the compilation cache)."""
+    return tune.make_grad(gentle_cfg(optimizer={"steps": 3, "batch": 2}))
 
 
 def test_resume_matches_uninterrupted(tmp_path, tiny_grad):
     """A run stopped after 2 of 3 steps and resumed from its checkpoint ends
     bit-identical to the uninterrupted one."""
-    cfg3 = _cfg(optimizer={"steps": 3, "batch": 2})
+    cfg3 = gentle_cfg(optimizer={"steps": 3, "batch": 2})
     full = tune.tune(cfg3, tmp_path / "full", log=lambda s: None, grad_fn=tiny_grad)
-    cfg2 = _cfg(optimizer={"steps": 2, "batch": 2})
+    cfg2 = gentle_cfg(optimizer={"steps": 2, "batch": 2})
     tune.tune(cfg2, tmp_path / "part", log=lambda s: None, grad_fn=tiny_grad)
     resumed = tune.tune(cfg3, tmp_path / "part", resume=True, log=lambda s: None, grad_fn=tiny_grad)
     assert len(resumed["history"]) == 3 and all(h["finite"] for h in resumed["history"])
@@ -140,7 +142,7 @@ def test_back_off_on_non_finite(tmp_path, tiny_grad):
     """A non-finite loss (here every mini-batch's state is NaN, through the
     real rollout) at every step: the tuner halves its learning rate each time,
     starting from the configured one, and never moves a gain."""
-    cfg = _cfg(optimizer={"steps": 3, "batch": 2, "learning_rate": 0.07})
+    cfg = gentle_cfg(optimizer={"steps": 3, "batch": 2, "learning_rate": 0.07})
     poisoned = lambda theta, states: tiny_grad(theta, states.replace(qd=states.qd * jnp.nan))
     res = tune.tune(cfg, tmp_path, log=lambda s: None, grad_fn=poisoned)
     h = res["history"]
