@@ -46,7 +46,7 @@ def test_adaptive_agrees_with_fixed_schedule(name):
     """The adaptive integrator and a hand-set RK4 schedule (spec section 7) agree
     through the stiff, singular start; for Simulation 2, float32 too."""
     sc = mrmjax.load_scenario(name)
-    horizon = 1.5
+    horizon = 0.5  # the stiff, singular start is the first 50 ms
     fixed = mrmjax.RK4(dt=1e-4, schedule=((1.0, 1e-5 if name == "sim3" else 2.5e-5),))
     a = mrmjax.simulate(sc.params, sc.state0, horizon, integrator=sc.integrator)
     b = mrmjax.simulate(sc.params, sc.state0, horizon, integrator=fixed)
@@ -77,13 +77,13 @@ def test_adaptive_stall_is_reported(sim3):
     """A start stiffer than the step floor allows stalls the trajectory: NaN
     and a flag. With α = 1e10 the stability limit asks for steps far below
     ``h_min`` = 1e-11 s at once; the paper's α = 20 runs through its stiff
-    start with steps down to ~1.6e-6 s. Both at 1.5 s with the default
+    start with steps down to ~1.6e-6 s. Both at 0.5 s with the default
     integrator: the program of test_adaptive_agrees_with_fixed_schedule[sim3]."""
     stiff = sim3.params.replace(gains=sim3.params.gains.replace(alpha=jnp.asarray(1e10)))
-    sol = mrmjax.simulate(stiff, sim3.state0, 1.5, integrator=mrmjax.Adaptive())
+    sol = mrmjax.simulate(stiff, sim3.state0, 0.5, integrator=mrmjax.Adaptive())
     assert bool(sol.health.stalled) and bool(sol.health.nonfinite)
     assert int(sol.health.accepted_steps) == 0 and np.all(np.isnan(np.asarray(sol.final.q)))
-    ok = mrmjax.simulate(sim3.params, sim3.state0, 1.5, integrator=mrmjax.Adaptive())
+    ok = mrmjax.simulate(sim3.params, sim3.state0, 0.5, integrator=mrmjax.Adaptive())
     assert not bool(ok.health.stalled) and float(ok.health.min_step) < 2e-5
 
 

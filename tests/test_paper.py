@@ -4,6 +4,7 @@ integrator's accuracy supports (slow: four 20 s scenarios)."""
 
 import json
 
+import jax
 import numpy as np
 import pytest
 from PIL import Image
@@ -33,8 +34,16 @@ FIGURES = {"sim1a": ["fig03_sim1a_observed_x.png", "fig04_sim1a_observed_y.png"]
 
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
+    """``mrmjax reproduce`` compiled as users get it: with XLA's optimisations
+    (which tests/conftest.py turns off for the rest of the suite; these 20 s
+    programs are this module's alone)."""
     out = tmp_path_factory.mktemp("reproduce")
-    assert cli.main(["reproduce", "--out", str(out), "--fps", "2"]) == 0  # 41 frames per animation
+    cheap = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    try:
+        assert cli.main(["reproduce", "--out", str(out), "--fps", "2"]) == 0  # 41 frames per animation
+    finally:
+        jax.config.update("jax_disable_most_optimizations", cheap)
     return out, json.loads((out / "metrics.json").read_text())
 
 

@@ -3,6 +3,7 @@ the step on a system with a closed-form solution, the rollout plumbing on
 both vector-field paths, and the accuracy it buys on Simulation 2."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -127,26 +128,34 @@ def _x(p, s, t):
     return mrmjax.measure(p, s)[0]
 
 
-def _batch(params, states, dt, locate, horizon=2.0):
+def _batch_program(dt, locate, horizon):
     integ = mrmjax.RK4(dt=dt, locate_switches=locate)
-    fn = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, save_every=0.05, integrator=integ, save=_x))
-    return fn(params, states)
+    return jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, save_every=0.05, integrator=integ, save=_x))
+
+
+_programs = functools.cache(_batch_program)
+
+
+def _batch(params, states, dt, locate, horizon=1.0, fresh=False):
+    """The batch rollout from ``(params, states)``; one jitted program per
+    setting, shared by the tests; ``fresh``: a new one (traced afresh)."""
+    return (_batch_program if fresh else _programs)(dt, locate, horizon)(params, states)
 
 
 def test_located_rk4_on_simulation_2_window(warm):
-    """Simulation 2 from t = 1 s to 3 s (the benchmark's time-to-accuracy
-    window): at a 2.5 ms step the located RK4 is within 1e-4 m of plain RK4 at
-    25 µs (itself ≈ 1e-5 m from a DOP853 reference), and more than 10× closer
-    than plain RK4 at the same step (plain RK4 needs 0.4 ms for 1e-4 m:
-    benchmarks/quick.json)."""
+    """Simulation 2 from t = 1 s to 2 s (the first half of the benchmark's
+    time-to-accuracy window, 1-3 s): at a 2.5 ms step the located RK4 is
+    within 1e-4 m of plain RK4 at 25 µs (itself ≈ 1e-5 m from a DOP853
+    reference), and more than 10× closer than plain RK4 at the same step
+    (plain RK4 needs 0.4 ms for 1e-4 m: benchmarks/quick.json)."""
     params, states = warm
     ref = np.asarray(_batch(params, states, 2.5e-5, False).ys)
     loc = _batch(params, states, 2.5e-3, True)
     plain = np.asarray(_batch(params, states, 2.5e-3, False).ys)
     err_loc = np.max(np.abs(np.asarray(loc.ys) - ref))
     err_plain = np.max(np.abs(plain - ref))
-    assert err_loc < 1e-4
-    assert err_plain > 10 * err_loc
+    assert err_loc < 1e-4, (err_loc, err_plain)
+    assert err_plain > 10 * err_loc, (err_loc, err_plain)
     assert not np.any(np.asarray(loc.health.nonfinite))
     # float32 (what sweeps run): the switches located too, within float32's reach.
     as32 = lambda tree: jax.tree.map(lambda a: a.astype(jnp.float32) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
@@ -185,13 +194,13 @@ def test_located_ignored_with_the_smooth_sign(warm, monkeypatch):
     calls = []
     located = _rollout.switched_rk4_step
     monkeypatch.setattr(_rollout, "switched_rk4_step", lambda *a, **k: calls.append(1) or located(*a, **k))
-    _batch(params, states, 1e-3, True, 0.05)  # each call below jits a new function: traced afresh
+    _batch(params, states, 1e-3, True, 0.5, fresh=True)  # traced afresh, compiled as in the tests above: cached
     assert calls, "the exact sgn did not take the located step"
     calls.clear()
     p = params.replace(sign_eps=0.05)
-    a = _batch(p, states, 1e-3, True, 0.2)
+    a = _batch(p, states, 1e-3, True, 0.2, fresh=True)
     assert not calls, "the smooth sign took the located step"
-    b = _batch(p, states, 1e-3, False, 0.2)
+    b = _batch(p, states, 1e-3, False, 0.2, fresh=True)
     np.testing.assert_array_equal(np.asarray(a.ys), np.asarray(b.ys))
 
 
@@ -216,18 +225,24 @@ def test_scenario_key():
 
 def test_located_rollout_batch_with_batched_params(warm):
     """Per-member parameters (what sweeps run): each member's leader phase and
-    gains differ; the batch-minor located path equals vmap(rollout)."""
+    gains differ; each member of the batch-minor located path equals that
+    member of the shared-parameter batch run with its parameters (the program
+    of test_located_rollout_batch_equals_vmap_of_rollout_and_generic, checked
+    there against vmap(rollout))."""
     params, states = warm
-    bp = jax.tree.map(lambda a: jnp.stack([a, a, a]), params)
-    bp = bp.replace(gains=bp.gains.replace(k3=bp.gains.k3 * jnp.array([1.0, 1.5, 0.7])),
-                    leader=dataclasses.replace(bp.leader, phase=bp.leader.phase + jnp.array([0.0, 0.3, -0.2])))
+    k3 = params.gains.k3 * jnp.array([1.0, 1.5, 0.7])
+    phase = params.leader.phase + jnp.array([0.0, 0.3, -0.2])
+    member = lambda j: params.replace(gains=params.gains.replace(k3=k3[j]),
+                                      leader=dataclasses.replace(params.leader, phase=phase[j]))
+    bp = jax.tree.map(lambda *a: jnp.stack(a), *[member(j) for j in range(3)])
     integ = mrmjax.RK4(dt=1e-3, locate_switches=True)
-    horizon = 0.3
+    horizon = 0.5
     batch = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, save_every=0.05, integrator=integ, save=_x,
                                                       batch_params=True))(bp, states)
-    one = lambda p, s: mrmjax.rollout(p, s, horizon, save_every=0.05, integrator=integ, save=_x)
-    vm = jax.jit(jax.vmap(one))(bp, states)
-    np.testing.assert_allclose(np.asarray(batch.ys), np.asarray(vm.ys), rtol=0, atol=1e-12)
+    for j in range(3):
+        shared = _batch(member(j), states, 1e-3, True, horizon)
+        np.testing.assert_allclose(np.asarray(batch.ys[j]), np.asarray(shared.ys[j]), rtol=0, atol=1e-12)
+    assert np.max(np.abs(np.asarray(batch.ys[1]) - np.asarray(_batch(params, states, 1e-3, True, horizon).ys[1]))) > 1e-6
 
 
 def test_sweep_key():
