@@ -83,8 +83,8 @@ def _layout(params, y: dict, t, batch_params: bool, order: int):
         lead = derivs(params.leader, t)
     deg, b = agent(jnp.sum(a, -1)), agent(graph.leader_access)
 
-    def cons(z, z0):
-        return deg * z - adj(z) + b * (z - z0)
+    def cons(z, z0, heard=None):  # heard: Σ_j a_ij z_j as received (a sampled controller), in place of A z
+        return deg * z - (adj(z) if heard is None else heard) + b * (z - z0)
 
     return agent, cons, lead
 
@@ -98,11 +98,15 @@ def c29_switching(params, y: dict, dy: dict, t, batch_params: bool = False):
     return tuple(tuple(p[k] for p in per) for k in range(3))
 
 
-def c29_field(params, state, t, signs=None):
+def c29_field(params, state, t, signs=None, readings=None):
     """``(dstate/dt, aux)`` of controller (29)/(30) with observer (8)-(9), on a
-    :class:`~mrmjax.State` (what :func:`mrmjax.evaluate` returns)."""
+    :class:`~mrmjax.State` (what :func:`mrmjax.evaluate` returns);
+    ``readings``: what a sampled controller reads (:class:`~mrmjax._system.Readings`)."""
     frozen = None if signs is None else (signs[..., 0], signs[..., 1])
-    dy, aux = c29_rates(params, unpack(state), t, signs=frozen)
+    if readings is None:
+        dy, aux = c29_rates(params, unpack(state), t, signs=frozen)
+    else:
+        dy, aux = c29_rates(params, unpack(state), t, signs=frozen, readings=readings)
     return pack(dy, jax.tree.map(jnp.zeros_like, state)), aux
 
 
@@ -146,7 +150,7 @@ def c29_system(params):
                   batched=lambda batch_params: ColumnField(params, True, batch_params))
 
 
-def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
+def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readings=None):
     """``(dy/dt, aux)`` on columns ``y`` (:func:`unpack`).
 
     Each column is ``(N,)`` for one team, or ``(N, B)`` for a batch of ``B``
@@ -160,12 +164,19 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
     :func:`mrmjax._integrate.switched_rk4_step` needs in the batch-minor
     layout). ``signs``, if given, is a pair of arrays shaped like the columns,
     the observer's ``sgn`` held per task-space component where not NaN.
+    ``readings`` (one team, no batch): a sampled controller's sensed ``X, Ẋ``
+    and received neighbour sums (:class:`~mrmjax._system.Readings`) in place
+    of those computed from ``y``.
     """
     g = params.gains
     gravity = params.robot.gravity
     t_bar = t if jnp.ndim(t) == 0 else t.reshape(-1)[0]
     bar = lambda *xs: fusion_barrier(t_bar, xs)
     agent, cons, lead = _layout(params, y, t, batch_params, 1)
+    if readings is None:
+        hcons = lambda name, c, z, z0: cons(z, z0)
+    else:
+        hcons = lambda name, c, z, z0: cons(z, z0, readings.heard[name][..., c])
 
     col = lambda m, i: agent(m[..., i])
     q1, q2, qd1, qd2 = y["q", 0], y["q", 1], y["qd", 0], y["qd", 1]
@@ -179,7 +190,7 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
     x0, y0, xd0, yd0 = lead[0, 0], lead[0, 1], lead[1, 0], lead[1, 1]
 
     # Observer (8)-(9).
-    vb1, vb2 = cons(v1, xd0), cons(v2, yd0)
+    vb1, vb2 = hcons("vhat", 0, v1, xd0), hcons("vhat", 1, v2, yd0)
     dv1, dv2 = -(g.k1 + 1.0) * v1 - xi1, -(g.k1 + 1.0) * v2 - xi2
     fr1, fr2 = (None, None) if signs is None else signs
     dxi1 = g.k2 * vb1 + g.k3 * frozen_sign(vb1, params.sign_eps, fr1)
@@ -194,8 +205,10 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None):
     py = l1 * s1 + l2 * s12 + by
     xdot = -l1 * s1 * qd1 - l2 * s12 * w12
     ydot = l1 * c1 * qd1 + l2 * c12 * w12
-    e1, e2 = cons(px, x0), cons(py, y0)
-    de1, de2 = cons(xdot, xd0), cons(ydot, yd0)
+    if readings is not None:
+        px, py, xdot, ydot = readings.x[..., 0], readings.x[..., 1], readings.xdot[..., 0], readings.xdot[..., 1]
+    e1, e2 = hcons("X", 0, px, x0), hcons("X", 1, py, y0)
+    de1, de2 = hcons("Xd", 0, xdot, xd0), hcons("Xd", 1, ydot, yd0)
     e1, e2, de1, de2, xdot, ydot = bar(e1, e2, de1, de2, xdot, ydot)
 
     # Kinematic adaptation (30): dâk/dt = -Γ2 Y_kᵀ (Y_k âk - Ẋ), Y_k of Eq. (6).

@@ -20,6 +20,7 @@ from mrmjax._field import system_for
 from mrmjax._graph import SwitchingGraph
 from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, fusion_barrier, located_dp5_step, rk4_step,
                                segments, spectral_radius, switched_rk4_step, tree_finite, tree_norm)
+from mrmjax._sampled import rollout_sampled
 from mrmjax._system import Params, State, measure
 
 
@@ -135,11 +136,21 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
       state0: :class:`State` at ``t = 0`` (see :func:`mrmjax.initial_state`).
       horizon, save_every: seconds; ``horizon / save_every`` must be whole.
       integrator: :class:`Adaptive` (default, adapts to the stiff start) or
-        :class:`RK4` (fixed steps, for gradients and sweeps).
-      save: ``save(params, state, t) -> pytree`` recorded at each sample.
+        :class:`RK4` (fixed steps, for gradients and sweeps); ignored with
+        ``params.sampling`` (a sampled controller: the plant takes its fixed
+        sub-steps, :mod:`mrmjax._sampled`).
+      save: ``save(params, state, t) -> pytree`` recorded at each sample
+        (sampled: :func:`default_save` records the torque held over the
+        interval that ends at ``t``).
     """
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))
+    if params.sampling is not None:  # a digital controller (spec section 10): the integrator does not apply
+        y, saved, stats, counts = rollout_sampled(params, state0, horizon, save_every,
+                                                  None if save is default_save else save, _in_force)
+        health = _health(tree_finite(y) & tree_finite(saved), counts, stats, horizon, params.w0)
+        ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
+        return Solution(ts=ts, ys=saved, final=y, health=health)
     first = save(_in_force(params, 0.0), state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
@@ -276,7 +287,7 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     p_axis = 0 if batch_params else None
     one = lambda p, s: rollout(p, s, horizon, save_every=save_every, integrator=integrator, save=save)
     system = system_for(params)
-    if not (isinstance(integrator, RK4) and system.batched is not None):
+    if not (isinstance(integrator, RK4) and system.batched is not None) or params.sampling is not None:
         return jax.vmap(one, in_axes=(p_axis, 0))(params, states)
     layout = system.batched(batch_params)  # the layout does not depend on the graph in force
     n_int = _n_intervals(horizon, save_every)

@@ -23,6 +23,7 @@ from mrmjax import robots
 from mrmjax._graph import Graph, GraphError, SwitchingGraph, from_edges, validate
 from mrmjax._integrate import RK4, Adaptive
 from mrmjax._leader import LeaderError, leader_from_config
+from mrmjax._sampled import SamplingError, grid as _sample_grid, sampling as _sampling
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
@@ -67,7 +68,9 @@ SCHEMA: dict[str, Any] = {
     "gains": {k: _NUM for k in GAIN_NAMES},
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
-    "implementation": {"tau_max": ANY},
+    "implementation": {"tau_max": ANY, "control_period": _NUM, "substeps": _INT, "filter_update": _STR,
+                       "noise_q": _NUM, "noise_dq": _NUM, "noise_X": _NUM, "noise_dX": _NUM, "quantization_q": _NUM,
+                       "seed": _INT, "delay": ANY, "loss": ANY},
     "initial": {"q": _LIST, "qd": _LIST, "vhat": _LIST, "ahat_k": _LIST, "ahat_d": _LIST, "ahat_k_error": ANY,
                 "ahat_d_error": ANY},
     "integrator": {"method": _STR, "rtol": _NUM, "atol": _NUM, "safety": _NUM, "h_max": _NUM, "h_min": _NUM, "n_power": _INT,
@@ -315,16 +318,36 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
             raise ScenarioError(f"implementation.tau_max must be > 0 (a limit per joint: a scalar, {robot.n_q} values, "
                                 f"or one row of {robot.n_q} per agent), got {tm!r}")
 
+    smp = _implementation(cfg.get("implementation", {}), n, controller, horizon, save_every, dtype)
+
     as_ = lambda x: jnp.asarray(x, dtype)
     params = Params(
         graph=Graph(as_(a), as_(b)) if times is None else SwitchingGraph(as_(a), as_(b), as_(times)),
         gains=Gains(**{k: as_(v) for k, v in gains.items()}),
         leader=leader,
         a_k=as_(a_k), a_d=as_(a_d), base=as_(base), w0=as_(w0), mu0=as_(mu0),
-        robot=robot, controller=controller, sign_eps=sign_eps, tau_max=None if tau_max is None else as_(tau_max))
+        robot=robot, controller=controller, sign_eps=sign_eps, tau_max=None if tau_max is None else as_(tau_max),
+        sampling=smp)
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)
+
+
+def _implementation(imp: dict, n: int, controller: str, horizon: float, save_every: float, dtype):
+    """The :class:`~mrmjax._sampled.Sampling` of ``[implementation]``, or None
+    (no ``control_period``: the continuous model)."""
+    keys = sorted(set(imp) - {"tau_max", "control_period"})
+    if "control_period" not in imp:
+        if keys:
+            raise ScenarioError(f"implementation.{keys[0]} applies to a sampled controller: give "
+                                "implementation.control_period (seconds), or drop the key")
+        return None
+    try:
+        smp = _sampling(n, controller, imp["control_period"], **{k: imp[k] for k in keys}, dtype=dtype)
+        _sample_grid(horizon, save_every, smp.period, smp.substeps)
+    except SamplingError as err:
+        raise ScenarioError(str(err)) from None
+    return smp
 
 
 def _estimate(init: dict, key: str, truth: np.ndarray, controller: str) -> np.ndarray:

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from mrmjax._controller import (filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity,
                                 saturate)
-from mrmjax._graph import consensus_error
+from mrmjax._graph import consensus_error, heard_consensus_error
 from mrmjax._linalg import sr_inverse
 from mrmjax._observer import observer, switching_gain as _switching_gain, switching_rates
 from mrmjax.robots.team import per_agent
@@ -84,6 +84,10 @@ class Params:
       tau_max: (N, n_q) torque limits: the plant receives
         ``clip(τ, −τ_max, τ_max)`` while the laws keep their commanded ``τ``
         (spec section 10); None (default): no limits.
+      sampling: a :class:`~mrmjax._sampled.Sampling` (``[implementation]
+        control_period``): the laws run as a digital controller at a period,
+        on sensed values and received messages (spec section 10); None
+        (default): the continuous model.
     """
 
     graph: Any
@@ -98,6 +102,7 @@ class Params:
     controller: str = dataclasses.field(default="c29", metadata=dict(static=True))
     sign_eps: float = dataclasses.field(default=0.0, metadata=dict(static=True))
     tau_max: Any = None
+    sampling: Any = None
 
     @property
     def n_agents(self) -> int:
@@ -143,6 +148,38 @@ class Aux:
     w: jax.Array
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Readings:
+    """What a sampled controller reads at a sample in place of what the field
+    would compute from the state itself (spec section 10): the sensed
+    task-space position ``x`` and velocity ``xdot`` (N, n_x), and ``heard``,
+    per message name (:func:`messages`), ``Σ_j A_ij m_ij`` (N, n_x) over the
+    copies ``m_ij`` of agent ``j``'s message that agent ``i`` last received."""
+
+    x: jax.Array
+    xdot: jax.Array
+    heard: dict
+
+
+def messages(params: Params, state: State, x: jax.Array, xdot: jax.Array) -> dict:
+    """What each agent broadcasts at a sample (spec section 10), each (N, n_x):
+    the values its neighbours' laws use in their sums over ``j``. ``vhat``
+    (observer (9)); with a plant ``X``; for (29) ``Xd`` (``Ẋ_j``, in ``ė``);
+    for (43) ``Xhatd`` (``X̂̇_j = Ĵ_j q̇_j``). ``state`` holds the sensed
+    ``q, q̇``; ``x, xdot`` are the sensed ``X, Ẋ``."""
+    out = {"vhat": state.vhat}
+    if params.controller == "observer":
+        return out
+    out["X"] = x
+    if params.controller == "c29":
+        out["Xd"] = xdot
+    elif params.controller == "c43":
+        jhat = per_agent(params.robot, lambda r, q, ak: r.jacobian(q, ak), state.q, state.ahat_k)
+        out["Xhatd"] = jnp.einsum("nij,nj->ni", jhat, state.qd)
+    return out
+
+
 def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
     """Task-space position and velocity with the TRUE kinematics, Eqs. (4)-(5)."""
     x = per_agent(params.robot, lambda r, q, ak: r.forward_kinematics(q, ak), state.q, params.a_k) + params.base
@@ -175,15 +212,24 @@ def switching_gain(params: Params, state: State) -> jax.Array:
     return _switching_gain(params.gains.k3, cons, state.vhat.shape)
 
 
-def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:
+def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None,
+                     readings: Readings | None = None) -> tuple[State, Aux]:
     """:func:`mrmjax.evaluate` through the robot interface, for any robot and controller:
-    measurement, observer, the per-agent laws ``vmap``ped, plant."""
+    measurement, observer, the per-agent laws ``vmap``ped, plant.
+
+    ``readings`` (a sampled controller, spec section 10): the measurement
+    and the neighbours' terms of every sum over ``j`` are taken from it
+    (:class:`Readings`) instead of from ``state``."""
     robot, g, graph = params.robot, params.gains, params.graph
     lead = params.leader.derivatives(t, 1)
     x0, xd0 = lead[0], lead[1]
+    if readings is None:
+        cons = lambda name, z, z0: consensus_error(graph, z, z0)
+    else:
+        cons = lambda name, z, z0: heard_consensus_error(graph, z, readings.heard[name], z0)
 
     # Observer (8)-(9).
-    vbar = consensus_error(graph, state.vhat, xd0)
+    vbar = cons("vhat", state.vhat, xd0)
     dvhat, dxi = observer(state.vhat, state.xi, vbar, g.k1, g.k2, g.k3, params.sign_eps, signs)
 
     zeros = jax.tree.map(jnp.zeros_like, state)
@@ -191,16 +237,16 @@ def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None) -> 
         w = per_agent(robot, lambda r, q, ak: sr_inverse(r.jacobian(q, ak), params.w0, params.mu0)[1], state.q, state.ahat_k)
         return zeros.replace(vhat=dvhat, xi=dxi), Aux(jnp.zeros_like(state.q), w)
 
-    x, xdot = measure(params, state)
-    e = consensus_error(graph, x, x0)
+    x, xdot = measure(params, state) if readings is None else (readings.x, readings.xdot)
+    e = cons("X", x, x0)
     if params.controller == "c29":
-        de = consensus_error(graph, xdot, xd0)
+        de = cons("Xd", xdot, xd0)
         law = lambda r, *a: measured_velocity_law(r, g, params.w0, params.mu0, *a)
         tau, dak, dad, w = per_agent(robot, law, state.q, state.qd, state.vhat, dvhat, state.ahat_k, state.ahat_d, e, de, xdot)
         extra = {}
     elif params.controller == "c43":
         jhat = per_agent(robot, lambda r, q, ak: r.jacobian(q, ak), state.q, state.ahat_k)
-        e_hat_dot = consensus_error(graph, jnp.einsum("nij,nj->ni", jhat, state.qd), xd0)
+        e_hat_dot = cons("Xhatd", jnp.einsum("nij,nj->ni", jhat, state.qd), xd0)
         law = lambda r, *a: filtered_velocity_law(r, g, params.w0, params.mu0, *a)
         tau, dak, dad, dz, dw, qdd_mr, w = per_agent(
             robot, law, state.q, state.qd, x, state.vhat, dvhat, state.ahat_k, state.ahat_d, state.z, state.W, state.qd_mr, e, e_hat_dot)
@@ -224,7 +270,9 @@ class Field(Protocol):
 
     def rates(self, y: Any, t: jax.Array, signs=None) -> tuple[Any, Aux]:
         """``(dy/dt, aux)``; ``signs`` (shaped like the switching functions)
-        holds the observer's ``sgn`` where it is not NaN."""
+        holds the observer's ``sgn`` where it is not NaN. (A
+        :class:`StateField` also takes ``readings``, what a sampled
+        controller reads: :class:`Readings`.)"""
 
     def switching(self, y: Any, dy: Any, t: jax.Array):
         """``(σ, σ̇, σ̈)``: the observer's switching functions at ``y`` and
@@ -272,8 +320,10 @@ class StateField:
     def to_state(self, y, like):
         return y
 
-    def rates(self, y, t, signs=None):
-        return self.evaluate(self.params, y, t, signs)
+    def rates(self, y, t, signs=None, readings=None):
+        if readings is None:
+            return self.evaluate(self.params, y, t, signs)
+        return self.evaluate(self.params, y, t, signs, readings)
 
     def switching(self, y, dy, t):
         return switching(self.params, y, dy, t)

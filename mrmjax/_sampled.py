@@ -1,0 +1,366 @@
+"""Sampled-data execution (spec section 10): the laws run as a digital
+controller on a network, the plant continuously in between.
+
+At each sample ``t_k = k T_s`` every agent reads its sensors (noisy,
+quantized), takes the latest message it has received from each neighbour,
+evaluates the same right-hand sides as the continuous field at those values
+(:meth:`mrmjax._system.StateField.rates` with :class:`~mrmjax._system.Readings`),
+advances its own states (``v̂, ξ, â_d, â_k, z, W, q̇_mr``) by one forward-Euler
+step of ``T_s`` (an exact step of the linear filters ``z, W`` optionally) and
+holds ``τ`` until ``t_{k+1}``; the plant (1) integrates with fixed RK4
+sub-steps in between. Messages travel through a ring buffer in the scan's
+carry (:class:`Comms`). The rollout knows no robot or controller: it asks the
+field (:func:`mrmjax._field.system_for`) for the rates and
+:func:`mrmjax._system.messages` for what is broadcast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mrmjax._controller import forward_dynamics, saturate
+from mrmjax._field import system_for
+from mrmjax._integrate import rk4_step
+from mrmjax._system import Params, Readings, State, measure, messages
+from mrmjax.robots.team import per_agent
+
+#: The states each agent advances at a sample (the rest, ``q, q̇``, is the plant).
+CONTROLLER_STATES = ("vhat", "xi", "ahat_d", "ahat_k", "z", "W", "qd_mr")
+#: The sensed signals with their noise keys, and which controllers read them.
+SIGNALS = {"noise_q": ("q", ("c29", "c43")), "noise_dq": ("q̇", ("c29", "c43")), "noise_X": ("X", ("c29", "c43")),
+           "noise_dX": ("Ẋ", ("c29",))}
+FILTER_UPDATES = ("euler", "exact")
+#: ``jax.random.fold_in`` indices of the draws of one agent at one sample.
+_DRAW = {"noise_q": 0, "noise_dq": 1, "noise_X": 2, "noise_dX": 3, "loss": 4}
+
+
+class SamplingError(ValueError):
+    """Sampled-execution settings that cannot be run as given."""
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Sampling:
+    """How the laws run as a digital controller (spec section 10).
+
+    Array leaves (``grad``/``vmap`` reach them; None: absent, no draws):
+      noise_q, noise_dq, noise_X, noise_dX: standard deviations of the
+        zero-mean Gaussian noise added to the sensed ``q, q̇, X, Ẋ``.
+      quantization_q: encoder step ``Δ``: ``q ← Δ round(q / Δ)`` after the noise.
+      key: ``jax.random.PRNGKey(seed)``; each draw folds in the sample, the
+        agent and the signal.
+      delay: (N, N) int32, ``delay[i, j]`` samples from ``j``'s broadcast to
+        its arrival at ``i``.
+      loss: (N, N), the probability that a message from ``j`` never reaches ``i``.
+    Static:
+      period: ``T_s`` (s); substeps: plant RK4 sub-steps per sample;
+      filter_update: ``"euler"`` or ``"exact"`` (the filters ``z, W`` of (43)
+      advanced by their exact step with the input held); buffer: the ring's
+      length, above every delay.
+    """
+
+    key: jax.Array
+    noise_q: Any = None
+    noise_dq: Any = None
+    noise_X: Any = None
+    noise_dX: Any = None
+    quantization_q: Any = None
+    delay: Any = None
+    loss: Any = None
+    period: float = dataclasses.field(default=1e-3, metadata=dict(static=True))
+    substeps: int = dataclasses.field(default=4, metadata=dict(static=True))
+    filter_update: str = dataclasses.field(default="euler", metadata=dict(static=True))
+    buffer: int = dataclasses.field(default=1, metadata=dict(static=True))
+
+    def replace(self, **kw) -> "Sampling":
+        return dataclasses.replace(self, **kw)
+
+
+def _per_edge(value, n: int, name: str, *, integer: bool) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64) if not isinstance(value, str) else None
+    if arr is None or arr.shape not in ((), (n, n)):
+        raise SamplingError(f"implementation.{name} must be a number or an N×N matrix ({n}×{n}: row i, column j is the "
+                            f"edge i ← j), got {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise SamplingError(f"implementation.{name} must be finite, got {value!r}")
+    arr = np.broadcast_to(arr, (n, n)).copy()
+    if integer:
+        if np.any(arr != np.round(arr)) or np.any(arr < 0):
+            bad = np.argwhere((arr != np.round(arr)) | (arr < 0))[0]
+            raise SamplingError(f"implementation.{name} counts whole samples ≥ 0; entry [{bad[0] + 1}, {bad[1] + 1}] "
+                                f"(1-based) is {arr[tuple(bad)]:g}: round it (a delay of s seconds is "
+                                "s / control_period samples)")
+    elif np.any((arr < 0) | (arr > 1)):
+        bad = np.argwhere((arr < 0) | (arr > 1))[0]
+        raise SamplingError(f"implementation.{name} is a probability in [0, 1]; entry [{bad[0] + 1}, {bad[1] + 1}] "
+                            f"(1-based) is {arr[tuple(bad)]:g}")
+    return arr
+
+
+def sampling(n_agents: int, controller: str, control_period: float, *, substeps: int = 4,
+             filter_update: str = "euler", noise_q=None, noise_dq=None, noise_X=None, noise_dX=None,
+             quantization_q=None, seed: int = 0, delay=None, loss=None, tau_max=None, dtype=jnp.float64) -> Sampling:
+    """A validated :class:`Sampling` (the ``[implementation]`` keys of the same
+    names; docs/implementation.md). Raises :class:`SamplingError` naming the
+    key: a period that is not > 0, sub-steps not a positive integer, an
+    unknown filter update or one on a controller without filters, negative
+    noise, noise on a signal the controller does not read, a delay that is
+    not a whole number of samples ≥ 0, a loss outside [0, 1]."""
+    del tau_max  # saturation is Params.tau_max; accepted for symmetry with the table
+    if not (isinstance(control_period, (int, float)) and not isinstance(control_period, bool)
+            and math.isfinite(control_period) and control_period > 0):
+        raise SamplingError(f"implementation.control_period = {control_period!r} must be a number of seconds > 0 "
+                            "(omit it for the continuous model)")
+    if controller not in ("observer", "c29", "c43"):
+        raise SamplingError(f"controller {controller!r} is unknown")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise SamplingError(f"implementation.substeps = {substeps!r} must be an integer ≥ 1 (plant RK4 sub-steps "
+                            "per sample)")
+    if filter_update not in FILTER_UPDATES:
+        raise SamplingError(f"implementation.filter_update = {filter_update!r}; use 'euler' (default) or 'exact'")
+    if filter_update == "exact" and controller != "c43":
+        raise SamplingError(f"implementation.filter_update = 'exact' applies to controller c43 (the only one with "
+                            f"the filters z, W), not {controller}; drop it")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise SamplingError(f"implementation.seed = {seed!r} must be an integer in [0, 2^32)")
+    as_ = lambda x: jnp.asarray(x, dtype)
+    noise = {}
+    for name, value in (("noise_q", noise_q), ("noise_dq", noise_dq), ("noise_X", noise_X), ("noise_dX", noise_dX),
+                        ("quantization_q", quantization_q)):
+        if value is None:
+            noise[name] = None
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise SamplingError(f"implementation.{name} = {value!r} must be a number ≥ 0 "
+                                f"({'an encoder step in rad' if name == 'quantization_q' else 'a standard deviation'})")
+        signal, readers = SIGNALS.get(name, ("q", ("c29", "c43")))
+        if controller not in readers:
+            raise SamplingError(f"implementation.{name}: controller {controller} does not read {signal} "
+                                f"({'the observer alone reads no sensor' if controller == 'observer' else 'it reads q, q̇ and X only'}); "
+                                "drop the key")
+        noise[name] = as_(value)
+    d = None if delay is None else _per_edge(delay, n_agents, "delay", integer=True)
+    p = None if loss is None else _per_edge(loss, n_agents, "loss", integer=False)
+    return Sampling(key=jax.random.PRNGKey(seed), **noise, delay=None if d is None else jnp.asarray(d, jnp.int32),
+                    loss=None if p is None else as_(p), period=float(control_period), substeps=substeps,
+                    filter_update=filter_update, buffer=1 if d is None else int(d.max()) + 1)
+
+
+# -- one sample ------------------------------------------------------------------------
+def _agent_keys(key: jax.Array, k: jax.Array, n: int) -> jax.Array:
+    """(N, 2): the key of each agent at sample ``k``."""
+    ks = jax.random.fold_in(key, k)
+    return jax.vmap(lambda i: jax.random.fold_in(ks, i))(jnp.arange(n))
+
+
+def _draw(keys, what: str, shape, dtype, uniform: bool = False) -> jax.Array:
+    """One draw per agent: ``(N,) + shape``, standard normal (or uniform on [0, 1))."""
+    fn = jax.random.uniform if uniform else jax.random.normal
+    return jax.vmap(lambda kk: fn(jax.random.fold_in(kk, _DRAW[what]), shape, dtype))(keys)
+
+
+def sensor_noise(smp: Sampling, k, n: int, shapes: dict, dtype) -> dict:
+    """The noise added at sample ``k``: ``{name: (N,) + shape}`` for each
+    ``noise_*`` that is set (``shapes[name]``), its standard deviation times a
+    standard normal (reparameterised: ``grad`` reaches the deviation)."""
+    keys = _agent_keys(smp.key, k, n)
+    return {name: getattr(smp, name) * _draw(keys, name, shapes[name], dtype)
+            for name in ("noise_q", "noise_dq", "noise_X", "noise_dX") if getattr(smp, name) is not None}
+
+
+def sense(params: Params, state: State, k) -> tuple[State, jax.Array, jax.Array]:
+    """What the agents read at sample ``k``: ``(state with the sensed q, q̇,
+    sensed X, sensed Ẋ)``. ``X = FK(q) + base`` and ``Ẋ = J(q) q̇`` from the
+    TRUE state, each with its own noise (a task-space sensor apart from the
+    encoders); ``q`` gets its noise, then the encoder quantization."""
+    smp = params.sampling
+    x, xdot = measure(params, state)
+    q, qd = state.q, state.qd
+    shapes = {"noise_q": q.shape[1:], "noise_dq": qd.shape[1:], "noise_X": x.shape[1:], "noise_dX": xdot.shape[1:]}
+    noise = sensor_noise(smp, k, q.shape[0], shapes, q.dtype)
+    q = q + noise["noise_q"] if "noise_q" in noise else q
+    qd = qd + noise["noise_dq"] if "noise_dq" in noise else qd
+    x = x + noise["noise_X"] if "noise_X" in noise else x
+    xdot = xdot + noise["noise_dX"] if "noise_dX" in noise else xdot
+    if smp.quantization_q is not None:
+        step = smp.quantization_q
+        safe = jnp.where(step > 0, step, 1.0)
+        q = jnp.where(step > 0, safe * jnp.round(q / safe), q)
+    return state.replace(q=q, qd=qd), x, xdot
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Comms:
+    """The network's memory, per message name (:func:`mrmjax._system.messages`):
+    ``sent`` (L, N, n) the messages broadcast at the last L samples (sample
+    ``k`` in slot ``k mod L``), ``last`` (N, N, n) with ``last[i, j]`` the
+    copy of ``j``'s message that ``i`` last received."""
+
+    sent: dict
+    last: dict
+
+
+def initial_comms(smp: Sampling, msgs: dict) -> Comms:
+    """Before any message arrives a receiver holds the value at t = 0 (spec
+    section 10): every slot and every copy is sample 0's message."""
+    n = next(iter(msgs.values())).shape[0]
+    sent = {k: jnp.broadcast_to(m, (smp.buffer,) + m.shape) for k, m in msgs.items()}
+    last = {k: jnp.broadcast_to(m[None], (n,) + m.shape) for k, m in msgs.items()}
+    return Comms(sent, last)
+
+
+def communicate(smp: Sampling, graph, comms: Comms, msgs: dict, k) -> tuple[Comms, dict]:
+    """Sample ``k``'s messages sent, those due delivered: ``(comms, heard)``.
+
+    The message ``j`` sent at sample ``k − delay[i, j]`` reaches ``i`` at
+    ``k`` unless lost (a uniform draw of ``i``'s at ``k`` below ``loss[i, j]``);
+    ``i`` keeps its last copy otherwise. ``heard[name]`` (N, n) is
+    ``Σ_j A_ij last[i, j]`` over the graph in force."""
+    n, length = graph.adjacency.shape[-1], smp.buffer
+    slot = jnp.remainder(k, length)
+    sent = {name: jax.lax.dynamic_update_index_in_dim(buf, msgs[name], slot, 0) for name, buf in comms.sent.items()}
+    if smp.loss is not None:
+        dtype = next(iter(msgs.values())).dtype
+        arrived = _draw(_agent_keys(smp.key, k, n), "loss", (n,), dtype, uniform=True) >= smp.loss
+    last, heard = {}, {}
+    for name, buf in sent.items():
+        if smp.delay is None:
+            due = jnp.broadcast_to(msgs[name][None], (n,) + msgs[name].shape)
+        else:
+            src = jnp.remainder(k - smp.delay, length)  # (N, N): the slot of the message due on edge i ← j
+            due = buf[src, jnp.arange(n)[None, :]]
+        last[name] = due if smp.loss is None else jnp.where(arrived[..., None], due, comms.last[name])
+        heard[name] = jnp.einsum("ij,ijn->in", graph.adjacency, last[name])
+    return Comms(sent, last), heard
+
+
+def controller_update(params: Params, state: State, comms: Comms, k, t):
+    """One sample of every agent's controller: ``(state, comms, aux)`` with
+    the controller states advanced to ``t_{k+1}`` and ``aux.tau`` the
+    commanded torque to hold. ``params`` carries the graph in force."""
+    smp = params.sampling
+    sensed, x, xdot = sense(params, state, k)
+    comms, heard = communicate(smp, params.graph, comms, messages(params, sensed, x, xdot), k)
+    rates, aux = system_for(params).state.rates(sensed, t, None, Readings(x, xdot, heard))
+    h = jnp.asarray(smp.period, state.q.dtype)
+    steps = dict.fromkeys(CONTROLLER_STATES, h)
+    if smp.filter_update == "exact":  # z, W: dz/dt = λ1 (X − z) with X held, exactly: z + (1 − e^{−λ1 h})/λ1 ż
+        lam = params.gains.lambda1
+        safe = jnp.where(lam > 0, lam, 1.0)
+        steps["z"] = steps["W"] = jnp.where(lam > 0, -jnp.expm1(-safe * h) / safe, h)
+    new = {name: getattr(state, name) + steps[name] * getattr(rates, name) for name in CONTROLLER_STATES}
+    return state.replace(**new), comms, aux
+
+
+def plant_steps(params: Params, q, qd, tau_applied, h, n: int):
+    """The plant (1), TRUE parameters, ``tau_applied`` held: ``n`` RK4
+    sub-steps of ``h``."""
+    def f(y, t):
+        return (y[1], per_agent(params.robot, forward_dynamics, y[0], y[1], tau_applied, params.a_d)), None
+
+    def sub(y, _):
+        return rk4_step(f, y, jnp.zeros((), h.dtype), h)[0], None
+
+    return jax.lax.scan(sub, (q, qd), None, length=n)[0]
+
+
+# -- the rollout -------------------------------------------------------------------------
+def held_save(params: Params, state: State, t, tau) -> dict:
+    """:func:`mrmjax.default_save`'s fields for a sampled rollout: ``tau`` is
+    the torque held over the interval that ends at ``t`` (at ``t = 0``, the
+    first sample's)."""
+    lead = params.leader.derivatives(t, 1)
+    x, _ = measure(params, state)
+    out = dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=tau,
+               vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
+    if params.tau_max is not None:
+        out["tau_applied"] = saturate(tau, params.tau_max)
+    return out
+
+
+def grid(horizon: float, save_every: float, period: float, substeps: int) -> tuple[int, int, int]:
+    """``(samples, samples per save, saves per sample)``: the horizon a whole
+    number of periods, a save every whole number of periods or a whole
+    fraction of one (a whole number of sub-steps); else :class:`SamplingError`."""
+    whole = lambda x: abs(x - round(x)) <= 1e-9 * max(1.0, abs(x)) and round(x) >= 1
+    if not whole(horizon / period):
+        raise SamplingError(f"horizon = {horizon} must be a whole multiple of implementation.control_period = {period}")
+    if save_every >= period * (1 - 1e-9):
+        if not whole(save_every / period):
+            raise SamplingError(f"save_every = {save_every} must be a whole multiple of implementation.control_period "
+                                f"= {period} (or a whole fraction of it)")
+        return round(horizon / period), round(save_every / period), 1
+    r = period / save_every
+    if not whole(r) or substeps % round(r):
+        raise SamplingError(f"save_every = {save_every} below implementation.control_period = {period} must divide "
+                            f"it into a whole number of saves, each a whole number of the {substeps} sub-steps "
+                            "(implementation.substeps)")
+    return round(horizon / period), 1, round(r)
+
+
+def rollout_sampled(params: Params, state0: State, horizon: float, save_every: float, save: Callable | None,
+                    in_force: Callable):
+    """The sampled rollout: ``(final, saved, (min_w, peak_torque, time
+    saturated), counts)`` as :func:`mrmjax.rollout` assembles them (the
+    time saturated: ``T_s`` per sample whose commanded ``τ`` exceeds a limit). ``save(params, state, t)``, or None
+    for :func:`held_save`; ``in_force(params, t)`` takes the graph in force."""
+    smp = params.sampling
+    n_samples, per_save, per_sample = grid(horizon, save_every, smp.period, smp.substeps)
+    dtype = jnp.result_type(*jax.tree.leaves(state0))
+    period, h = jnp.asarray(smp.period, dtype), jnp.asarray(smp.period / smp.substeps, dtype)
+    record = (lambda p, s, t, tau: held_save(p, s, t, tau)) if save is None else (lambda p, s, t, tau: save(p, s, t))
+    plant = params.controller != "observer"
+
+    p0 = in_force(params, jnp.asarray(0.0, dtype))
+    s0, x0, xd0 = sense(p0, state0, jnp.asarray(0, jnp.int32))
+    comms0 = initial_comms(smp, messages(p0, s0, x0, xd0))
+    w_shape = state0.q.shape[:-1]
+    stats0 = (jnp.full(w_shape, jnp.inf, dtype), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
+    tau0 = jnp.zeros_like(state0.q)
+
+    def sample(carry, k, emit: bool):
+        state, comms, _, tau_first, (mw, pt, sat) = carry
+        t = k.astype(dtype) * period
+        p = in_force(params, t)
+        state, comms, aux = controller_update(p, state, comms, k, t)
+        tau = aux.tau
+        tau_a = saturate(tau, p.tau_max)
+        lim = p.tau_max
+        stats = (jnp.fmin(mw, aux.w), jnp.fmax(pt, jnp.max(jnp.abs(tau), -1)),
+                 sat + (jnp.zeros(w_shape, dtype) if lim is None else jnp.any(jnp.abs(tau) > lim, -1).astype(dtype)))
+        tau_first = jnp.where(k == 0, tau, tau_first)
+
+        def chunk(st, j):
+            if plant:
+                q, qd = plant_steps(p, st.q, st.qd, tau_a, h, smp.substeps // per_sample)
+                st = st.replace(q=q, qd=qd)
+            rec = record(p, st, (k * per_sample + j + 1).astype(dtype) * jnp.asarray(save_every, dtype), tau) if emit else None
+            return st, rec
+
+        state, recs = jax.lax.scan(chunk, state, jnp.arange(per_sample))
+        return (state, comms, tau, tau_first, stats), recs
+
+    carry0 = (state0, comms0, tau0, tau0, stats0)
+    ks = jnp.arange(n_samples, dtype=jnp.int32)
+    if per_save == 1:
+        carry, recs = jax.lax.scan(lambda c, k: sample(c, k, True), carry0, ks)
+        out = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
+    else:
+        def block(c, kb):
+            c, _ = jax.lax.scan(lambda c_, k: sample(c_, k, False), c, kb)
+            m = kb[-1] // per_save + 1
+            return c, record(in_force(params, kb[-1].astype(dtype) * period), c[0], m.astype(dtype) * jnp.asarray(save_every, dtype), c[2])
+
+        carry, out = jax.lax.scan(block, carry0, ks.reshape(-1, per_save))
+    final, _, _, tau_first, (mw, pt, sat) = carry
+    first = record(p0, state0, jnp.asarray(0.0, dtype), tau_first)
+    saved = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)
+    counts = (jnp.asarray(n_samples * smp.substeps), jnp.asarray(0), h, jnp.asarray(False))
+    return final, saved, (mw, pt, sat * period), counts
