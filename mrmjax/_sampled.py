@@ -268,7 +268,7 @@ def plant_steps(params: Params, q, qd, tau_applied, h, n: int):
     def sub(y, _):
         return rk4_step(f, y, jnp.zeros((), h.dtype), h)[0], None
 
-    return jax.lax.scan(sub, (q, qd), None, length=n)[0]
+    return sub((q, qd), None)[0] if n == 1 else jax.lax.scan(sub, (q, qd), None, length=n)[0]
 
 
 # -- the rollout -------------------------------------------------------------------------
@@ -344,7 +344,11 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
             rec = record(p, st, (k * per_sample + j + 1).astype(dtype) * jnp.asarray(save_every, dtype), tau) if emit else None
             return st, rec
 
-        state, recs = jax.lax.scan(chunk, state, jnp.arange(per_sample))
+        if per_sample == 1:  # no scan of one: a level less to compile, and to differentiate
+            state, rec = chunk(state, 0)
+            recs = None if rec is None else jax.tree.map(lambda a: a[None], rec)
+        else:
+            state, recs = jax.lax.scan(chunk, state, jnp.arange(per_sample))
         return (state, comms, tau, tau_first, stats), recs
 
     carry0 = (state0, comms0, tau0, tau0, stats0)
