@@ -24,6 +24,7 @@ from mrmjax._leader import Circle, Helix, LeaderFunction, Lissajous, Waypoints, 
 from mrmjax._linalg import sr_inverse  # noqa: E402
 from mrmjax._observer import observer, sign  # noqa: E402
 from mrmjax._rollout import Health, Solution, default_save, rollout, rollout_batch, simulate  # noqa: E402
+from mrmjax._sampled import Sampling, SamplingError, sampling  # noqa: E402
 from mrmjax._scenario import BUILTIN, EMBEDDED, Scenario, ScenarioError, load_scenario, parse_scenario, read_config  # noqa: E402
 from mrmjax._field import evaluate, system_for, vector_field  # noqa: E402
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Aux, Gains, Params, State, initial_state, measure  # noqa: E402
