@@ -274,8 +274,7 @@ def plant_steps(params: Params, q, qd, tau_applied, h, n: int):
 # -- the rollout -------------------------------------------------------------------------
 def held_save(params: Params, state: State, t, tau) -> dict:
     """:func:`mrmjax.default_save`'s fields for a sampled rollout: ``tau`` is
-    the torque held over the interval that ends at ``t`` (at ``t = 0``, the
-    first sample's)."""
+    the torque commanded at the last sample at or before ``t`` (held since)."""
     lead = params.leader.derivatives(t, 1)
     x, _ = measure(params, state)
     out = dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=tau,
@@ -308,13 +307,21 @@ def grid(horizon: float, save_every: float, period: float, substeps: int) -> tup
 def rollout_sampled(params: Params, state0: State, horizon: float, save_every: float, save: Callable | None,
                     in_force: Callable):
     """The sampled rollout: ``(final, saved, (min_w, peak_torque, time
-    saturated), counts)`` as :func:`mrmjax.rollout` assembles them (the
-    time saturated: ``T_s`` per sample whose commanded ``τ`` exceeds a limit). ``save(params, state, t)``, or None
-    for :func:`held_save`; ``in_force(params, t)`` takes the graph in force."""
+    saturated), counts)`` as :func:`mrmjax.rollout` assembles them (time
+    saturated: ``T_s`` per sample whose commanded ``τ`` exceeds a limit).
+    ``save(params, state, t)``, or None for :func:`held_save`;
+    ``in_force(params, t)`` takes the graph in force.
+
+    A record at a sample time holds the state before that sample's update
+    and the torque it commands; between samples, the plant where it is, the
+    controller states as the last sample left them, its torque. The record
+    at the horizon is that of one more sample (or block of samples), run
+    with its updates discarded."""
     smp = params.sampling
     n_samples, per_save, per_sample = grid(horizon, save_every, smp.period, smp.substeps)
     dtype = jnp.result_type(*jax.tree.leaves(state0))
     period, h = jnp.asarray(smp.period, dtype), jnp.asarray(smp.period / smp.substeps, dtype)
+    every = jnp.asarray(save_every, dtype)
     record = (lambda p, s, t, tau: held_save(p, s, t, tau)) if save is None else (lambda p, s, t, tau: save(p, s, t))
     plant = params.controller != "observer"
 
@@ -323,48 +330,54 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
     comms0 = initial_comms(smp, messages(p0, s0, x0, xd0))
     w_shape = state0.q.shape[:-1]
     stats0 = (jnp.full(w_shape, jnp.inf, dtype), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
-    tau0 = jnp.zeros_like(state0.q)
+    keep = lambda live, new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)
 
     def sample(carry, k, emit: bool):
-        state, comms, _, tau_first, (mw, pt, sat) = carry
+        """Sample ``k``: its records (``emit``: at ``t_k`` and inside the
+        period) or None, the carry after it; past the horizon, the carry kept."""
+        state, comms, tau_block, (mw, pt, sat) = carry
+        live = k < n_samples
         t = k.astype(dtype) * period
         p = in_force(params, t)
-        state, comms, aux = controller_update(p, state, comms, k, t)
-        tau = aux.tau
-        tau_a = saturate(tau, p.tau_max)
-        lim = p.tau_max
-        stats = (jnp.fmin(mw, aux.w), jnp.fmax(pt, jnp.max(jnp.abs(tau), -1)),
-                 sat + (jnp.zeros(w_shape, dtype) if lim is None else jnp.any(jnp.abs(tau) > lim, -1).astype(dtype)))
-        tau_first = jnp.where(k == 0, tau, tau_first)
+        new, comms1, aux = controller_update(p, state, comms, k, t)
+        tau, lim = aux.tau, p.tau_max
+        stats = (jnp.where(live, jnp.fmin(mw, aux.w), mw), jnp.where(live, jnp.fmax(pt, jnp.max(jnp.abs(tau), -1)), pt),
+                 sat + (jnp.zeros(w_shape, dtype) if lim is None else
+                        (live & jnp.any(jnp.abs(tau) > lim, -1)).astype(dtype)))
+        tau_block = jnp.where(k % per_save == 0, tau, tau_block)
+        tau_a = saturate(tau, lim)
 
         def chunk(st, j):
             if plant:
                 q, qd = plant_steps(p, st.q, st.qd, tau_a, h, smp.substeps // per_sample)
                 st = st.replace(q=q, qd=qd)
-            rec = record(p, st, (k * per_sample + j + 1).astype(dtype) * jnp.asarray(save_every, dtype), tau) if emit else None
-            return st, rec
+            return st, record(p, st, (k * per_sample + j + 1).astype(dtype) * every, tau) if emit and per_sample > 1 else None
 
         if per_sample == 1:  # no scan of one: a level less to compile, and to differentiate
-            state, rec = chunk(state, 0)
-            recs = None if rec is None else jax.tree.map(lambda a: a[None], rec)
+            new, _ = chunk(new, 0)
+            recs = None
         else:
-            state, recs = jax.lax.scan(chunk, state, jnp.arange(per_sample))
-        return (state, comms, tau, tau_first, stats), recs
+            new, recs = jax.lax.scan(chunk, new, jnp.arange(per_sample))
+        if emit:  # at t_k, then the saves inside the period (the one at t_{k+1} is the next sample's)
+            first = record(p, state, (k * per_sample).astype(dtype) * every, tau)
+            recs = jax.tree.map(lambda a: a[None], first) if recs is None else jax.tree.map(
+                lambda a, b: jnp.concatenate([a[None], b[:-1]]), first, recs)
+        carry = (keep(live, new, state), keep(live, comms1, comms), tau_block, stats)
+        return carry, recs
 
-    carry0 = (state0, comms0, tau0, tau0, stats0)
-    ks = jnp.arange(n_samples, dtype=jnp.int32)
+    carry0 = (state0, comms0, jnp.zeros_like(state0.q), stats0)
     if per_save == 1:
-        carry, recs = jax.lax.scan(lambda c, k: sample(c, k, True), carry0, ks)
-        out = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
+        carry, recs = jax.lax.scan(lambda c, k: sample(c, k, True), carry0, jnp.arange(n_samples + 1, dtype=jnp.int32))
+        saved = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_samples * per_sample + 1], recs)
     else:
         def block(c, kb):
+            start = c[0]
             c, _ = jax.lax.scan(lambda c_, k: sample(c_, k, False), c, kb)
-            m = kb[-1] // per_save + 1
-            return c, record(in_force(params, kb[-1].astype(dtype) * period), c[0], m.astype(dtype) * jnp.asarray(save_every, dtype), c[2])
+            t = kb[0].astype(dtype) * period
+            return c, record(in_force(params, t), start, (kb[0] // per_save).astype(dtype) * every, c[2])
 
-        carry, out = jax.lax.scan(block, carry0, ks.reshape(-1, per_save))
-    final, _, _, tau_first, (mw, pt, sat) = carry
-    first = record(p0, state0, jnp.asarray(0.0, dtype), tau_first)
-    saved = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)
+        ks = jnp.arange(n_samples + per_save, dtype=jnp.int32).reshape(-1, per_save)
+        carry, saved = jax.lax.scan(block, carry0, ks)
+    final, _, _, (mw, pt, sat) = carry
     counts = (jnp.asarray(n_samples * smp.substeps), jnp.asarray(0), h, jnp.asarray(False))
     return final, saved, (mw, pt, sat * period), counts

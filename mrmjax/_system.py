@@ -373,8 +373,8 @@ def initial_state(params: Params, q, qd, vhat, ahat_k, ahat_d, t0: float = 0.0) 
     n, robot = q.shape[0], params.robot
     s = State(q=q, qd=qd, vhat=vhat, xi=jnp.zeros_like(vhat), ahat_d=ahat_d, ahat_k=ahat_k,
               z=jnp.zeros_like(vhat), W=jnp.zeros((n, robot.n_x, robot.n_k), dtype), qd_mr=jnp.zeros_like(q))
-    # Without the sampling settings, which it does not read: one compilation for every implementation.
-    return _filters_at_start(params.replace(sampling=None), s, jnp.asarray(t0, dtype))
+    # Without the implementation settings, which it does not read: one compilation for every implementation.
+    return _filters_at_start(params.replace(sampling=None, tau_max=None), s, jnp.asarray(t0, dtype))
 
 
 @jax.jit

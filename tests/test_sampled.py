@@ -88,9 +88,9 @@ def _plant_rates(theta, tau):
 
 
 def test_zero_order_hold_saturation_and_first_sample(periods):
-    """With limits that bind: τ saved at the half sample and at the sample's end
-    is the one computed at its start, clipped it drives the plant (SciPy from
-    each sample's state under the held torque); the saturated fraction is the
+    """With limits that bind: τ saved at the half sample is the one commanded
+    at the sample, clipped it drives the plant (SciPy from each sample's state
+    under the held torque); the saturated fraction is the
     count of saturated samples; the first sample's updates are one Euler step
     of the continuous field's rates."""
     period = PERIODS[0]
@@ -99,9 +99,8 @@ def test_zero_order_hold_saturation_and_first_sample(periods):
     sol = run(p, sc.state0)
     tau, q, qd = (np.asarray(sol.ys[k]) for k in ("tau", "q", "qd"))
     n = round(HORIZON / period)
-    held = tau[1::2]  # τ_k at t_k + T/2, k = 0..n-1
-    np.testing.assert_array_equal(tau[2::2], held)
-    np.testing.assert_array_equal(tau[0], held[0])
+    held = tau[:-1:2]  # τ_k commanded at t_k, k = 0..n-1
+    np.testing.assert_array_equal(tau[1::2], held)  # and still at t_k + T/2
     assert np.all(np.abs(np.diff(held, axis=0)).max(axis=(1, 2)) > 1e-3)
     lim = np.asarray(LIMITS)
     applied = np.asarray(sol.ys["tau_applied"])
