@@ -82,7 +82,9 @@ class Sampling:
         return dataclasses.replace(self, **kw)
 
 
-def _per_edge(value, n: int, name: str, *, integer: bool) -> np.ndarray:
+def _per_edge(value, n: int, name: str, *, integer: bool, seed: int = 0) -> np.ndarray:
+    if isinstance(value, (list, tuple)) and len(value) == 2 and not any(isinstance(v, (list, tuple)) for v in value):
+        return _drawn(value, n, name, integer=integer, seed=seed)
     arr = np.asarray(value, dtype=np.float64) if not isinstance(value, str) else None
     if arr is None or arr.shape not in ((), (n, n)):
         raise SamplingError(f"implementation.{name} must be a number or an N×N matrix ({n}×{n}: row i, column j is the "
@@ -103,6 +105,22 @@ def _per_edge(value, n: int, name: str, *, integer: bool) -> np.ndarray:
     return arr
 
 
+def _drawn(bounds, n: int, name: str, *, integer: bool, seed: int) -> np.ndarray:
+    """``[low, high]``: one value per ordered pair ``i ≠ j``, drawn once from
+    ``seed`` (NumPy, when the settings are built): a whole number of samples
+    uniform on ``low..high``, or a probability uniform on ``[low, high]``."""
+    low, high = bounds
+    kind = "whole numbers of samples ≥ 0" if integer else "probabilities in [0, 1]"
+    ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in bounds)
+    if not ok or low > high or low < 0 or (integer and (low != round(low) or high != round(high))) or (
+            not integer and high > 1):
+        raise SamplingError(f"implementation.{name} = {list(bounds)!r}: [low, high] draws one value per edge, "
+                            f"low ≤ high, both {kind}")
+    rng = np.random.default_rng([seed, 1 if integer else 2])
+    draw = rng.integers(round(low), round(high) + 1, (n, n)) if integer else rng.uniform(low, high, (n, n))
+    return np.where(np.eye(n, dtype=bool), 0, draw).astype(np.float64)
+
+
 def sampling(n_agents: int, controller: str, control_period: float, *, substeps: int = 4,
              filter_update: str = "euler", noise_q=None, noise_dq=None, noise_X=None, noise_dX=None,
              quantization_q=None, seed: int = 0, delay=None, loss=None, tau_max=None, dtype=jnp.float64) -> Sampling:
@@ -111,7 +129,9 @@ def sampling(n_agents: int, controller: str, control_period: float, *, substeps:
     key: a period that is not > 0, sub-steps not a positive integer, an
     unknown filter update or one on a controller without filters, negative
     noise, noise on a signal the controller does not read, a delay that is
-    not a whole number of samples ≥ 0, a loss outside [0, 1]."""
+    not a whole number of samples ≥ 0, a loss outside [0, 1]. ``delay`` and
+    ``loss``: a number, an N×N matrix (row ``i``, column ``j``: ``i ← j``),
+    or ``[low, high]``, one value per edge drawn once from ``seed``."""
     del tau_max  # saturation is Params.tau_max; accepted for symmetry with the table
     if not (isinstance(control_period, (int, float)) and not isinstance(control_period, bool)
             and math.isfinite(control_period) and control_period > 0):
@@ -145,8 +165,8 @@ def sampling(n_agents: int, controller: str, control_period: float, *, substeps:
                                 f"({'the observer alone reads no sensor' if controller == 'observer' else 'it reads q, q̇ and X only'}); "
                                 "drop the key")
         noise[name] = as_(value)
-    d = None if delay is None else _per_edge(delay, n_agents, "delay", integer=True)
-    p = None if loss is None else _per_edge(loss, n_agents, "loss", integer=False)
+    d = None if delay is None else _per_edge(delay, n_agents, "delay", integer=True, seed=seed)
+    p = None if loss is None else _per_edge(loss, n_agents, "loss", integer=False, seed=seed)
     return Sampling(key=jax.random.PRNGKey(seed), **noise, delay=None if d is None else jnp.asarray(d, jnp.int32),
                     loss=None if p is None else as_(p), period=float(control_period), substeps=substeps,
                     filter_update=filter_update, buffer=1 if d is None else int(d.max()) + 1)

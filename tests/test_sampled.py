@@ -311,7 +311,12 @@ def example_run(tmp_path_factory):
 
 def test_example_simulates_and_seeds_reproduce(example_run):
     """The CLI's outputs on the usual grid; the same seed gives the same bits,
-    another seed other bits, no noise other bits again."""
+    another seed other bits, no noise other bits again; ``mrmjax check`` says
+    no guarantee applies."""
+    from mrmjax import cli
+
+    lines, ok = cli.check_report(EXAMPLE)
+    assert not ok and any(line.startswith("[n/a] sampled controller: T_s = 0.001 s") for line in lines)
     m = json.loads((example_run / "metrics.json").read_text())["gentle_1khz"]
     assert not m["nonfinite"] and m["accepted_steps"] == 20 * 4
     with np.load(example_run / "gentle_1khz.npz") as z:
@@ -394,3 +399,24 @@ def test_grid_and_observer_sensor_checks():
     sc = mrmjax.load_scenario("sim2", overrides={"implementation": {"control_period": 1e-3, "delay": DELAY}})
     assert sc.params.sampling.buffer == 4 and sc.params.sampling.delay.dtype == jnp.int32
     assert mrmjax.load_scenario("sim2").params.sampling is None
+
+
+def test_drawn_delays_and_losses():
+    """``[low, high]``: one value per edge, drawn once from the seed: within
+    the bounds, every whole delay of the range drawn, the same for the same
+    seed, another for another; zero on the diagonal."""
+    n = 6
+    a = sampling(n, "c29", 1e-3, delay=[1, 3], loss=[0.02, 0.1], seed=4)
+    b = sampling(n, "c29", 1e-3, delay=[1, 3], loss=[0.02, 0.1], seed=4)
+    c = sampling(n, "c29", 1e-3, delay=[1, 3], loss=[0.02, 0.1], seed=5)
+    d, p = np.asarray(a.delay), np.asarray(a.loss)
+    off = ~np.eye(n, dtype=bool)
+    assert set(d[off].tolist()) == {1, 2, 3} and np.all(np.diag(d) == 0) and a.buffer == 4
+    assert np.all((p[off] >= 0.02) & (p[off] <= 0.1)) and len(set(p[off].tolist())) == n * (n - 1)
+    np.testing.assert_array_equal(a.delay, b.delay)
+    np.testing.assert_array_equal(a.loss, b.loss)
+    assert not np.array_equal(a.delay, c.delay) and not np.array_equal(a.loss, c.loss)
+    with pytest.raises(SamplingError, match=r"implementation.delay = \[3, 1\]: \[low, high\]"):
+        sampling(n, "c29", 1e-3, delay=[3, 1])
+    with pytest.raises(SamplingError, match=r"implementation.loss = \[0.2, 1.5\]"):
+        sampling(n, "c29", 1e-3, loss=[0.2, 1.5])
