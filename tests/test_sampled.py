@@ -167,7 +167,8 @@ def test_delay_loss_and_switching_against_a_hand_loop():
     path from 6 ms), per-edge delays of 0-3 samples, agent 1 losing every
     message of agent 2: each saved v̂ and the final ξ are those of the NumPy
     loop; loss 0 given equals no loss given, bit for bit; without the lost
-    edge the result moves."""
+    edge the result moves; a vmap over loss matrices gives each member's run;
+    float32 runs."""
     over = lambda **imp: {"graph": {"schedule": [RING, {"start": 6e-3, **PATH}]}, "horizon": K_OBS * T_OBS,
                           "save_every": SAVE_OBS, "implementation": {"control_period": T_OBS, "delay": DELAY, **imp}}
     lossy = mrmjax.load_scenario("sim1a", overrides=over(loss=0.0))
@@ -187,6 +188,16 @@ def test_delay_loss_and_switching_against_a_hand_loop():
     assert np.abs(np.asarray(sol.final.vhat) - np.asarray(free.final.vhat))[0].max() > 1e-6
     wrong, _ = _observer_loop(lossy, np.zeros((4, 4), int), ())
     assert np.abs(wrong[-1] - hist[-1]).max() > 1e-6  # the delays matter at this horizon
+    # vmap over the two loss matrices: each member its own run; float32: the loop to float32's accuracy.
+    batch = lossy.params.replace(sampling=lossy.params.sampling.replace(loss=jnp.stack([jnp.zeros((4, 4)), lost])))
+    axes = jax.tree.map(lambda _: None, lossy.params).replace(sampling=jax.tree.map(lambda _: None, lossy.params.sampling).replace(loss=0))
+    both = jax.jit(jax.vmap(lambda p_: mrmjax.rollout(p_, lossy.state0, K_OBS * T_OBS, save_every=SAVE_OBS), in_axes=(axes,)))(batch)
+    for m, one in enumerate((free, sol)):
+        np.testing.assert_allclose(both.ys["vhat"][m], one.ys["vhat"], rtol=1e-14, atol=1e-14)
+    single = mrmjax.load_scenario("sim1a", dtype=jnp.float32, overrides=over(loss=0.0))
+    got = run(single.params, single.state0)
+    assert got.ys["vhat"].dtype == jnp.float32
+    np.testing.assert_allclose(got.ys["vhat"], _observer_loop(lossy, DELAY, ())[0][::3], rtol=0, atol=2e-5)
 
 
 def test_communicate_delivers_each_message_d_samples_later():
