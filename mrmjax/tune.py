@@ -116,6 +116,10 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
         raise TuneError(f"scenario: {err}") from None
     if base.params.controller == "observer":
         raise TuneError("scenario: tuning needs a controller (c29 or c43), not an observer-only scenario")
+    if base.params.sampling is not None:
+        raise TuneError("scenario: tuning a sampled controller ([implementation] control_period) is not built yet "
+                        "(its effort term would read the continuous torque, not the held one); tune the continuous "
+                        "scenario, or drop control_period")
     if cfg["sign_eps"] <= 0:
         raise TuneError("sign_eps must be > 0: the exact sgn has no useful gradient")
     graph = base.params.graph

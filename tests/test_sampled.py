@@ -407,6 +407,10 @@ def test_grid_and_observer_sensor_checks():
                                                 "implementation": {"control_period": 1e-3}})
     with pytest.raises(SamplingError, match=r"the observer alone reads no sensor"):
         sampling(4, "observer", 1e-3, noise_X=0.1)
+    from mrmjax.tune import TuneError, load_config
+
+    with pytest.raises(TuneError, match=r"tuning a sampled controller"):
+        load_config({"scenario": EXAMPLE, "tune": ["k4"]})
     sc = mrmjax.load_scenario("sim2", overrides={"implementation": {"control_period": 1e-3, "delay": DELAY}})
     assert sc.params.sampling.buffer == 4 and sc.params.sampling.delay.dtype == jnp.int32
     assert mrmjax.load_scenario("sim2").params.sampling is None
