@@ -45,7 +45,8 @@ class Health:
         ``τ`` exceeds ``Params.tau_max`` at some joint of the agent, from the
         accepted steps' starts, each weighted by its length (RK4 with one
         step per save interval: the fraction of saved samples before the
-        last); 0 without limits.
+        last; a sampled controller: the fraction of control samples); 0
+        without limits.
     """
 
     nonfinite: jax.Array
@@ -140,8 +141,9 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
         ``params.sampling`` (a sampled controller: the plant takes its fixed
         sub-steps, :mod:`mrmjax._sampled`).
       save: ``save(params, state, t) -> pytree`` recorded at each sample
-        (sampled: :func:`default_save` records the torque held over the
-        interval that ends at ``t``).
+        (sampled: :func:`default_save` records the torque commanded at the
+        last control sample at or before ``t``; a save of your own that
+        computes a torque gets the continuous field's).
     """
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))

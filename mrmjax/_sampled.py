@@ -123,7 +123,7 @@ def _drawn(bounds, n: int, name: str, *, integer: bool, seed: int) -> np.ndarray
 
 def sampling(n_agents: int, controller: str, control_period: float, *, substeps: int = 4,
              filter_update: str = "euler", noise_q=None, noise_dq=None, noise_X=None, noise_dX=None,
-             quantization_q=None, seed: int = 0, delay=None, loss=None, tau_max=None, dtype=jnp.float64) -> Sampling:
+             quantization_q=None, seed: int = 0, delay=None, loss=None, dtype=jnp.float64) -> Sampling:
     """A validated :class:`Sampling` (the ``[implementation]`` keys of the same
     names; docs/implementation.md). Raises :class:`SamplingError` naming the
     key: a period that is not > 0, sub-steps not a positive integer, an
@@ -132,7 +132,6 @@ def sampling(n_agents: int, controller: str, control_period: float, *, substeps:
     not a whole number of samples ≥ 0, a loss outside [0, 1]. ``delay`` and
     ``loss``: a number, an N×N matrix (row ``i``, column ``j``: ``i ← j``),
     or ``[low, high]``, one value per edge drawn once from ``seed``."""
-    del tau_max  # saturation is Params.tau_max; accepted for symmetry with the table
     if not (isinstance(control_period, (int, float)) and not isinstance(control_period, bool)
             and math.isfinite(control_period) and control_period > 0):
         raise SamplingError(f"implementation.control_period = {control_period!r} must be a number of seconds > 0 "
