@@ -36,8 +36,6 @@ CONTROLLER_STATES = ("vhat", "xi", "ahat_d", "ahat_k", "z", "W", "qd_mr")
 SIGNALS = {"noise_q": ("q", ("c29", "c43")), "noise_dq": ("q̇", ("c29", "c43")), "noise_X": ("X", ("c29", "c43")),
            "noise_dX": ("Ẋ", ("c29",))}
 FILTER_UPDATES = ("euler", "exact")
-#: ``jax.random.fold_in`` indices of the draws of one agent at one sample.
-_DRAW = {"noise_q": 0, "noise_dq": 1, "noise_X": 2, "noise_dX": 3, "loss": 4}
 
 
 class SamplingError(ValueError):
@@ -172,37 +170,54 @@ def sampling(n_agents: int, controller: str, control_period: float, *, substeps:
 
 
 # -- one sample ------------------------------------------------------------------------
-def _agent_keys(key: jax.Array, k: jax.Array, n: int) -> jax.Array:
-    """(N, 2): the key of each agent at sample ``k``."""
-    ks = jax.random.fold_in(key, k)
-    return jax.vmap(lambda i: jax.random.fold_in(ks, i))(jnp.arange(n))
+NOISES = ("noise_q", "noise_dq", "noise_X", "noise_dX")
 
 
-def _draw(keys, what: str, shape, dtype, uniform: bool = False) -> jax.Array:
-    """One draw per agent: ``(N,) + shape``, standard normal (or uniform on [0, 1))."""
-    fn = jax.random.uniform if uniform else jax.random.normal
-    return jax.vmap(lambda kk: fn(jax.random.fold_in(kk, _DRAW[what]), shape, dtype))(keys)
+def random_draws(smp: Sampling, k, n: int, sizes, dtype) -> tuple[jax.Array, jax.Array] | None:
+    """Every random number of sample ``k``, or None where nothing is random:
+    ``(u, z)``, ``u`` (N, N) uniform on [0, 1) (row ``i``: agent ``i``'s
+    incoming messages), ``z`` (N, Σ sizes) standard normal (the sensed
+    signals of :data:`NOISES`, ``sizes`` per agent, in that order). Agent
+    ``i`` draws one uniform vector from ``fold_in(fold_in(key, k), i)``: the
+    losses first, then the sensors, whatever is set (one signal's draws do
+    not depend on another's settings); normals by ``√2 erfinv(2u − 1)``."""
+    if smp.loss is None and all(getattr(smp, name) is None for name in NOISES):
+        return None
+    ks = jax.random.fold_in(smp.key, k)
+    keys = jax.vmap(lambda i: jax.random.fold_in(ks, i))(jnp.arange(n))
+    u = jax.vmap(lambda kk: jax.random.uniform(kk, (n + sum(sizes),), dtype))(keys)
+    lo = jnp.nextafter(jnp.asarray(-1.0, dtype), jnp.asarray(0.0, dtype))
+    z = jnp.sqrt(jnp.asarray(2.0, dtype)) * jax.scipy.special.erfinv(jnp.maximum(2 * u[:, n:] - 1, lo))
+    return u[:, :n], z
 
 
-def sensor_noise(smp: Sampling, k, n: int, shapes: dict, dtype) -> dict:
-    """The noise added at sample ``k``: ``{name: (N,) + shape}`` for each
-    ``noise_*`` that is set (``shapes[name]``), its standard deviation times a
-    standard normal (reparameterised: ``grad`` reaches the deviation)."""
-    keys = _agent_keys(smp.key, k, n)
-    return {name: getattr(smp, name) * _draw(keys, name, shapes[name], dtype)
-            for name in ("noise_q", "noise_dq", "noise_X", "noise_dX") if getattr(smp, name) is not None}
+def sensor_noise(smp: Sampling, z, shapes: dict) -> dict:
+    """The noise added at a sample, ``{name: (N,) + shape}`` for each
+    ``noise_*`` that is set: its standard deviation times its slice of the
+    standard normals ``z`` of :func:`random_draws` (reparameterised: ``grad``
+    reaches the deviation); ``shapes`` per agent, each of :data:`NOISES`."""
+    out, start, n = {}, 0, z.shape[0]
+    for name in NOISES:
+        size = math.prod(shapes[name])
+        if getattr(smp, name) is not None:
+            out[name] = getattr(smp, name) * z[:, start:start + size].reshape((n,) + tuple(shapes[name]))
+        start += size
+    return out
 
 
-def sense(params: Params, state: State, k) -> tuple[State, jax.Array, jax.Array]:
+def sense(params: Params, state: State, k, draws="draw") -> tuple[State, jax.Array, jax.Array]:
     """What the agents read at sample ``k``: ``(state with the sensed q, q̇,
     sensed X, sensed Ẋ)``. ``X = FK(q) + base`` and ``Ẋ = J(q) q̇`` from the
     TRUE state, each with its own noise (a task-space sensor apart from the
-    encoders); ``q`` gets its noise, then the encoder quantization."""
+    encoders); ``q`` gets its noise, then the encoder quantization.
+    ``draws``: sample ``k``'s :func:`random_draws` if already drawn."""
     smp = params.sampling
     x, xdot = measure(params, state)
     q, qd = state.q, state.qd
-    shapes = {"noise_q": q.shape[1:], "noise_dq": qd.shape[1:], "noise_X": x.shape[1:], "noise_dX": xdot.shape[1:]}
-    noise = sensor_noise(smp, k, q.shape[0], shapes, q.dtype)
+    shapes = dict(zip(NOISES, (q.shape[1:], qd.shape[1:], x.shape[1:], xdot.shape[1:])))
+    if isinstance(draws, str):
+        draws = random_draws(smp, k, q.shape[0], [math.prod(shapes[name]) for name in NOISES], q.dtype)
+    noise = {} if draws is None else sensor_noise(smp, draws[1], shapes)
     q = q + noise["noise_q"] if "noise_q" in noise else q
     qd = qd + noise["noise_dq"] if "noise_dq" in noise else qd
     x = x + noise["noise_X"] if "noise_X" in noise else x
@@ -235,19 +250,19 @@ def initial_comms(smp: Sampling, msgs: dict) -> Comms:
     return Comms(sent, last)
 
 
-def communicate(smp: Sampling, graph, comms: Comms, msgs: dict, k) -> tuple[Comms, dict]:
+def communicate(smp: Sampling, graph, comms: Comms, msgs: dict, k, u=None) -> tuple[Comms, dict]:
     """Sample ``k``'s messages sent, those due delivered: ``(comms, heard)``.
 
     The message ``j`` sent at sample ``k − delay[i, j]`` reaches ``i`` at
-    ``k`` unless lost (a uniform draw of ``i``'s at ``k`` below ``loss[i, j]``);
-    ``i`` keeps its last copy otherwise. ``heard[name]`` (N, n) is
-    ``Σ_j A_ij last[i, j]`` over the graph in force."""
+    ``k`` unless lost: ``u[i, j] < loss[i, j]`` (``u`` (N, N) uniform on
+    [0, 1), needed with a loss, :func:`random_draws`); ``i`` keeps its last
+    copy otherwise. ``heard[name]`` (N, n) is ``Σ_j A_ij last[i, j]`` over
+    the graph in force."""
     n, length = graph.adjacency.shape[-1], smp.buffer
     slot = jnp.remainder(k, length)
     sent = {name: jax.lax.dynamic_update_index_in_dim(buf, msgs[name], slot, 0) for name, buf in comms.sent.items()}
     if smp.loss is not None:
-        dtype = next(iter(msgs.values())).dtype
-        arrived = _draw(_agent_keys(smp.key, k, n), "loss", (n,), dtype, uniform=True) >= smp.loss
+        arrived = u >= smp.loss
     last, heard = {}, {}
     for name, buf in sent.items():
         if smp.delay is None:
@@ -265,8 +280,12 @@ def controller_update(params: Params, state: State, comms: Comms, k, t):
     the controller states advanced to ``t_{k+1}`` and ``aux.tau`` the
     commanded torque to hold. ``params`` carries the graph in force."""
     smp = params.sampling
-    sensed, x, xdot = sense(params, state, k)
-    comms, heard = communicate(smp, params.graph, comms, messages(params, sensed, x, xdot), k)
+    x_dim = params.base.shape[-1]
+    n, n_q = state.q.shape
+    draws = random_draws(smp, k, n, (n_q, n_q, x_dim, x_dim), state.q.dtype)
+    sensed, x, xdot = sense(params, state, k, draws)
+    comms, heard = communicate(smp, params.graph, comms, messages(params, sensed, x, xdot), k,
+                               None if draws is None else draws[0])
     rates, aux = system_for(params).state.rates(sensed, t, None, Readings(x, xdot, heard))
     h = jnp.asarray(smp.period, state.q.dtype)
     steps = dict.fromkeys(CONTROLLER_STATES, h)

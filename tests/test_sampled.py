@@ -13,7 +13,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import mrmjax
-from mrmjax._sampled import SamplingError, communicate, initial_comms, sampling, sense, sensor_noise
+from mrmjax._sampled import SamplingError, communicate, initial_comms, random_draws, sampling, sense, sensor_noise
 from mrmjax._scenario import ScenarioError
 from mrmjax._system import Readings, evaluate_generic
 
@@ -203,8 +203,7 @@ def test_delay_loss_and_switching_against_a_hand_loop():
 def test_communicate_delivers_each_message_d_samples_later():
     """The network alone, 40 samples of distinct messages: agent i holds j's
     message of sample k − d_ij (sample 0's before), on a lossy edge the last
-    that arrived, each arrival decided by the documented draw
-    (fold_in(fold_in(fold_in(key, k), i), 4), uniform, ≥ p)."""
+    that arrived (where the uniform draw u_ij ≥ p_ij)."""
     n, steps = 4, 40
     delay = np.array(DELAY)
     loss = np.array([[0, 0.5, 0, 1], [0, 0, 0.3, 0], [0.9, 0, 0, 0], [0, 0, 0, 0]])
@@ -212,9 +211,10 @@ def test_communicate_delivers_each_message_d_samples_later():
     adj = jnp.asarray(np.random.default_rng(1).uniform(0.5, 2.0, (n, n)) * (1 - np.eye(n)))
     graph = mrmjax.Graph(adj, jnp.zeros(n))
     msgs = np.random.default_rng(2).normal(size=(steps, n, 3))
+    us = np.random.default_rng(3).uniform(size=(steps, n, n))
 
     def step(c, k):
-        c, heard = communicate(smp, graph, c, {"m": jnp.asarray(msgs)[k]}, k)
+        c, heard = communicate(smp, graph, c, {"m": jnp.asarray(msgs)[k]}, k, jnp.asarray(us)[k])
         return c, (heard["m"], c.last["m"])
 
     c0 = initial_comms(smp, {"m": jnp.asarray(msgs[0])})
@@ -222,11 +222,9 @@ def test_communicate_delivers_each_message_d_samples_later():
     ref = np.broadcast_to(msgs[0][None], (n, n, 3)).copy()
     arrivals = 0
     for k in range(steps):
-        ks = jax.random.fold_in(smp.key, k)
         for i in range(n):
-            u = np.asarray(jax.random.uniform(jax.random.fold_in(jax.random.fold_in(ks, i), 4), (n,), jnp.float64))
             for j in range(n):
-                if u[j] >= loss[i, j]:
+                if us[k, i, j] >= loss[i, j]:
                     ref[i, j] = msgs[max(k - delay[i, j], 0)][j]
                     arrivals += loss[i, j] == 0.5
         np.testing.assert_array_equal(last[k], ref, err_msg=f"sample {k}")
@@ -237,9 +235,10 @@ def test_communicate_delivers_each_message_d_samples_later():
 
 def test_c43_exact_filters_and_delayed_messages_by_hand():
     """Controller (43) (general path) with the exact filter update and one
-    sample of delay everywhere, two samples of 1e-4 s: the first is one Euler
-    step of the continuous rates (W exactly (1 − e^{−λ1 T}) Y_k); the second
-    uses sample 0's v̂_j, X_j, Ĵ_j q̇_j, summed here by hand."""
+    sample of delay everywhere, two samples of 1e-4 s: each an Euler step of
+    the field's rates with the neighbours' terms summed here by hand from
+    sample 0's v̂_j, X_j, Ĵ_j q̇_j (W exactly (1 − e^{−λ1 T}) Y_k, z exactly
+    towards X)."""
     period = 1e-4
     sc = mrmjax.load_scenario("sim3", overrides={"horizon": 2 * period, "save_every": period, "implementation": {
         "control_period": period, "substeps": 1, "delay": 1, "filter_update": "exact"}})
@@ -247,8 +246,25 @@ def test_c43_exact_filters_and_delayed_messages_by_hand():
     sol = jax.jit(lambda p, s: mrmjax.rollout(p, s, 2 * period, save_every=period, save=lambda p_, s_, t: s_))(p, s0)
     s1 = jax.tree.map(lambda a: a[1], sol.ys)
     cont = p.replace(sampling=None)
-    field = jax.jit(lambda s, t, r=None: evaluate_generic(cont, s, t, None, r))
-    rates, _ = field(s0, jnp.asarray(0.0))
+    measure = jax.jit(mrmjax.measure)
+    adj = np.asarray(p.graph.adjacency)
+
+    def messages(s):  # v̂, X, Ĵ q̇ of every agent, by hand for the paper's arm
+        q, qd, ak = np.asarray(s.q), np.asarray(s.qd), np.asarray(s.ahat_k)
+        s1_, s12, c1, c12 = np.sin(q[:, 0]), np.sin(q.sum(1)), np.cos(q[:, 0]), np.cos(q.sum(1))
+        jq = np.stack([-ak[:, 0] * s1_ * qd[:, 0] - ak[:, 1] * s12 * qd.sum(1),
+                       ak[:, 0] * c1 * qd[:, 0] + ak[:, 1] * c12 * qd.sum(1)], -1)
+        return {"vhat": np.asarray(s.vhat), "X": np.asarray(measure(p, s)[0]), "Xhatd": jq}
+
+    rates_with = jax.jit(lambda s_, t_, r: evaluate_generic(cont, s_, t_, None, r))
+
+    def field(s, t, sent):  # the field's rates with the neighbours' terms Σ_j a_ij m_j of the messages `sent`
+        heard = {k: jnp.asarray(adj @ v) for k, v in sent.items()}
+        x, xd = measure(p, s)
+        return rates_with(s, t, Readings(x, xd, heard))
+
+    msgs0 = messages(s0)
+    rates, _ = field(s0, jnp.asarray(0.0), msgs0)
     lam = float(p.gains.lambda1)
     q, qd = np.asarray(s0.q), np.asarray(s0.qd)
     s1_, s12 = np.sin(q[:, 0]), np.sin(q.sum(1))
@@ -260,21 +276,15 @@ def test_c43_exact_filters_and_delayed_messages_by_hand():
         np.testing.assert_allclose(getattr(s1, k), np.asarray(getattr(s0, k)) + period * np.asarray(getattr(rates, k)),
                                    rtol=1e-12, atol=1e-12, err_msg=k)
     # Sample 1: the neighbours' terms are sample 0's messages.
-    adj = np.asarray(p.graph.adjacency)
-    ak = np.asarray(s0.ahat_k)
-    jq = np.stack([-ak[:, 0] * s1_ * qd[:, 0] - ak[:, 1] * s12 * qd.sum(1), ak[:, 0] * c1 * qd[:, 0] + ak[:, 1] * c12 * qd.sum(1)], -1)
-    measure = jax.jit(mrmjax.measure)
-    x0 = np.asarray(measure(p, s0)[0])
-    heard = {"vhat": adj @ np.asarray(s0.vhat), "X": adj @ x0, "Xhatd": adj @ jq}
-    x1, xd1 = measure(p, s1)
-    rates1, _ = field(s1, jnp.asarray(period), Readings(x1, xd1, {k: jnp.asarray(v) for k, v in heard.items()}))
+    rates1, _ = field(s1, jnp.asarray(period), msgs0)
+    x1 = np.asarray(measure(p, s1)[0])
     s2 = sol.final
     for k in ("vhat", "xi", "ahat_d", "ahat_k", "qd_mr"):
         np.testing.assert_allclose(getattr(s2, k), np.asarray(getattr(s1, k)) + period * np.asarray(getattr(rates1, k)),
                                    rtol=1e-11, atol=1e-11, err_msg=k)
     np.testing.assert_allclose(s2.z, np.asarray(s1.z) - np.expm1(-lam * period) * (np.asarray(x1) - np.asarray(s1.z)),
                                rtol=1e-13, atol=1e-15)
-    undelayed, _ = field(s1, jnp.asarray(period))
+    undelayed, _ = field(s1, jnp.asarray(period), messages(s1))
     assert np.abs(np.asarray(undelayed.qd_mr) - np.asarray(rates1.qd_mr)).max() > 1e-3
 
 
@@ -290,7 +300,16 @@ def test_noise_statistics_and_what_the_sensors_read():
     delta = 1e-3
     smp = sampling(4, "c29", 1e-3, **STDS, quantization_q=delta, seed=11)
     shapes = dict.fromkeys(STDS, (2,))
-    draw = jax.jit(jax.vmap(lambda k: sensor_noise(smp, k, 4, shapes, jnp.float64)))(jnp.arange(2000))
+    sc = mrmjax.load_scenario(GENTLE)
+    p = sc.params.replace(sampling=smp)
+
+    @jax.jit
+    def run(p):  # one program: 2000 samples' noise, what the sensors read at sample 7, the truth
+        noise = lambda k: sensor_noise(p.sampling, random_draws(p.sampling, k, 4, (2, 2, 2, 2), jnp.float64)[1], shapes)
+        draws = jax.vmap(noise)(jnp.arange(2000))
+        return draws, sense(p, sc.state0, jnp.asarray(7)), mrmjax.measure(p, sc.state0)
+
+    draw, (s, x, xd), (x_true, xd_true) = run(p)
     for name, std in STDS.items():
         a = np.asarray(draw[name])
         assert abs(a.std() / std - 1) < 0.05 and abs(a.mean()) < 0.05 * std, name
@@ -298,10 +317,6 @@ def test_noise_statistics_and_what_the_sensors_read():
         assert abs(np.mean(z[1:] * z[:-1])) < 0.05 and abs(np.mean(z[:, 0] * z[:, 1])) < 0.05, name
     z = {k: np.asarray(v) / STDS[k] for k, v in draw.items()}
     assert abs(np.mean(z["noise_q"] * z["noise_X"])) < 0.05 and abs(np.mean(z["noise_dq"] * z["noise_dX"])) < 0.05
-    sc = mrmjax.load_scenario(GENTLE)
-    p = sc.params.replace(sampling=smp)
-    s, x, xd = jax.jit(sense)(p, sc.state0, jnp.asarray(7))
-    x_true, xd_true = jax.jit(mrmjax.measure)(p, sc.state0)
     noise = jax.tree.map(lambda a: np.asarray(a[7]), draw)
     np.testing.assert_allclose(x, np.asarray(x_true) + noise["noise_X"], rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(xd, np.asarray(xd_true) + noise["noise_dX"], rtol=1e-15, atol=1e-15)
