@@ -149,7 +149,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     dtype = jnp.result_type(*jax.tree.leaves(state0))
     if params.sampling is not None:  # a digital controller (spec section 10): the integrator does not apply
         y, saved, stats, counts = rollout_sampled(params, state0, horizon, save_every,
-                                                  None if save is default_save else save, _in_force)
+                                                  None if save is default_save else save, _in_force, _max_joint)
         health = _health(tree_finite(y) & tree_finite(saved), counts, stats, horizon, params.w0)
         ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
         return Solution(ts=ts, ys=saved, final=y, health=health)

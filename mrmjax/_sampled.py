@@ -343,12 +343,13 @@ def grid(horizon: float, save_every: float, period: float, substeps: int) -> tup
 
 
 def rollout_sampled(params: Params, state0: State, horizon: float, save_every: float, save: Callable | None,
-                    in_force: Callable):
+                    in_force: Callable, max_joint: Callable = lambda a: jnp.max(a, axis=-1)):
     """The sampled rollout: ``(final, saved, (min_w, peak_torque, time
     saturated), counts)`` as :func:`mrmjax.rollout` assembles them (time
     saturated: ``T_s`` per sample whose commanded ``τ`` exceeds a limit).
     ``save(params, state, t)``, or None for :func:`held_save`;
-    ``in_force(params, t)`` takes the graph in force.
+    ``in_force(params, t)`` takes the graph in force; ``max_joint(a)`` the
+    largest entry per agent (the peak torque's, with its derivative).
 
     A record at a sample time holds the state before that sample's update
     and the torque it commands; between samples, the plant where it is, the
@@ -379,7 +380,7 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
         p = in_force(params, t)
         new, comms1, aux = controller_update(p, state, comms, k, t)
         tau, lim = aux.tau, p.tau_max
-        stats = (jnp.where(live, jnp.fmin(mw, aux.w), mw), jnp.where(live, jnp.fmax(pt, jnp.max(jnp.abs(tau), -1)), pt),
+        stats = (jnp.where(live, jnp.fmin(mw, aux.w), mw), jnp.where(live, jnp.fmax(pt, max_joint(jnp.abs(tau))), pt),
                  sat + (jnp.zeros(w_shape, dtype) if lim is None else
                         (live & jnp.any(jnp.abs(tau) > lim, -1)).astype(dtype)))
         tau_block = jnp.where(k % per_save == 0, tau, tau_block)
