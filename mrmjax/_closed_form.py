@@ -188,6 +188,8 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readin
     bx, by = col(params.base, 0), col(params.base, 1)
 
     x0, y0, xd0, yd0 = lead[0, 0], lead[0, 1], lead[1, 0], lead[1, 1]
+    if readings is not None and readings.leader is not None:  # per agent, (N,) columns
+        (x0, y0), (xd0, yd0) = (jnp.moveaxis(a, -1, 0) for a in readings.leader)
 
     # Observer (8)-(9).
     vb1, vb2 = hcons("vhat", 0, v1, xd0), hcons("vhat", 1, v2, yd0)

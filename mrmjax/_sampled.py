@@ -56,6 +56,8 @@ class Sampling:
       delay: (N, N) int32, ``delay[i, j]`` samples from ``j``'s broadcast to
         its arrival at ``i``.
       loss: (N, N), the probability that a message from ``j`` never reaches ``i``.
+      leader_delay: (N,) int32, samples from the leader to each agent: agent
+        ``i`` uses ``X0, Ẋ0`` of ``t_{k − d_i}`` (of t = 0 before that).
     Static:
       period: ``T_s`` (s); substeps: plant RK4 sub-steps per sample;
       filter_update: ``"euler"`` or ``"exact"`` (the filters ``z, W`` of (43)
@@ -71,6 +73,7 @@ class Sampling:
     quantization_q: Any = None
     delay: Any = None
     loss: Any = None
+    leader_delay: Any = None
     period: float = dataclasses.field(default=1e-3, metadata=dict(static=True))
     substeps: int = dataclasses.field(default=4, metadata=dict(static=True))
     filter_update: str = dataclasses.field(default="euler", metadata=dict(static=True))
@@ -121,7 +124,8 @@ def _drawn(bounds, n: int, name: str, *, integer: bool, seed: int) -> np.ndarray
 
 def sampling(n_agents: int, controller: str, control_period: float, *, substeps: int = 4,
              filter_update: str = "euler", noise_q=None, noise_dq=None, noise_X=None, noise_dX=None,
-             quantization_q=None, seed: int = 0, delay=None, loss=None, dtype=jnp.float64) -> Sampling:
+             quantization_q=None, seed: int = 0, delay=None, loss=None, leader_delay=None,
+             dtype=jnp.float64) -> Sampling:
     """A validated :class:`Sampling` (the ``[implementation]`` keys of the same
     names; docs/implementation.md). Raises :class:`SamplingError` naming the
     key: a period that is not > 0, sub-steps not a positive integer, an
@@ -163,9 +167,16 @@ def sampling(n_agents: int, controller: str, control_period: float, *, substeps:
                                 "drop the key")
         noise[name] = as_(value)
     d = None if delay is None else _per_edge(delay, n_agents, "delay", integer=True, seed=seed)
+    d0 = None
+    if leader_delay is not None:
+        d0 = np.asarray(leader_delay, dtype=np.float64) if not isinstance(leader_delay, str) else np.zeros(0)
+        if d0.shape not in ((), (n_agents,)) or not np.all(np.isfinite(d0)) or np.any(d0 < 0) or np.any(d0 != np.round(d0)):
+            raise SamplingError(f"implementation.leader_delay = {leader_delay!r} must be a whole number of samples ≥ 0, "
+                                f"or one per agent ({n_agents})")
+        d0 = jnp.asarray(np.broadcast_to(d0, (n_agents,)), jnp.int32)
     p = None if loss is None else _per_edge(loss, n_agents, "loss", integer=False, seed=seed)
     return Sampling(key=jax.random.PRNGKey(seed), **noise, delay=None if d is None else jnp.asarray(d, jnp.int32),
-                    loss=None if p is None else as_(p), period=float(control_period), substeps=substeps,
+                    loss=None if p is None else as_(p), leader_delay=d0, period=float(control_period), substeps=substeps,
                     filter_update=filter_update, buffer=1 if d is None else int(d.max()) + 1)
 
 
@@ -286,7 +297,12 @@ def controller_update(params: Params, state: State, comms: Comms, k, t):
     sensed, x, xdot = sense(params, state, k, draws)
     comms, heard = communicate(smp, params.graph, comms, messages(params, sensed, x, xdot), k,
                                None if draws is None else draws[0])
-    rates, aux = system_for(params).state.rates(sensed, t, None, Readings(x, xdot, heard))
+    leader = None
+    if smp.leader_delay is not None:  # each agent's X0, Ẋ0 as sent at t_{k − d_i}
+        sent_at = jnp.maximum(k - smp.leader_delay, 0).astype(state.q.dtype) * jnp.asarray(smp.period, state.q.dtype)
+        lead = jax.vmap(lambda t_: params.leader.derivatives(t_, 1))(sent_at)
+        leader = (lead[:, 0], lead[:, 1])
+    rates, aux = system_for(params).state.rates(sensed, t, None, Readings(x, xdot, heard, leader))
     h = jnp.asarray(smp.period, state.q.dtype)
     steps = dict.fromkeys(CONTROLLER_STATES, h)
     if smp.filter_update == "exact":  # z, W: dz/dt = λ1 (X − z) with X held, exactly: z + (1 − e^{−λ1 h})/λ1 ż
@@ -358,6 +374,12 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
     with its updates discarded."""
     smp = params.sampling
     n_samples, per_save, per_sample = grid(horizon, save_every, smp.period, smp.substeps)
+    n = state0.q.shape[0]
+    for name in ("delay", "loss"):
+        value = getattr(smp, name)
+        if value is not None and jnp.shape(value) != (n, n):
+            raise SamplingError(f"Params.sampling.{name} has shape {jnp.shape(value)} for a team of {n}: give an "
+                                f"{n}×{n} matrix (mrmjax.sampling({n}, ...) builds it)")
     dtype = jnp.result_type(*jax.tree.leaves(state0))
     period, h = jnp.asarray(smp.period, dtype), jnp.asarray(smp.period / smp.substeps, dtype)
     every = jnp.asarray(save_every, dtype)

@@ -70,7 +70,7 @@ SCHEMA: dict[str, Any] = {
     "observer": {"sign_eps": _NUM},
     "implementation": {"tau_max": ANY, "control_period": _NUM, "substeps": _INT, "filter_update": _STR,
                        "noise_q": _NUM, "noise_dq": _NUM, "noise_X": _NUM, "noise_dX": _NUM, "quantization_q": _NUM,
-                       "seed": _INT, "delay": ANY, "loss": ANY},
+                       "seed": _INT, "delay": ANY, "loss": ANY, "leader_delay": ANY},
     "initial": {"q": _LIST, "qd": _LIST, "vhat": _LIST, "ahat_k": _LIST, "ahat_d": _LIST, "ahat_k_error": ANY,
                 "ahat_d_error": ANY},
     "integrator": {"method": _STR, "rtol": _NUM, "atol": _NUM, "safety": _NUM, "h_max": _NUM, "h_min": _NUM, "n_power": _INT,

@@ -155,11 +155,14 @@ class Readings:
     would compute from the state itself (spec section 10): the sensed
     task-space position ``x`` and velocity ``xdot`` (N, n_x), and ``heard``,
     per message name (:func:`messages`), ``Σ_j A_ij m_ij`` (N, n_x) over the
-    copies ``m_ij`` of agent ``j``'s message that agent ``i`` last received."""
+    copies ``m_ij`` of agent ``j``'s message that agent ``i`` last received;
+    ``leader``: None (the leader's ``X0, Ẋ0`` at the field's time), or
+    ``(X0, Ẋ0)`` as each agent has them, each (N, n_x) (a delayed leader)."""
 
     x: jax.Array
     xdot: jax.Array
     heard: dict
+    leader: Any = None
 
 
 def messages(params: Params, state: State, x: jax.Array, xdot: jax.Array) -> dict:
@@ -222,7 +225,7 @@ def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None,
     (:class:`Readings`) instead of from ``state``."""
     robot, g, graph = params.robot, params.gains, params.graph
     lead = params.leader.derivatives(t, 1)
-    x0, xd0 = lead[0], lead[1]
+    x0, xd0 = (lead[0], lead[1]) if readings is None or readings.leader is None else readings.leader
     if readings is None:
         cons = lambda name, z, z0: consensus_error(graph, z, z0)
     else:

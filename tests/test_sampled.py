@@ -14,6 +14,7 @@ from scipy.integrate import solve_ivp
 
 import mrmjax
 from mrmjax._sampled import SamplingError, communicate, initial_comms, random_draws, sampling, sense, sensor_noise
+from mrmjax._field import system_for
 from mrmjax._scenario import ScenarioError
 from mrmjax._system import Readings, evaluate_generic
 
@@ -132,12 +133,14 @@ PATH = {"edges": [[1, 2], [2, 3], [3, 4], [1, 3, 0.5]], "leader_access": [1], "l
 #: Distinct delays on the ring's and the path's edges (row i, column j: i ← j).
 DELAY = [[0, 1, 2, 3], [2, 0, 1, 0], [1, 3, 0, 2], [1, 0, 2, 0]]
 T_OBS, K_OBS, SAVE_OBS = 1e-3, 12, 3e-3
+LEADER_DELAY = [3, 0, 2, 1]
 
 
 def _observer_loop(sc, delay, lost):
     """The sampled observer (8)-(9) by hand: Euler steps of T; the graph in
     force at t_k; agent i sums m_ij = v̂_j sent at k − d_ij (v̂_j(0) before
-    that), or v̂_j(0) for ever on a lost edge. Returns v̂ at every sample."""
+    that), or v̂_j(0) for ever on a lost edge, and takes Ẋ0 of
+    t_{k − LEADER_DELAY[i]} (of 0 before). Returns v̂ at every sample."""
     g = sc.params.gains
     k1, k2, k3 = float(g.k1), float(g.k2), float(g.k3)
     graph = sc.params.graph
@@ -149,9 +152,10 @@ def _observer_loop(sc, delay, lost):
         t = k * T_OBS
         g_k = int(np.sum(times <= t))
         a, b = adj[g_k], acc[g_k]
-        xd0 = np.array([-float(lead.radius) * np.sin(t), float(lead.radius) * np.cos(t)])
         vbar = np.zeros((4, 2))
         for i in range(4):
+            t_i = max(k - LEADER_DELAY[i], 0) * T_OBS
+            xd0 = np.array([-float(lead.radius) * np.sin(t_i), float(lead.radius) * np.cos(t_i)])
             for j in range(4):
                 if a[i, j] > 0:
                     m = hist[0][j] if (i, j) in lost or k < delay[i][j] else hist[k - delay[i][j]][j]
@@ -164,13 +168,15 @@ def _observer_loop(sc, delay, lost):
 
 def test_delay_loss_and_switching_against_a_hand_loop():
     """Simulation 1 (a)'s observer at 1 kHz on a schedule (ring, then a weighted
-    path from 6 ms), per-edge delays of 0-3 samples, agent 1 losing every
+    path from 6 ms), per-edge delays of 0-3 samples, the leader's of 0-3 per
+    agent, agent 1 losing every
     message of agent 2: each saved v̂ and the final ξ are those of the NumPy
     loop; loss 0 given equals no loss given, bit for bit; without the lost
     edge the result moves; a vmap over loss matrices gives each member's run;
     float32 runs."""
     over = lambda **imp: {"graph": {"schedule": [RING, {"start": 6e-3, **PATH}]}, "horizon": K_OBS * T_OBS,
-                          "save_every": SAVE_OBS, "implementation": {"control_period": T_OBS, "delay": DELAY, **imp}}
+                          "save_every": SAVE_OBS, "implementation": {"control_period": T_OBS, "delay": DELAY,
+                                                                                  "leader_delay": LEADER_DELAY, **imp}}
     lossy = mrmjax.load_scenario("sim1a", overrides=over(loss=0.0))
     plain = mrmjax.load_scenario("sim1a", overrides=over())
     run = jax.jit(lambda p, s: mrmjax.rollout(p, s, K_OBS * T_OBS, save_every=SAVE_OBS))
@@ -288,6 +294,33 @@ def test_c43_exact_filters_and_delayed_messages_by_hand():
     assert np.abs(np.asarray(undelayed.qd_mr) - np.asarray(rates1.qd_mr)).max() > 1e-3
 
 
+def test_closed_form_reads_what_the_general_path_reads():
+    """Controller (29) on the paper's arm: the closed form and the general
+    pipeline, given the same readings (sensed X, Ẋ off the state's, received
+    neighbour sums and per-agent leader values of their own), give the same
+    rates and torque; and the readings move them."""
+    sc = mrmjax.load_scenario(GENTLE)
+    p, s0 = sc.params, sc.state0
+    rng = np.random.default_rng(7)
+    x, xd = (np.asarray(a) for a in jax.jit(mrmjax.measure)(p, s0))
+    noisy = lambda a, scale: jnp.asarray(a + scale * rng.normal(size=a.shape))
+    adj = np.asarray(p.graph.adjacency)
+    heard = {"vhat": noisy(adj @ np.asarray(s0.vhat), 0.3), "X": noisy(adj @ x, 0.1), "Xd": noisy(adj @ xd, 0.2)}
+    lead = np.asarray(p.leader.derivatives(0.0, 1))
+    readings = Readings(noisy(x, 0.05), noisy(xd, 0.1), heard, (noisy(np.tile(lead[0], (4, 1)), 0.1),
+                                                                 noisy(np.tile(lead[1], (4, 1)), 0.1)))
+    both = jax.jit(lambda p_, s, r: (system_for(p_).state.rates(s, jnp.asarray(0.0), None, r),
+                                    evaluate_generic(p_, s, jnp.asarray(0.0), None, r),
+                                    evaluate_generic(p_, s, jnp.asarray(0.0))))
+    (closed, aux_c), (generic, aux_g), (plain, aux_p) = both(p, s0, readings)
+    np.testing.assert_allclose(aux_c.tau, aux_g.tau, rtol=1e-11, atol=1e-9)
+    assert np.abs(np.asarray(aux_c.tau) - np.asarray(aux_p.tau)).max() > 1.0
+    for k in ("vhat", "xi", "ahat_d", "ahat_k"):
+        np.testing.assert_allclose(getattr(closed, k), getattr(generic, k), rtol=1e-11, atol=1e-10, err_msg=k)
+        if k != "vhat":  # dv̂/dt = −(k1 + 1) v̂ − ξ reads nothing
+            assert np.abs(np.asarray(getattr(closed, k)) - np.asarray(getattr(plain, k))).max() > 1e-6, k
+
+
 # -- sensors ------------------------------------------------------------------------------------
 STDS = {"noise_q": 1e-3, "noise_dq": 2e-3, "noise_X": 3e-3, "noise_dX": 4e-3}
 
@@ -402,6 +435,7 @@ def test_gradient_through_a_noisy_rollout_matches_central_differences():
     ({"control_period": 1e-3, "noise_dX": 0.1}, None),
     ({"noise_q": 0.1}, r"implementation.noise_q applies to a sampled controller: give implementation.control_period"),
     ({"control_period": 1e-3, "jitter": 0.1}, r"unknown key 'implementation.jitter'"),
+    ({"control_period": 1e-3, "leader_delay": [1, 2]}, r"implementation.leader_delay = \[1, 2\] must be a whole number"),
 ])
 def test_bad_settings_rejected(imp, match):
     if match is None:  # valid for (29), which reads Ẋ; (43) does not
@@ -428,6 +462,9 @@ def test_grid_and_observer_sensor_checks():
         load_config({"scenario": EXAMPLE, "tune": ["k4"]})
     sc = mrmjax.load_scenario("sim2", overrides={"implementation": {"control_period": 1e-3, "delay": DELAY}})
     assert sc.params.sampling.buffer == 4 and sc.params.sampling.delay.dtype == jnp.int32
+    wrong = sc.params.replace(sampling=sampling(3, "c29", 1e-3, delay=1))
+    with pytest.raises(SamplingError, match=r"Params.sampling.delay has shape \(3, 3\) for a team of 4"):
+        mrmjax.rollout(wrong, sc.state0, 0.01, save_every=1e-3)
     assert mrmjax.load_scenario("sim2").params.sampling is None
 
 
