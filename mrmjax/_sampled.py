@@ -162,8 +162,8 @@ def sampling(n_agents: int, controller: str, control_period: float, *, substeps:
                                 f"({'an encoder step in rad' if name == 'quantization_q' else 'a standard deviation'})")
         signal, readers = SIGNALS.get(name, ("q", ("c29", "c43")))
         if controller not in readers:
-            raise SamplingError(f"implementation.{name}: controller {controller} does not read {signal} "
-                                f"({'the observer alone reads no sensor' if controller == 'observer' else 'it reads q, q̇ and X only'}); "
+            reads = "the observer alone reads no sensor" if controller == "observer" else "it reads q, q̇ and X only"
+            raise SamplingError(f"implementation.{name}: controller {controller} does not read {signal} ({reads}); "
                                 "drop the key")
         noise[name] = as_(value)
     d = None if delay is None else _per_edge(delay, n_agents, "delay", integer=True, seed=seed)
@@ -412,7 +412,9 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
             if plant:
                 q, qd = plant_steps(p, st.q, st.qd, tau_a, h, smp.substeps // per_sample)
                 st = st.replace(q=q, qd=qd)
-            return st, record(p, st, (k * per_sample + j + 1).astype(dtype) * every, tau) if emit and per_sample > 1 else None
+            if not (emit and per_sample > 1):
+                return st, None
+            return st, record(p, st, (k * per_sample + j + 1).astype(dtype) * every, tau)
 
         if per_sample == 1:  # no scan of one: a level less to compile, and to differentiate
             new, _ = chunk(new, 0)

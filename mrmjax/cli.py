@@ -190,7 +190,8 @@ def check_report(source) -> tuple[list[str], bool]:
         smp = p.sampling
         net = [f"delays up to {int(np.max(np.asarray(smp.delay)))} samples" if smp.delay is not None else "no delay",
                f"loss up to {float(np.max(np.asarray(smp.loss))):g}" if smp.loss is not None else "no loss"]
-        sensed = [k.removeprefix("noise_") for k in ("noise_q", "noise_dq", "noise_X", "noise_dX") if getattr(smp, k) is not None]
+        sensed = [k.removeprefix("noise_") for k in ("noise_q", "noise_dq", "noise_X", "noise_dX")
+                  if getattr(smp, k) is not None]
         lines.append(f"[n/a] sampled controller: T_s = {smp.period:g} s, {smp.substeps} plant sub-steps, {', '.join(net)}, "
                      f"noise on {', '.join(sensed) or 'nothing'}. The paper's proofs are for the continuous-time laws on "
                      "perfect communication: no guarantee applies to the sampled system")

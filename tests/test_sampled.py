@@ -196,8 +196,10 @@ def test_delay_loss_and_switching_against_a_hand_loop():
     assert np.abs(wrong[-1] - hist[-1]).max() > 1e-6  # the delays matter at this horizon
     # vmap over the two loss matrices: each member its own run; float32: the loop to float32's accuracy.
     batch = lossy.params.replace(sampling=lossy.params.sampling.replace(loss=jnp.stack([jnp.zeros((4, 4)), lost])))
-    axes = jax.tree.map(lambda _: None, lossy.params).replace(sampling=jax.tree.map(lambda _: None, lossy.params.sampling).replace(loss=0))
-    both = jax.jit(jax.vmap(lambda p_: mrmjax.rollout(p_, lossy.state0, K_OBS * T_OBS, save_every=SAVE_OBS), in_axes=(axes,)))(batch)
+    none = lambda tree: jax.tree.map(lambda _: None, tree)
+    axes = none(lossy.params).replace(sampling=none(lossy.params.sampling).replace(loss=0))
+    one_run = lambda p_: mrmjax.rollout(p_, lossy.state0, K_OBS * T_OBS, save_every=SAVE_OBS)
+    both = jax.jit(jax.vmap(one_run, in_axes=(axes,)))(batch)
     for m, one in enumerate((free, sol)):
         np.testing.assert_allclose(both.ys["vhat"][m], one.ys["vhat"], rtol=1e-14, atol=1e-14)
     single = mrmjax.load_scenario("sim1a", dtype=jnp.float32, overrides=over(loss=0.0))
