@@ -142,8 +142,9 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
         sub-steps, :mod:`mrmjax._sampled`).
       save: ``save(params, state, t) -> pytree`` recorded at each sample
         (sampled: :func:`default_save` records the torque commanded at the
-        last control sample at or before ``t``; a save of your own that
-        computes a torque gets the continuous field's).
+        last control sample at or before ``t``; a save of your own with a
+        ``tau`` parameter is called ``save(params, state, t, tau=...)`` with
+        it; one that computes a torque itself gets the continuous field's).
     """
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))

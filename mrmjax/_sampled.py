@@ -17,6 +17,7 @@ field (:func:`mrmjax._field.system_for`) for the rates and
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from typing import Any, Callable
 
@@ -363,7 +364,8 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
     """The sampled rollout: ``(final, saved, (min_w, peak_torque, time
     saturated), counts)`` as :func:`mrmjax.rollout` assembles them (time
     saturated: ``T_s`` per sample whose commanded ``τ`` exceeds a limit).
-    ``save(params, state, t)``, or None for :func:`held_save`;
+    ``save(params, state, t)`` (``save(params, state, t, tau=...)`` if it
+    has a ``tau`` parameter: the torque held), or None for :func:`held_save`;
     ``in_force(params, t)`` takes the graph in force; ``max_joint(a)`` the
     largest entry per agent (the peak torque's, with its derivative).
 
@@ -383,7 +385,12 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
     dtype = jnp.result_type(*jax.tree.leaves(state0))
     period, h = jnp.asarray(smp.period, dtype), jnp.asarray(smp.period / smp.substeps, dtype)
     every = jnp.asarray(save_every, dtype)
-    record = (lambda p, s, t, tau: held_save(p, s, t, tau)) if save is None else (lambda p, s, t, tau: save(p, s, t))
+    if save is None:
+        record = held_save
+    elif "tau" in inspect.signature(save).parameters:  # a save that asks for the held torque gets it
+        record = lambda p, s, t, tau: save(p, s, t, tau=tau)
+    else:
+        record = lambda p, s, t, tau: save(p, s, t)
     plant = params.controller != "observer"
 
     p0 = in_force(params, jnp.asarray(0.0, dtype))

@@ -243,16 +243,21 @@ def test_communicate_delivers_each_message_d_samples_later():
 
 def test_c43_exact_filters_and_delayed_messages_by_hand():
     """Controller (43) (general path) with the exact filter update and one
-    sample of delay everywhere, two samples of 1e-4 s: each an Euler step of
-    the field's rates with the neighbours' terms summed here by hand from
+    sample of delay everywhere, two samples of 1e-4 s (a save that asks for
+    the held torque): each an Euler step of the field's rates, and its
+    torque, with the neighbours' terms summed here by hand from
     sample 0's v̂_j, X_j, Ĵ_j q̇_j (W exactly (1 − e^{−λ1 T}) Y_k, z exactly
     towards X)."""
     period = 1e-4
     sc = mrmjax.load_scenario("sim3", overrides={"horizon": 2 * period, "save_every": period, "implementation": {
         "control_period": period, "substeps": 1, "delay": 1, "filter_update": "exact"}})
     p, s0 = sc.params, sc.state0
-    sol = jax.jit(lambda p, s: mrmjax.rollout(p, s, 2 * period, save_every=period, save=lambda p_, s_, t: s_))(p, s0)
-    s1 = jax.tree.map(lambda a: a[1], sol.ys)
+    def save(params, state, t, tau=None):  # asks for the held torque
+        return state, tau
+
+    sol = jax.jit(lambda p, s: mrmjax.rollout(p, s, 2 * period, save_every=period, save=save))(p, s0)
+    states, taus = sol.ys
+    s1 = jax.tree.map(lambda a: a[1], states)
     cont = p.replace(sampling=None)
     measure = jax.jit(mrmjax.measure)
     adj = np.asarray(p.graph.adjacency)
@@ -272,7 +277,8 @@ def test_c43_exact_filters_and_delayed_messages_by_hand():
         return rates_with(s, t, Readings(x, xd, heard))
 
     msgs0 = messages(s0)
-    rates, _ = field(s0, jnp.asarray(0.0), msgs0)
+    rates, aux0 = field(s0, jnp.asarray(0.0), msgs0)
+    np.testing.assert_allclose(taus[0], aux0.tau, rtol=1e-12, atol=1e-9)
     lam = float(p.gains.lambda1)
     q, qd = np.asarray(s0.q), np.asarray(s0.qd)
     s1_, s12 = np.sin(q[:, 0]), np.sin(q.sum(1))
@@ -284,7 +290,8 @@ def test_c43_exact_filters_and_delayed_messages_by_hand():
         np.testing.assert_allclose(getattr(s1, k), np.asarray(getattr(s0, k)) + period * np.asarray(getattr(rates, k)),
                                    rtol=1e-12, atol=1e-12, err_msg=k)
     # Sample 1: the neighbours' terms are sample 0's messages.
-    rates1, _ = field(s1, jnp.asarray(period), msgs0)
+    rates1, aux1 = field(s1, jnp.asarray(period), msgs0)
+    np.testing.assert_allclose(taus[1], aux1.tau, rtol=1e-12, atol=1e-9)
     x1 = np.asarray(measure(p, s1)[0])
     s2 = sol.final
     for k in ("vhat", "xi", "ahat_d", "ahat_k", "qd_mr"):
