@@ -46,7 +46,7 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["J
 #: module-scoped fixtures, stay on one worker): the longest first, so that
 #: neither worker is left with a long module at the end.
 LONGEST_FIRST = ("test_paper.py", "test_switches.py", "test_sweep_multiprocess.py", "test_tune.py", "test_closed_form.py",
-                 "test_integrate.py", "test_sweep.py", "test_serial.py", "test_cli.py", "test_rollout.py")
+                 "test_integrate.py", "test_sweep.py", "test_serial.py", "test_sampled.py", "test_cli.py", "test_rollout.py")
 
 
 def pytest_collection_modifyitems(items):
