@@ -48,6 +48,22 @@ def test_field_equals_the_generic_pipeline(overrides):
         assert np.all(np.asarray(w) < 5.0)
 
 
+def test_held_signs_equal_the_generic_pipeline(sim2):
+    """The observer's ``sgn`` held at given values (what a located step
+    passes, NaN: not held) goes through both fields alike."""
+    s = _shaken(sim2)
+    rng = np.random.default_rng(5)
+    signs = rng.choice([-1.0, 0.0, 1.0, np.nan], size=s.vhat.shape)
+    d1, a1 = jax.jit(mrmjax.evaluate)(sim2.params, s, jnp.asarray(0.4), signs)
+    d2, a2 = jax.jit(evaluate_generic)(sim2.params, s, jnp.asarray(0.4), signs)
+    free = jax.jit(mrmjax.evaluate)(sim2.params, s, jnp.asarray(0.4))[0]
+    assert np.max(np.abs(np.asarray(d1.xi) - np.asarray(free.xi))) > 1e-3  # the held signs act
+    for k in LEAVES:
+        ref = np.asarray(getattr(d2, k))
+        np.testing.assert_allclose(getattr(d1, k), ref, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(ref).max()), err_msg=k)
+    np.testing.assert_allclose(a1.tau, a2.tau, rtol=1e-12, atol=1e-12 * float(np.abs(a2.tau).max()))
+
+
 def test_field_equals_the_generic_pipeline_at_the_singular_start(sim2):
     """Table 1's agent 4 starts on the singularity (q2 = 0): w = 0, damped."""
     _assert_same_field(sim2.params, sim2.state0, 0.0, rtol=1e-11)

@@ -165,10 +165,11 @@ def test_located_rk4_on_simulation_2_window(warm):
     assert err_32 < 2e-4 and err_plain > 5 * err_32, (err_32, err_loc, err_plain)
 
 
-def test_located_rollout_batch_equals_vmap_of_rollout_and_generic(warm, monkeypatch):
+def test_located_rollout_batch_equals_vmap_of_rollout(warm):
     """The batch-minor path (one split time per member) against vmap(rollout)
-    on the closed form, and against the generic pipeline (signs held through
-    ``evaluate_generic``)."""
+    on the closed form. (The generic pipeline takes held signs as the closed
+    form does: tests/test_closed_form.py::test_held_signs_equal_the_generic_pipeline;
+    the rollout code that passes them is the same for both fields.)"""
     params, states = warm
     integ = mrmjax.RK4(dt=1e-3, locate_switches=True)
     horizon = 0.5
@@ -176,9 +177,6 @@ def test_located_rollout_batch_equals_vmap_of_rollout_and_generic(warm, monkeypa
     one = lambda p, s: mrmjax.rollout(p, s, horizon, save_every=0.05, integrator=integ, save=_x)
     vm = jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, states)
     np.testing.assert_allclose(np.asarray(batch.ys), np.asarray(vm.ys), rtol=0, atol=1e-12)
-    monkeypatch.setattr(closed_form, "applies", lambda params: False)
-    gen = jax.jit(jax.vmap(lambda p, s: one(p, s), in_axes=(None, 0)))(params, states)
-    np.testing.assert_allclose(np.asarray(gen.ys), np.asarray(vm.ys), rtol=0, atol=1e-10)
     # The switches were met: the located run is not the plain one.
     plain = _batch(params, states, 1e-3, False, horizon)
     assert np.max(np.abs(np.asarray(plain.ys) - np.asarray(batch.ys))) > 1e-7
@@ -227,7 +225,7 @@ def test_located_rollout_batch_with_batched_params(warm):
     """Per-member parameters (what sweeps run): each member's leader phase and
     gains differ; each member of the batch-minor located path equals that
     member of the shared-parameter batch run with its parameters (the program
-    of test_located_rollout_batch_equals_vmap_of_rollout_and_generic, checked
+    of test_located_rollout_batch_equals_vmap_of_rollout, checked
     there against vmap(rollout))."""
     params, states = warm
     k3 = params.gains.k3 * jnp.array([1.0, 1.5, 0.7])
