@@ -4,10 +4,11 @@ as a user launches them (``mrmjax sweep FILE --out DIR --coordinator HOST:PORT
 --num-processes 2 --process-id I``), against a one-process run of the same file.
 
 Every launch goes through the command line in a subprocess with a timeout, and
-every process is killed in a ``finally``. The launches share a persistent
-compilation cache (``JAX_COMPILATION_CACHE_DIR`` in the test's temporary
-directory) for what process 0 compiles (JAX writes the cache from process 0
-only; process 1 compiles its device's program in every launch).
+every process is killed in a ``finally``. The launches share the suite's persistent
+compilation cache (``JAX_COMPILATION_CACHE_DIR``, tests/conftest.py), so a
+program one launch's process 0 compiled is loaded by the next launches'
+process 0 (JAX writes the cache from process 0 only; process 1 compiles its
+device's program in every launch).
 
 Wall time: four sweep launches (one process, then three of two) cost about
 45 s of CPU, most of it XLA compiling the sweep program (5 to 6 s in each
@@ -86,6 +87,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+#: The suite's compilation cache (conftest.py sets it before this module is imported).
+CACHE = pathlib.Path(os.environ.get("JAX_COMPILATION_CACHE_DIR", REPO / ".jax_cache"))
+
+
 def _env(cache: pathlib.Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(REPO), JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
@@ -111,7 +116,7 @@ class _Launch:
                 if n > 1:
                     argv += ["--coordinator", f"127.0.0.1:{port}", "--num-processes", str(n), "--process-id", str(i)]
                 self.files += [open(log / f"p{i}.out", "w"), open(log / f"p{i}.err", "w")]
-                self.procs.append(subprocess.Popen(argv, cwd=REPO, env=_env(tomls[0].parent / "cache"),
+                self.procs.append(subprocess.Popen(argv, cwd=REPO, env=_env(CACHE),
                                                    stdout=self.files[-2], stderr=self.files[-1]))
         except BaseException:
             self.kill()
