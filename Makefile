@@ -18,10 +18,10 @@ reproduce: $(BIN)/.installed
 	$(BIN)/mrmjax reproduce --out $(OUT)
 
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q -n 2 --dist loadscope
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope --no-loadscope-reorder
 
 test-fast: $(BIN)/.installed
-	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope --no-loadscope-reorder -m "not slow"
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/run.py

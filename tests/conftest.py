@@ -41,12 +41,15 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
 
 
-#: Modules in the order the two workers should start them (``make test`` runs
-#: pytest-xdist with ``--dist loadscope``: a module's tests, and so its
-#: module-scoped fixtures, stay on one worker): the longest first, so that
-#: neither worker is left with a long module at the end.
-LONGEST_FIRST = ("test_paper.py", "test_switches.py", "test_sweep_multiprocess.py", "test_tune.py", "test_closed_form.py",
-                 "test_integrate.py", "test_sweep.py", "test_serial.py", "test_sampled.py", "test_cli.py", "test_rollout.py")
+#: Modules in the order the two workers should take them (``make test`` runs
+#: pytest-xdist with ``--dist loadscope --no-loadscope-reorder``: a module's
+#: tests, and so its module-scoped fixtures, stay on one worker, and the
+#: modules go out in this order, not by test count): the longest first (wall
+#: seconds measured with a per-test listener), so that neither worker is left
+#: with a long module at the end.
+LONGEST_FIRST = ("test_tune.py", "test_switches.py", "test_paper.py", "test_sweep.py", "test_integrate.py",
+                 "test_serial.py", "test_sweep_multiprocess.py", "test_closed_form.py", "test_sampled.py",
+                 "test_rollout.py", "test_controller.py", "test_checkpoint.py")
 
 
 def pytest_collection_modifyitems(items):
