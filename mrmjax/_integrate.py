@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import jax
 import jax.numpy as jnp
@@ -32,9 +33,16 @@ class RK4:
       schedule: ``((t_end, dt), ...)``: step ``dt`` until ``t_end``, in order.
         Segment ends snap to the save grid; each step is shrunk (never grown)
         to divide the save interval.
-      checkpoint: rematerialise in the backward pass, in three levels (blocks
-        of ⌊√n⌋ save intervals, each interval, each step), so a gradient
-        stores O(√n_samples + n_substeps) states and no stage intermediates.
+      checkpoint: rematerialise in the backward pass. Without
+        ``memory_budget``, in three levels (blocks of ⌊√n⌋ save intervals,
+        each interval, each step), so a gradient stores O(√n_samples +
+        n_substeps) states and no stage intermediates.
+      memory_budget: MiB (a positive number) that the backward pass may
+        use, with ``checkpoint``: the levels and block lengths are then
+        chosen per segment of the schedule (:mod:`mrmjax._checkpoint`) as
+        the fewest recomputations whose estimated peak fits (from the state
+        size, the batch and the number of steps); None: the three levels.
+        The gradient is the same to round-off under any schedule.
       locate_switches: split each step at the first zero of the observer's
         switching functions ``v̄`` inside it (:func:`switched_rk4_step`), so
         no RK4 stage straddles that jump of ``sgn``. Where switches are
@@ -53,11 +61,24 @@ class RK4:
     schedule: tuple = ()
     checkpoint: bool = False
     locate_switches: bool = False
+    memory_budget: float | None = None
+
+    def __post_init__(self):
+        check_memory_budget(self.memory_budget, "RK4.memory_budget")
 
     def refined(self, factor: float) -> "RK4":
         """The same schedule with every step ``factor`` times smaller."""
         return dataclasses.replace(self, dt=self.dt / factor,
                                    schedule=tuple((t, h / factor) for t, h in self.schedule))
+
+
+def check_memory_budget(value, name: str = "memory_budget") -> None:
+    """Raise ``ValueError`` unless ``value`` is None or a finite number of MiB > 0."""
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} = {value!r} must be a finite number of MiB > 0 (e.g. 256), "
+                         "or None for the least-memory checkpointing")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,6 +15,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from mrmjax._checkpoint import SegmentPlan, minimal_plan, peak_bytes, plan_segments
 from mrmjax._controller import saturate
 from mrmjax._field import system_for
 from mrmjax._graph import SwitchingGraph
@@ -174,6 +175,27 @@ def _locates(params, integrator: RK4) -> bool:
     return integrator.locate_switches and params.sign_eps == 0.0
 
 
+def _stepper(field, remat: bool, located: bool):
+    """One RK4 step of ``field`` (:func:`switched_rk4_step` if ``located``);
+    ``remat``: rematerialised, so the backward pass keeps its input state,
+    not every stage's intermediates, and recomputes the step."""
+    f = field.rates
+    if located:
+        step = lambda y, t, h: switched_rk4_step(f, field.switching, field.per_member, y, t, h, fusion_barrier)
+    else:
+        step = lambda y, t, h: rk4_step(f, y, t, h, fusion_barrier)
+    return jax.checkpoint(step) if remat else step
+
+
+def _substep(step, t_k, h_arr, tau_max):
+    """The inner scan's body: step ``j`` of the interval from ``t_k``, with the health statistics."""
+    def sub(c, j):
+        y, (mw, pt, st) = c
+        y, aux = step(y, t_k + j * h_arr, h_arr)
+        return (y, (jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux)), st + h_arr * _saturated(aux, tau_max))), None
+    return sub
+
+
 def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype, located=False, tau_max=None):
     """The RK4 plan of :func:`segments` as scans over save intervals of scans
     over steps from ``y0`` (the fields' layout): ``(y, (min_w, peak, saturated
@@ -183,52 +205,39 @@ def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype,
     middle of a save interval): the :class:`~mrmjax._system.Field` integrated
     there, and ``save_at(y, t)``, which records a sample. With ``located``
     every step is a :func:`switched_rk4_step`. ``tau_max`` is laid out like
-    ``aux.tau`` (or None)."""
+    ``aux.tau`` (or None). With ``integrator.checkpoint`` the backward pass
+    follows :func:`_checkpoint_plans`."""
     inf = jnp.asarray(jnp.inf, dtype)
-
-    def stepper(field):
-        # With checkpointing, each RK4 step is rematerialised too: the backward
-        # pass keeps one state per step of the interval it is in, not every
-        # stage's intermediates.
-        f = field.rates
-        if located:
-            step = lambda y, t, h: switched_rk4_step(f, field.switching, field.per_member, y, t, h, fusion_barrier)
-        else:
-            step = lambda y, t, h: rk4_step(f, y, t, h, fusion_barrier)
-        return jax.checkpoint(step) if integrator.checkpoint else step
-
+    stepper = lambda field, remat: _stepper(field, remat, located)
+    substep = lambda step, t_k, h_arr: _substep(step, t_k, h_arr, tau_max)
     w_shape = fields(jnp.asarray(0.0, dtype))[0].agent_shape(y0)
     stats = (jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
+    plan = segments(integrator, horizon, save_every)
+    plans = _checkpoint_plans(integrator, plan, lambda remat: _step_bytes(fields, stepper, substep, (y0, stats), remat,
+                                                                           dtype, plan[0][2]))
     y, steps, min_h, chunks = y0, 0, inf, []
     offset = 0
-    for n_seg, n_sub, h in segments(integrator, horizon, save_every):
+    for (n_seg, n_sub, h), cp in zip(plan, plans):
         h_arr = jnp.asarray(h, dtype)
 
-        def interval(carry, k, n_sub=n_sub, h_arr=h_arr):
+        def interval(carry, k, n_sub=n_sub, h_arr=h_arr, remat=cp.step):
             t_k = k * jnp.asarray(save_every, dtype)
             field, save_at = fields(t_k + 0.5 * jnp.asarray(save_every, dtype))
-            step = stepper(field)
-
-            def sub(c, j):
-                y, (mw, pt, st) = c
-                y, aux = step(y, t_k + j * h_arr, h_arr)
-                return (y, (jnp.fmin(mw, aux.w), jnp.fmax(pt, _peak(aux)), st + h_arr * _saturated(aux, tau_max))), None
-
-            carry, _ = jax.lax.scan(sub, carry, jnp.arange(n_sub, dtype=dtype))
+            carry, _ = jax.lax.scan(substep(stepper(field, remat), t_k, h_arr), carry, jnp.arange(n_sub, dtype=dtype))
             return carry, save_at(carry[0], t_k + jnp.asarray(save_every, dtype))
 
         ks = jnp.arange(offset, offset + n_seg, dtype=dtype)
-        if integrator.checkpoint:
-            # Two levels: blocks of ~√n intervals, each rematerialised, and
-            # each interval inside a block rematerialised again, so the
-            # backward pass stores O(√n + n_sub) states, not O(n · n_sub).
+        if cp.interval:
             interval = jax.checkpoint(interval)
-            block = max(1, math.isqrt(n_seg))
+        if cp.block:
+            # Blocks of intervals, each rematerialised: the backward pass keeps
+            # one state per block, and one block's intervals at a time.
+            block = cp.block
             n_main = n_seg - n_seg % block
-            blocked = jax.checkpoint(lambda c, kb: jax.lax.scan(interval, c, kb))
+            blocked = jax.checkpoint(lambda c, kb, body=interval: jax.lax.scan(body, c, kb))
             carry, out = jax.lax.scan(blocked, (y, stats), ks[:n_main].reshape(n_main // block, block))
             out = jax.tree.map(lambda a: a.reshape((n_main,) + a.shape[2:]), out)
-            if n_main < n_seg:  # the remainder (< √n intervals), one level
+            if n_main < n_seg:  # the remainder (< block intervals), one level
                 carry, rest = jax.lax.scan(interval, carry, ks[n_main:])
                 out = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), out, rest)
             y, stats = carry
@@ -240,6 +249,33 @@ def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype,
         min_h = jnp.minimum(min_h, h_arr)
     saved = jax.tree.map(lambda a, *bs: jnp.concatenate([a[None], *bs]), first, *chunks)
     return y, stats, saved, (jnp.asarray(steps), jnp.asarray(0), min_h, jnp.asarray(False))
+
+
+def _nbytes(tree) -> int:
+    return sum(math.prod(a.shape) * jnp.dtype(a.dtype).itemsize for a in jax.tree.leaves(tree))
+
+
+def _step_bytes(fields, stepper, substep, carry, remat: bool, dtype, h: float) -> int:
+    """What the backward pass keeps for one RK4 step (with its health
+    statistics): the residuals of its VJP, from shapes alone (nothing runs);
+    ``remat``: of the rematerialised step (its input)."""
+    field, _ = fields(jnp.asarray(0.0, dtype))
+    sub = substep(stepper(field, remat), jnp.asarray(0.0, dtype), jnp.asarray(h, dtype))
+    pullback = jax.eval_shape(lambda c: jax.vjp(lambda c_: sub(c_, jnp.asarray(0.0, dtype))[0], c)[1], carry)
+    return _nbytes(pullback)
+
+
+def _checkpoint_plans(integrator: RK4, plan, step_bytes) -> list[SegmentPlan]:
+    """One :class:`~mrmjax._checkpoint.SegmentPlan` per segment of ``plan``:
+    none without ``integrator.checkpoint``; the three levels of
+    :func:`~mrmjax._checkpoint.minimal_plan` without a memory budget; else
+    :func:`~mrmjax._checkpoint.plan_segments` from ``step_bytes(remat)``."""
+    if not integrator.checkpoint:
+        return [SegmentPlan(step=False, interval=False) for _ in plan]
+    if integrator.memory_budget is None:
+        return [minimal_plan(n) for n, _, _ in plan]
+    return plan_segments([(n, m) for n, m, _ in plan], step_bytes(True), step_bytes(False),
+                         integrator.memory_budget * 2**20)
 
 
 def rollout_batch(params: Params, states: State, horizon: float, *, save_every: float = 0.01,
@@ -257,25 +293,18 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     ``vmap(rollout)``.
     """
     p_axis = 0 if batch_params else None
-    one = lambda p, s: rollout(p, s, horizon, save_every=save_every, integrator=integrator, save=save)
     system = system_for(params)
+    batch = states.q.shape[0]
     if not (isinstance(integrator, RK4) and system.batched is not None):
+        if isinstance(integrator, RK4) and integrator.memory_budget is not None:  # the budget is the whole batch's
+            integrator = dataclasses.replace(integrator, memory_budget=integrator.memory_budget / batch)
+        one = lambda p, s: rollout(p, s, horizon, save_every=save_every, integrator=integrator, save=save)
         return jax.vmap(one, in_axes=(p_axis, 0))(params, states)
-    layout = system.batched(batch_params)  # the layout does not depend on the graph in force
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(states))
-    batch = states.q.shape[0]
     save_all = lambda p, st, t: jax.vmap(lambda p_, s: save(p_, s, t), in_axes=(p_axis, 0))(p, st)
-
-    def fields(t_mid):
-        p = _in_force(params, t_mid)
-        field = system_for(p).batched(batch_params)
-        return field, lambda y, t: save_all(p, field.to_state(y, states), t)
-
+    layout, fields, tau_max = _batched_fields(params, states, batch_params, save_all)
     first = save_all(_in_force(params, 0.0), states, jnp.asarray(0.0, dtype))
-    tau_max = params.tau_max
-    if tau_max is not None:  # (N, n_q) or, batched, (B, N, n_q): laid out like the columns' aux.tau, (N, B, n_q)
-        tau_max = jnp.moveaxis(tau_max, 0, 1) if batch_params else tau_max[:, None, :]
     y, stats, saved, counts = _fixed_steps(fields, layout.to_y(states), horizon, save_every, integrator, first, dtype,
                                            _locates(params, integrator), tau_max)
     final = layout.to_state(y, states)
@@ -286,6 +315,68 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     health = _health(finite, tuple(jnp.broadcast_to(c, (batch,)) for c in counts), tuple(a.T for a in stats), horizon, w0)
     ts = jnp.broadcast_to(jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype), (batch, n_int + 1))
     return Solution(ts=ts, ys=saved, final=final, health=health)
+
+
+def _batched_fields(params, states, batch_params: bool, save_all):
+    """``(layout, fields, tau_max)`` of :func:`rollout_batch`'s batch-minor
+    path: ``fields`` as :func:`_fixed_steps` takes it, ``tau_max`` laid out
+    like the columns' ``aux.tau``, ``(N, B, n_q)`` (or None)."""
+    layout = system_for(params).batched(batch_params)  # the layout does not depend on the graph in force
+
+    def fields(t_mid):
+        p = _in_force(params, t_mid)
+        field = system_for(p).batched(batch_params)
+        return field, lambda y, t: save_all(p, field.to_state(y, states), t)
+
+    tau_max = params.tau_max
+    if tau_max is not None:  # (N, n_q) or, batched, (B, N, n_q)
+        tau_max = jnp.moveaxis(tau_max, 0, 1) if batch_params else tau_max[:, None, :]
+    return layout, fields, tau_max
+
+
+def checkpoint_schedule(params: Params, states: State, horizon: float, *, save_every: float = 0.01,
+                        integrator: RK4, batch_params: bool = False) -> dict:
+    """The checkpoint schedule that the reverse-mode gradient of
+    ``rollout_batch(params, states, horizon, save_every=..., integrator=...)``
+    follows (nothing is compiled): ``{"segments": [{"intervals",
+    "steps_per_interval", "plan", "recomputations"}, ...], "state_bytes",
+    "residual_bytes", "estimated_peak_bytes", "memory_budget"}``, the bytes
+    for the whole batch (``state_bytes``: one step's kept input,
+    ``residual_bytes``: one step's VJP residuals)."""
+    if not isinstance(integrator, RK4):
+        raise TypeError(f"integrator must be RK4 (reverse mode), got {type(integrator).__name__}")
+    plan = segments(integrator, horizon, save_every)
+    dtype = jnp.result_type(*jax.tree.leaves(states))
+    located = _locates(params, integrator)
+    system = system_for(params)
+    found = []
+
+    def measure_bytes(fields, y0, tau_max, scale=1):
+        w_shape = fields(jnp.asarray(0.0, dtype))[0].agent_shape(y0)
+        stats = (jnp.zeros(w_shape, dtype),) * 3
+        stepper = lambda field, remat: _stepper(field, remat, located)
+        substep = lambda step, t_k, h_arr: _substep(step, t_k, h_arr, tau_max)
+        found.extend(scale * _step_bytes(fields, stepper, substep, (y0, stats), remat, dtype, plan[0][2])
+                     for remat in (True, False))
+
+    if system.batched is not None:
+        layout, fields, tau_max = _batched_fields(params, states, batch_params, None)
+        measure_bytes(fields, layout.to_y(states), tau_max)
+    else:  # vmap(rollout): one member's shapes, times the batch
+        def member(p, s):
+            fields = lambda t_mid: (system_for(_in_force(p, t_mid)).fixed, None)
+            measure_bytes(fields, system_for(p).fixed.to_y(s), p.tau_max, states.q.shape[0])
+            return jnp.zeros(())
+
+        jax.eval_shape(jax.vmap(member, in_axes=(0 if batch_params else None, 0)), params, states)
+    s_bytes, r_bytes = found
+    plans = _checkpoint_plans(integrator, plan, lambda remat: s_bytes if remat else r_bytes)
+    segs = [(n, m) for n, m, _ in plan]
+    return {"segments": [{"intervals": n, "steps_per_interval": m, "plan": p.describe(),
+                          "recomputations": p.recomputations} for (n, m), p in zip(segs, plans)],
+            "state_bytes": s_bytes, "residual_bytes": r_bytes,
+            "estimated_peak_bytes": peak_bytes(segs, plans, s_bytes, r_bytes),
+            "memory_budget": integrator.memory_budget}
 
 
 def _spectral(fields, located, params, state0, n_int, save_every, opts: Adaptive, save, first, dtype):
