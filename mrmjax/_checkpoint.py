@@ -12,9 +12,10 @@ forward evaluation of the steps under it and divides what must be held.
 :class:`SegmentPlan` is one segment's choice; :func:`plan_segments` picks, for
 every segment together, the fewest recomputations whose estimated peak fits
 the budget (the stored states of every segment are held at once; the working
-set of one segment's backward pass at a time). With no plan fitting, the one
-that needs least memory (three levels: blocks of about ``√n`` intervals, each
-interval, each step).
+set of one segment's backward pass at a time), always rematerialising the
+step (keeping residuals is slower, see :func:`_options`). With no plan
+fitting, the one that needs least memory (three levels: blocks of about
+``√n`` intervals, each interval, each step).
 """
 
 from __future__ import annotations
@@ -71,8 +72,12 @@ def _memory(n: int, m: int, s: int, r: int, step: bool, interval: bool, block: i
 
 
 def _options(n: int, m: int, s: int, r: int) -> list[SegmentPlan]:
+    # Every step rematerialised: on the CPU, a forward pass that writes every
+    # step's residuals costs more than recomputing them in the backward pass
+    # (benchmarks/RESULTS.md, "Where the gradient's time goes"), so a plan
+    # that keeps residuals is never the faster one, whatever memory it gets.
     out = []
-    for step, interval in itertools.product((False, True), (False, True)):
+    for step, interval in ((True, False), (True, True)):
         per_interval = s if interval else m * (s if step else r)
         b = max(1, min(n, round(math.sqrt(n * s / max(per_interval, 1)))))  # √(n s / per-interval) balances the two
         # A block of one interval is the interval level; one of every interval, no level.
