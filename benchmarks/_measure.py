@@ -242,13 +242,18 @@ def scipy_full_budget(budget_s: float = 60.0, horizon: float = 20.0, rtol: float
 
 # -- gradients -------------------------------------------------------------------------------
 def gradient_cost(horizon: float = 1.0, batch: int = 16, dtype=jnp.float64, dt: float = 1e-3, save_every: float = 0.05,
-                  checkpoint: bool = False, repeats: int = 3) -> dict:
+                  checkpoint: bool = False, repeats: int = 3, memory_budget: float | None = None) -> dict:
     """Reverse-mode gradient of a tuning cost (mean squared tracking error over
     the rollout and the batch) with respect to every gain, against the forward
-    cost alone: times, their ratio, compile times and XLA's memory figures."""
+    cost alone: times, their ratio, compile times, XLA's memory figures and,
+    with ``checkpoint``, the checkpoint schedule (``memory_budget`` MiB, or
+    None: the three levels)."""
+    from mrmjax._rollout import checkpoint_schedule
+
     params, s = warm_state(4, "c29", dtype)
     states = perturbed(s, batch)
-    integ = mrmjax.RK4(dt=dt, checkpoint=checkpoint)
+    integ = mrmjax.RK4(dt=dt, checkpoint=checkpoint, memory_budget=memory_budget)
+    schedule = checkpoint_schedule(params, states, horizon, save_every=save_every, integrator=integ)
 
     def cost(gains, params, states):
         p = params.replace(gains=gains)
@@ -274,4 +279,5 @@ def gradient_cost(horizon: float = 1.0, batch: int = 16, dtype=jnp.float64, dt: 
     return dict(horizon=horizon, steps=int(round(horizon / dt)), batch=batch, dtype=jnp.dtype(dtype).name,
                 checkpoint=checkpoint, forward_s=t_f, grad_s=t_g, grad_over_forward=t_g["median"] / t_f["median"],
                 compile_s_forward=c_fwd, compile_s_grad=c_grd, memory_forward=mem(fwd), memory_grad=mem(grd),
-                grad_finite=finite)
+                grad_finite=finite, memory_budget=memory_budget, schedule=[x["plan"] for x in schedule["segments"]],
+                schedule_estimated_MiB=schedule["estimated_peak_bytes"] / 2**20)

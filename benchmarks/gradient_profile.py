@@ -27,6 +27,7 @@ programs compared (contention only adds time).
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import sys
 import time
@@ -89,11 +90,12 @@ def kernel_counts(c) -> dict:
                 all=sum(1 for line in text.splitlines() if " = " in line and not line.lstrip().startswith("ROOT")))
 
 
-def rollout_section(batch: int, horizon: float, budgets: list[float], rounds: int, log) -> dict:
+def rollout_section(batch: int, horizon: float, budgets: list[float], rounds: int, log, plain: bool = True) -> dict:
     params, s = warm_state(4, "c29", jnp.float64)
     states = perturbed(s, batch)
     args = (params.gains, params, states)
-    schedules = list(SCHEDULES) + [(f"memory_budget = {b:g} MiB", dict(checkpoint=True, memory_budget=b)) for b in budgets]
+    schedules = list(SCHEDULES if plain else SCHEDULES[:1]) + [
+        (f"memory_budget = {b:g} MiB", dict(checkpoint=True, memory_budget=b)) for b in budgets]
 
     def cost_for(integ):
         def cost(gains, params, states):
@@ -109,9 +111,24 @@ def rollout_section(batch: int, horizon: float, budgets: list[float], rounds: in
         sch = checkpoint_schedule(params, states, horizon, save_every=0.05, integrator=integ)
         g, c_g = compiled(jax.grad(cost_for(integ)), *args)
         calls[name] = (lambda g=g: g(*args))
+        if not rows:
+            first = g  # the three levels: the reference gradient
         rows[name] = dict(plan=[x["plan"] for x in sch["segments"]], compile_cpu_s=c_g, temp_MiB=temp_mib(g),
                           estimated_MiB=sch["estimated_peak_bytes"] / 2**20)
         log(f"compiled gradient, {name}: {rows[name]['plan']} ({c_g:.1f} s CPU)")
+    # Forward mode: jax.jacfwd over the seven gains controller (29) uses (vmapped tangents), no checkpointing.
+    tuned = ("k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2")
+    plain = cost_for(mrmjax.RK4(dt=1e-3))
+    sub = lambda th, params, states: plain(params.gains.replace(**th), params, states)
+    theta = {k: getattr(params.gains, k) for k in tuned}
+    jf, c_jf = compiled(jax.jacfwd(sub), theta, params, states)
+    gf, gr = jf(theta, params, states), first(*args)  # forward against reverse mode (three levels)
+    name = f"forward mode (jacfwd, {len(tuned)} tangents)"
+    calls[name] = lambda: jf(theta, params, states)
+    rows[name] = dict(plan=["no remat"], compile_cpu_s=c_jf, temp_MiB=temp_mib(jf), estimated_MiB=None,
+                      max_rel_diff_vs_reverse=max(abs(float(gf[k]) - float(getattr(gr, k))) / abs(float(getattr(gr, k)))
+                                                 for k in tuned))
+    log(f"compiled forward mode ({c_jf:.1f} s CPU)")
     t = cpu_times(calls, rounds)
     for name in rows:
         rows[name].update(cpu_s=t[name], over_forward=t[name] / t["forward"])
@@ -207,6 +224,31 @@ def step_section(batch: int, k_steps: int, rounds: int, log) -> dict:
                 over_forward={k: v / t["forward"] for k, v in t.items()})
 
 
+def tuner_section(batch: int, horizons: list[float], budgets: list, log) -> dict:
+    """XLA's temporary memory and the compile time of ``mrmjax tune``'s
+    gradient program (``experiments/tune/small.toml``: its step schedule from
+    25 µs) against the horizon and the budget (None: the three levels)."""
+    import dataclasses
+
+    from mrmjax import tune
+
+    cfg = tune.load_config(pathlib.Path(__file__).resolve().parents[1] / "experiments/tune/small.toml")
+    theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
+    states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), batch)
+    rows = []
+    for h in horizons:
+        for b in budgets:
+            integ = dataclasses.replace(cfg.integrator, memory_budget=b)
+            sch = checkpoint_schedule(cfg.base.params, states, h, save_every=cfg.save_every, integrator=integ)
+            loss = tune.make_loss(cfg, h, integ, cfg.save_every)
+            c, c_s = compiled(jax.grad(lambda th, s: loss(th, s)[0]), theta, states)
+            rows.append(dict(horizon=h, batch=batch, memory_budget=b, plan=[x["plan"] for x in sch["segments"]],
+                             estimated_MiB=sch["estimated_peak_bytes"] / 2**20, temp_MiB=temp_mib(c), compile_cpu_s=c_s))
+            log(f"tuner gradient, {h:g} s, budget {b}: {rows[-1]['plan']}, XLA temp {rows[-1]['temp_MiB']:.1f} MiB, "
+                f"estimate {rows[-1]['estimated_MiB']:.1f} MiB, compile {c_s:.1f} s CPU")
+    return dict(rows=rows)
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=pathlib.Path, default=HERE / "gradient_profile.json")
@@ -215,18 +257,26 @@ def main(argv=None) -> dict:
     ap.add_argument("--budgets", type=float, nargs="*", default=[256.0, 20.0])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--k-steps", type=int, default=200)
-    ap.add_argument("--skip-rollout", action="store_true")
+    ap.add_argument("--sections", default="step,rollout,long,tuner")
+    ap.add_argument("--long", type=float, default=20.0, help="horizon of the long section (batch: the first)")
     args = ap.parse_args(argv)
+    sections = args.sections.split(",")
     t0 = time.perf_counter()
     log = lambda m: print(f"[{time.perf_counter() - t0:6.1f} s] {m}", flush=True)
-    res = dict(machine=machine(), load_avg_start=list(__import__("os").getloadavg()), step={}, rollout={})
+    res = dict(machine=machine(), load_avg_start=list(os.getloadavg()), step={}, rollout={})
     for b in args.batch:
-        res["step"][str(b)] = r = step_section(b, args.k_steps, args.rounds, log)
-        log(f"step, batch {b}: " + ", ".join(f"{k} {v:.2f}x" for k, v in r["over_forward"].items()))
-        if not args.skip_rollout:
+        if "step" in sections:
+            res["step"][str(b)] = r = step_section(b, args.k_steps, args.rounds, log)
+            log(f"step, batch {b}: " + ", ".join(f"{k} {v:.2f}x" for k, v in r["over_forward"].items()))
+        if "rollout" in sections:
             res["rollout"][str(b)] = r = rollout_section(b, args.horizon, args.budgets, args.rounds, log)
             log(f"rollout, batch {b}: " + ", ".join(f"{k} {v['over_forward']:.2f}x" for k, v in r["schedules"].items()))
-    res["load_avg_end"] = list(__import__("os").getloadavg())
+    if "long" in sections:
+        res["long"] = r = rollout_section(args.batch[0], args.long, args.budgets[:1], 2, log, plain=False)
+        log(f"rollout, {args.long:g} s: " + ", ".join(f"{k} {v['over_forward']:.2f}x" for k, v in r["schedules"].items()))
+    if "tuner" in sections:
+        res["tuner"] = tuner_section(args.batch[0], [1.0, args.long], [None, args.budgets[0]], log)
+    res["load_avg_end"] = list(os.getloadavg())
     res["wall_s"] = time.perf_counter() - t0
     write_json(args.out, res)
     log(f"wrote {args.out}")

@@ -13,7 +13,11 @@ reference, Simulation 2 from t = 1 s to 3 s; one core each: mrmjax on one
 device, SciPy's Python loop), ``scipy_speedup_whole_cpu`` (mrmjax's batch
 sharded over every core); ``grad_over_forward``, ``compile_s_forward``,
 ``compile_s_grad`` (reverse-mode gradient of a tuning cost over a 1 s
-rollout, checkpointed per step as ``mrmjax tune`` runs it). Also ``prototype_agent_steps_per_s_f32_c29``: the same work with the
+rollout, batch 16, checkpointed as ``mrmjax tune`` runs it: within its
+default memory budget, ``grad_memory_budget_MiB``), with the schedule chosen
+(``grad_schedule``) and XLA's temporary memory of the gradient
+(``grad_peak_MiB``); the same figures with ``_least_memory`` for the three
+levels of ``RK4(checkpoint=True)`` without a budget. Also ``prototype_agent_steps_per_s_f32_c29``: the same work with the
 benchmark-only prototype of ``_fast_rollout.py`` (closed form on tuples of
 ``(N, B)`` arrays, no health), one device: how far the library's hot path is
 from a bare loop.
@@ -32,6 +36,7 @@ import jax.numpy as jnp  # noqa: E402
 
 import _measure  # noqa: E402
 from _common import HERE, devices_for, machine, use_every_core, write_json  # noqa: E402
+from mrmjax.tune import DEFAULTS  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -70,12 +75,21 @@ def main(argv=None) -> dict:
     log(f"scipy speedup: {fig['scipy_speedup']} with {(r.get('mrmjax') or {}).get('method')} (one core each; "
         f"mrmjax on the whole CPU: {fig['scipy_speedup_whole_cpu']}; plain RK4: {fig['scipy_speedup_plain_rk4']})")
 
-    r = _measure.gradient_cost(horizon=1.0, batch=16, dtype=jnp.float64, checkpoint=True, repeats=3)  # as the tuner runs it
-    det["gradient"] = r
-    fig["grad_over_forward"] = r["grad_over_forward"]
-    fig["compile_s_forward"] = r["compile_s_forward"]
-    fig["compile_s_grad"] = r["compile_s_grad"]
-    log(f"grad/forward {r['grad_over_forward']:.2f}, compile {r['compile_s_forward']:.1f} / {r['compile_s_grad']:.1f} s")
+    # As the tuner runs it: checkpointed within its default memory budget; and with the least memory (three levels).
+    budget = DEFAULTS["integrator"]["memory_budget"]
+    for key, mb in (("", budget), ("_least_memory", None)):
+        r = _measure.gradient_cost(horizon=1.0, batch=16, dtype=jnp.float64, checkpoint=True, repeats=3, memory_budget=mb)
+        det["gradient" + key] = r
+        fig["grad_over_forward" + key] = r["grad_over_forward"]
+        fig["compile_s_grad" + key] = r["compile_s_grad"]
+        fig["grad_peak_MiB" + key] = (r["memory_grad"] or {}).get("temp_bytes", float("nan")) / 2**20
+        fig["grad_schedule" + key] = "; ".join(r["schedule"])
+        if not key:
+            fig["compile_s_forward"] = r["compile_s_forward"]
+            fig["grad_memory_budget_MiB"] = budget
+        log(f"grad/forward {r['grad_over_forward']:.2f} ({fig['grad_schedule' + key]}; memory budget {mb} MiB, "
+            f"XLA temp {fig['grad_peak_MiB' + key]:.1f} MiB), compile {r['compile_s_forward']:.1f} / "
+            f"{r['compile_s_grad']:.1f} s")
 
     res["wall_s"] = time.perf_counter() - t_start
     # The headline figures at the top level as well, as issue 5 names them.

@@ -14,8 +14,8 @@ every segment together, the fewest recomputations whose estimated peak fits
 the budget (the stored states of every segment are held at once; the working
 set of one segment's backward pass at a time), always rematerialising the
 step (keeping residuals is slower, see :func:`_options`). With no plan
-fitting, the one that needs least memory (three levels: blocks of about
-``√n`` intervals, each interval, each step).
+fitting, the one of least estimated memory (for a long segment: blocks of
+about ``√n`` intervals, each interval, each step, as without a budget).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Differentiable gain tuning with optax (issue 4).
 
-The rollout is differentiated in reverse mode (fixed-step RK4 with per-sample
-checkpointing, smoothed ``sgn``) with respect to the log of every tuned gain,
+The rollout is differentiated in reverse mode (fixed-step RK4, checkpointed
+within ``[integrator] memory_budget`` MiB, smoothed ``sgn``) with respect to the log of every tuned gain,
 so gains stay positive. Each optimiser step draws a fresh mini-batch of
 scenarios around a base scenario; a non-finite loss or gradient backs off the
 learning rate and skips the update; the tuner state is checkpointed to disk
@@ -40,7 +40,7 @@ from mrmjax.quantity import settle_time
 _N = NUM
 SCHEMA = {
     "scenario": STR, "horizon": _N, "save_every": _N, "tune": LIST, "sign_eps": _N,
-    "integrator": {"dt": _N, "schedule": LIST},
+    "integrator": {"dt": _N, "schedule": LIST, "memory_budget": _N},
     "objective": {"ise": _N, "effort": _N, "terminal": _N, "itse": _N, "peak_torque": _N, "torque_excess": _N,
                   "torque_limit": _N, "lemma3": _N},
     "distribution": {"q": _N, "qd": _N, "vhat": _N, "ahat_k": _N, "ahat_d": _N},
@@ -49,7 +49,7 @@ SCHEMA = {
 }
 DEFAULTS = {
     "horizon": 3.0, "save_every": 0.01, "sign_eps": 0.05,
-    "integrator": {"dt": 1e-3, "schedule": [[1.0, 2.5e-5]]},
+    "integrator": {"dt": 1e-3, "schedule": [[1.0, 2.5e-5]], "memory_budget": 256.0},
     "objective": {"ise": 1.0, "effort": 0.0, "terminal": 0.0, "itse": 0.0, "peak_torque": 0.0, "torque_excess": 0.0,
                   "torque_limit": 0.0, "lemma3": 0.0},
     "distribution": {"q": 0.1, "qd": 0.2, "vhat": 0.5, "ahat_k": 0.1, "ahat_d": 0.3},
@@ -97,6 +97,12 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
             raw = tomllib.loads(pathlib.Path(source).read_text())
         except (OSError, tomllib.TOMLDecodeError) as err:
             raise TuneError(f"{where}: {err}") from None
+    check_keys(raw, SCHEMA, TuneError)
+    budget = raw.get("integrator", {}).get("memory_budget")
+    if budget is not None and budget <= 0:
+        raise TuneError(f"integrator.memory_budget = {budget} must be > 0: the MiB the gradient's backward pass may "
+                        f"use (default {DEFAULTS['integrator']['memory_budget']:g}; a small one, e.g. 1, gives the "
+                        "least-memory checkpointing)")
     _check(raw, SCHEMA)
     if "scenario" not in raw:
         raise TuneError("'scenario' is missing: the base scenario (embedded name or path) to tune around")
@@ -131,7 +137,8 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
     if cfg["evaluation"]["n"] < 1:
         raise TuneError("evaluation.n must be ≥ 1")
     sched = tuple((float(t), float(h)) for t, h in cfg["integrator"]["schedule"])
-    integ = RK4(dt=float(cfg["integrator"]["dt"]), schedule=sched, checkpoint=True)
+    integ = RK4(dt=float(cfg["integrator"]["dt"]), schedule=sched, checkpoint=True,
+                memory_budget=float(cfg["integrator"]["memory_budget"]))
     return TuneConfig(base=base, source=str(scen), tune=tuple(raw["tune"]), horizon=float(cfg["horizon"]),
                       save_every=float(cfg["save_every"]),
                       sign_eps=float(cfg["sign_eps"]), integrator=integ, objective=cfg["objective"],
@@ -141,7 +148,8 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
 def config_dict(cfg: TuneConfig) -> dict:
     """The tuning configuration as the file's keys, defaults filled in (for ``index.html``)."""
     return {"scenario": cfg.source, "tune": list(cfg.tune), "horizon": cfg.horizon, "save_every": cfg.save_every,
-            "sign_eps": cfg.sign_eps, "integrator": {"dt": cfg.integrator.dt, "schedule": cfg.integrator.schedule},
+            "sign_eps": cfg.sign_eps, "integrator": {"dt": cfg.integrator.dt, "schedule": cfg.integrator.schedule,
+                                                     "memory_budget": cfg.integrator.memory_budget},
             "objective": cfg.objective, "distribution": cfg.distribution, "optimizer": cfg.optimizer,
             "evaluation": cfg.evaluation}
 

@@ -154,6 +154,32 @@ def test_back_off_on_non_finite(tmp_path, tiny_grad):
         assert float(jnp.exp(res["theta"][k])) == pytest.approx(base[k], rel=1e-14)
 
 
+def test_gradient_same_under_two_checkpoint_schedules(tiny_grad):
+    """The tuner's gradient under its default memory budget (here: every step
+    rematerialised, nothing else) and under a budget nothing fits (the least
+    memory: intervals and steps rematerialised): two programs that
+    recompute differently, the same value and gradient to round-off."""
+    cfg = _cfg(optimizer={"steps": 3, "batch": 2})
+    tight = _cfg(optimizer={"steps": 3, "batch": 2}, integrator={"dt": 2e-5, "schedule": [], "memory_budget": 1e-6})
+    states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(3), 2)
+    plans = [[s["plan"] for s in mrmjax._rollout.checkpoint_schedule(c.base.params, states, c.horizon, save_every=c.save_every,
+                                                                     integrator=c.integrator)["segments"]] for c in (cfg, tight)]
+    assert plans == [["remat each step"], ["remat each interval, each step"]]
+    theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
+    (v1, _), g1 = tiny_grad(theta, states)
+    (v2, _), g2 = tune.make_grad(tight)(theta, states)
+    assert float(v2) == pytest.approx(float(v1), rel=1e-12)
+    for k in cfg.tune:
+        assert float(g1[k]) != 0.0 and abs(float(g2[k]) - float(g1[k])) <= 1e-10 * abs(float(g1[k])), k
+
+
+@pytest.mark.parametrize("budget", [-1.0, 0, "256", float("nan"), True, [256]])
+def test_bad_memory_budget(budget):
+    """RK4 rejects a memory budget that is not a positive number of MiB when it is built, before anything compiles."""
+    with pytest.raises(ValueError, match=r"RK4.memory_budget = .* must be a finite number of MiB > 0"):
+        mrmjax.RK4(checkpoint=True, memory_budget=budget)
+
+
 def test_torque_excess_is_the_hinge_on_peak_torque():
     """``torque_excess`` = (peak / limit − 1)² above the limit, 0 below it (one
     scenario, so the batch mean is that scenario's value)."""
@@ -179,6 +205,9 @@ def test_torque_excess_is_the_hinge_on_peak_torque():
     ({"scenario": "sim1a", "tune": ["k1"]}, "needs a controller"),
     ({"scenario": "sim2", "tune": ["k4"], "sign_eps": 0.0}, "sign_eps must be > 0"),
     ({"scenario": "sim2", "tune": ["k4"], "objective": {"torque_excess": 1.0}}, "needs objective.torque_limit"),
+    ({"scenario": "sim2", "tune": ["k4"], "integrator": {"memory_budget": -64.0}}, "memory_budget = -64.0 must be > 0"),
+    ({"scenario": "sim2", "tune": ["k4"], "integrator": {"memory_budget": 0}}, "memory_budget = 0 must be > 0"),
+    ({"scenario": "sim2", "tune": ["k4"], "integrator": {"memory_budget": "lots"}}, "memory_budget' must be a number"),
 ])
 def test_bad_tune_files(raw, match):
     with pytest.raises(tune.TuneError, match=match):
