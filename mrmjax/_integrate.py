@@ -42,7 +42,10 @@ class RK4:
         chosen per segment of the schedule (:mod:`mrmjax._checkpoint`) as
         the fewest recomputations whose estimated peak fits (from the state
         size, the batch and the number of steps); None: the three levels.
-        The gradient is the same to round-off under any schedule.
+        The budget is the whole ``rollout_batch`` call's (a ``vmap`` of
+        ``rollout`` of your own: each member's). The gradient is the same
+        to round-off under any schedule; ``mrmjax._rollout.checkpoint_schedule``
+        says which was chosen.
       locate_switches: split each step at the first zero of the observer's
         switching functions ``v̄`` inside it (:func:`switched_rk4_step`), so
         no RK4 stage straddles that jump of ``sgn``. Where switches are
