@@ -91,7 +91,8 @@ def plan_segments(segments: list[tuple[int, int]], state_bytes: int, residual_by
     """One :class:`SegmentPlan` per ``(n_intervals, n_substeps)`` segment: the
     fewest recomputed steps (summed over the rollout) whose estimated peak,
     every segment's stored states plus the largest working set, is within
-    ``budget_bytes``; among those, the least memory. ``state_bytes``: what a
+    ``budget_bytes``; among those, the fewest block levels, then the least
+    memory. ``state_bytes``: what a
     rematerialised step keeps (its input); ``residual_bytes``: what a step
     that is not rematerialised keeps (its transpose's residuals)."""
     s, r = int(state_bytes), int(residual_bytes)
@@ -103,8 +104,12 @@ def plan_segments(segments: list[tuple[int, int]], state_bytes: int, residual_by
             opts.append((p, stored, working, n * m * p.recomputations))
         per_seg.append(opts)
     def key(combo):
+        # Within the budget: fewest recomputed steps, then fewest block levels (a
+        # short block's scan is unrolled by XLA: 38 s of compile against 23 s
+        # for blocks of 3 intervals at 20 s), then least memory.
         peak = sum(o[1] for o in combo) + max(o[2] for o in combo)
-        return (peak > budget_bytes, sum(o[3] for o in combo) if peak <= budget_bytes else 0, peak)
+        fits = peak <= budget_bytes
+        return (not fits, sum(o[3] for o in combo) if fits else 0, sum(o[0].block > 0 for o in combo) if fits else 0, peak)
 
     if math.prod(len(o) for o in per_seg) <= 4096:  # every combination
         return [o[0] for o in min(itertools.product(*per_seg), key=key)]
