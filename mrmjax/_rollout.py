@@ -21,6 +21,7 @@ from mrmjax._field import system_for
 from mrmjax._graph import SwitchingGraph
 from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, fusion_barrier, located_dp5_step, rk4_step,
                                segments, spectral_radius, switched_rk4_step, tree_finite, tree_norm)
+from mrmjax._sampled import rollout_sampled
 from mrmjax._system import Params, State, measure
 
 
@@ -45,7 +46,8 @@ class Health:
         ``τ`` exceeds ``Params.tau_max`` at some joint of the agent, from the
         accepted steps' starts, each weighted by its length (RK4 with one
         step per save interval: the fraction of saved samples before the
-        last); 0 without limits.
+        last; a sampled controller: the fraction of control samples); 0
+        without limits.
     """
 
     nonfinite: jax.Array
@@ -85,8 +87,25 @@ def default_save(params: Params, state: State, t: jax.Array) -> dict:
     return out
 
 
+@jax.custom_jvp
+def _max_joint(a):
+    return jnp.max(a, axis=-1)
+
+
+@_max_joint.defjvp
+def _max_joint_jvp(primals, tangents):
+    # jnp.max's own derivative divides by the number of entries equal to the
+    # maximum, which XLA can make 0 (an infinite gradient) by computing the
+    # entries twice and rounding the copies differently (measured: controller
+    # (43)'s peak-torque gradient at XLA's optimisation level 0). The entry at
+    # argmax carries the whole derivative instead; the value is jnp.max's.
+    (a,), (da,) = primals, tangents
+    return _max_joint(a), jnp.take_along_axis(da, jnp.argmax(a, axis=-1, keepdims=True), axis=-1)[..., 0]
+
+
 def _peak(aux):
-    return jnp.max(jnp.abs(aux.tau), axis=-1)
+    """The largest ``|τ|`` per agent (its derivative: :func:`_max_joint`)."""
+    return _max_joint(jnp.abs(aux.tau))
 
 
 def _saturated(aux, tau_max):
@@ -119,11 +138,23 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
       state0: :class:`State` at ``t = 0`` (see :func:`mrmjax.initial_state`).
       horizon, save_every: seconds; ``horizon / save_every`` must be whole.
       integrator: :class:`Adaptive` (default, adapts to the stiff start) or
-        :class:`RK4` (fixed steps, for gradients and sweeps).
-      save: ``save(params, state, t) -> pytree`` recorded at each sample.
+        :class:`RK4` (fixed steps, for gradients and sweeps); ignored with
+        ``params.sampling`` (a sampled controller: the plant takes its fixed
+        sub-steps, :mod:`mrmjax._sampled`).
+      save: ``save(params, state, t) -> pytree`` recorded at each sample
+        (sampled: :func:`default_save` records the torque commanded at the
+        last control sample at or before ``t``; a save of your own with a
+        ``tau`` parameter is called ``save(params, state, t, tau=...)`` with
+        it; one that computes a torque itself gets the continuous field's).
     """
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))
+    if params.sampling is not None:  # a digital controller (spec section 10): the integrator does not apply
+        y, saved, stats, counts = rollout_sampled(params, state0, horizon, save_every,
+                                                  None if save is default_save else save, _in_force, _max_joint)
+        health = _health(tree_finite(y) & tree_finite(saved), counts, stats, horizon, params.w0)
+        ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
+        return Solution(ts=ts, ys=saved, final=y, health=health)
     first = save(_in_force(params, 0.0), state0, jnp.asarray(0.0, dtype))
 
     if isinstance(integrator, RK4):
@@ -295,7 +326,7 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     p_axis = 0 if batch_params else None
     system = system_for(params)
     batch = states.q.shape[0]
-    if not (isinstance(integrator, RK4) and system.batched is not None):
+    if not (isinstance(integrator, RK4) and system.batched is not None) or params.sampling is not None:
         if isinstance(integrator, RK4) and integrator.memory_budget is not None:  # the budget is the whole batch's
             integrator = dataclasses.replace(integrator, memory_budget=integrator.memory_budget / batch)
         one = lambda p, s: rollout(p, s, horizon, save_every=save_every, integrator=integrator, save=save)

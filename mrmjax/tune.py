@@ -1,8 +1,8 @@
 """Differentiable gain tuning with optax (issue 4).
 
 The rollout is differentiated in reverse mode (fixed-step RK4, checkpointed
-within ``[integrator] memory_budget`` MiB, smoothed ``sgn``) with respect to the log of every tuned gain,
-so gains stay positive. Each optimiser step draws a fresh mini-batch of
+within ``[integrator] memory_budget`` MiB, smoothed ``sgn``) with respect to
+the log of every tuned gain, so gains stay positive. Each optimiser step draws a fresh mini-batch of
 scenarios around a base scenario; a non-finite loss or gradient backs off the
 learning rate and skips the update; the tuner state is checkpointed to disk
 after every step so a run resumes. Evaluation uses the exact ``sgn`` and the
@@ -122,6 +122,10 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
         raise TuneError(f"scenario: {err}") from None
     if base.params.controller == "observer":
         raise TuneError("scenario: tuning needs a controller (c29 or c43), not an observer-only scenario")
+    if base.params.sampling is not None:
+        raise TuneError("scenario: tuning a sampled controller ([implementation] control_period) is not built yet "
+                        "(its effort term would read the continuous torque, not the held one); tune the continuous "
+                        "scenario, or drop control_period")
     if cfg["sign_eps"] <= 0:
         raise TuneError("sign_eps must be > 0: the exact sgn has no useful gradient")
     graph = base.params.graph
