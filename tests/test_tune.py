@@ -1,6 +1,7 @@
 """Gain tuning: gradients against central finite differences per gain (float64),
 the tuner's back-off and resume, the objective's terms, bad files."""
 
+import dataclasses
 import json
 import pathlib
 import runpy
@@ -157,20 +158,21 @@ def test_back_off_on_non_finite(tmp_path, tiny_grad):
 
 
 def test_gradient_same_under_two_checkpoint_schedules(tiny_grad):
-    """The tuner's gradient under its default memory budget (here: every step
-    rematerialised, nothing else) and under a budget nothing fits (the least
-    memory: intervals and steps rematerialised): two programs that
-    recompute differently, the same value and gradient to round-off."""
-    cfg = _cfg(optimizer={"steps": 3, "batch": 2})
-    tight = _cfg(optimizer={"steps": 3, "batch": 2}, integrator={"dt": 2e-5, "schedule": [], "memory_budget": 1e-6})
+    """The tuner's gradient (tiny_grad's configuration) under its default
+    memory budget (here: every step rematerialised, nothing else) and under
+    a budget nothing fits (the least memory: blocks of intervals, each
+    interval, each step): two programs that recompute differently, the same
+    value and gradient to round-off."""
+    cfg = gentle_cfg(optimizer={"steps": 3, "batch": 2})
+    tight = dataclasses.replace(cfg, integrator=dataclasses.replace(cfg.integrator, memory_budget=1e-6))
     states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(3), 2)
     plans = [[s["plan"] for s in mrmjax._rollout.checkpoint_schedule(c.base.params, states, c.horizon, save_every=c.save_every,
                                                                      integrator=c.integrator)["segments"]] for c in (cfg, tight)]
-    assert plans == [["remat each step"], ["remat each interval, each step"]]
+    assert plans == [["remat each step"], ["remat blocks of 5 intervals, each interval, each step"]]
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
     (v1, _), g1 = tiny_grad(theta, states)
     (v2, _), g2 = tune.make_grad(tight)(theta, states)
-    assert float(v2) == pytest.approx(float(v1), rel=1e-12)
+    assert np.isfinite(float(v1)) and float(v2) == pytest.approx(float(v1), rel=1e-12)
     for k in cfg.tune:
         assert float(g1[k]) != 0.0 and abs(float(g2[k]) - float(g1[k])) <= 1e-10 * abs(float(g1[k])), k
 
