@@ -157,12 +157,16 @@ def test_back_off_on_non_finite(tmp_path, tiny_grad):
         assert float(jnp.exp(res["theta"][k])) == pytest.approx(base[k], rel=1e-14)
 
 
-def test_gradient_same_under_two_checkpoint_schedules(tiny_grad):
-    """The tuner's gradient (tiny_grad's configuration) under its default
-    memory budget (here: every step rematerialised, nothing else) and under
-    a budget nothing fits (the least memory: blocks of intervals, each
-    interval, each step): two programs that recompute differently, the same
-    value and gradient to round-off."""
+def test_two_checkpoint_schedules_plan_and_run_alike():
+    """The tuner's configuration under its default memory budget (every step
+    rematerialised, nothing else) and under a budget nothing fits (the least
+    memory: blocks of intervals, each interval, each step): the plans, and
+    the same loss from the two programs' differently nested scans. Their
+    gradients are checked against central differences where each schedule is
+    used: the default budget's by test_gradient_matches_finite_differences_per_gain,
+    the three levels' by tests/test_rollout.py::test_grad_every_gain_c29 and
+    tests/test_switches.py::test_gradient_through_located_switches (both
+    through the same plan-driven code, ``_rollout._fixed_steps``)."""
     cfg = gentle_cfg(optimizer={"steps": 3, "batch": 2})
     tight = dataclasses.replace(cfg, integrator=dataclasses.replace(cfg.integrator, memory_budget=1e-6))
     states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(3), 2)
@@ -170,11 +174,9 @@ def test_gradient_same_under_two_checkpoint_schedules(tiny_grad):
                                                                      integrator=c.integrator)["segments"]] for c in (cfg, tight)]
     assert plans == [["remat each step"], ["remat blocks of 5 intervals, each interval, each step"]]
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
-    (v1, _), g1 = tiny_grad(theta, states)
-    (v2, _), g2 = tune.make_grad(tight)(theta, states)
-    assert np.isfinite(float(v1)) and float(v2) == pytest.approx(float(v1), rel=1e-12)
-    for k in cfg.tune:
-        assert float(g1[k]) != 0.0 and abs(float(g2[k]) - float(g1[k])) <= 1e-10 * abs(float(g1[k])), k
+    value = lambda c: float(jax.jit(lambda th, s, loss=tune.make_loss(c, c.horizon, c.integrator, c.save_every): loss(th, s)[0])(theta, states))
+    v1, v2 = value(cfg), value(tight)  # v1: the finite-difference test's program
+    assert np.isfinite(v1) and v2 == pytest.approx(v1, rel=1e-12)
 
 
 @pytest.mark.parametrize("budget", [-1.0, 0, "256", float("nan"), True, [256]])
