@@ -314,6 +314,8 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    _color = lambda i: plt.cm.tab20((2 * i) % 20 + (2 * i) // 20)
+
     written = []
     pm = res["period"]
     periods = [float(k) for k in next(iter(pm.values()))["sampled"]]
@@ -321,7 +323,7 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
     for row, (controller, r) in enumerate(pm.items()):
         ax_e, ax_t = axes[row]
         for i, v in enumerate(r["variants"]):
-            color = f"C{i % 10}"
+            color = _color(i)
             e = [r["sampled"][f"{T:g}"][v]["err_rms_late"] for T in periods]
             tq = [r["sampled"][f"{T:g}"][v]["peak_torque"] for T in periods]
             ok = [x is not None for x in e]
@@ -384,11 +386,11 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
                 ok = khz is not None and r["sampled"]["0.001"][v]["status"] != "diverged"
                 if not ok and v != "paper":
                     continue
-                ax.plot(ts, cont[i], ":", color=f"C{i % 10}", lw=1)
+                ax.plot(ts, cont[i], ":", color=_color(i), lw=1)
                 if ok:
-                    ax.plot(ts, khz[i], "-", color=f"C{i % 10}", lw=1, label=f"{v} ({r['sampled']['0.001'][v]['status']})")
+                    ax.plot(ts, khz[i], "-", color=_color(i), lw=1, label=f"{v} ({r['sampled']['0.001'][v]['status']})")
                 else:
-                    ax.plot([], [], ":", color=f"C{i % 10}", label=f"{v} (continuous only: 1 kHz diverges)")
+                    ax.plot([], [], ":", color=_color(i), label=f"{v} (continuous only: 1 kHz diverges)")
             ax.set(yscale="log", xlabel="t (s)", ylabel="max_i |X_i - X0| (m)",
                    title=f"{SCENARIO[controller]}: 1 kHz (solid) vs continuous (dotted), runs not diverged at 1 kHz")
             ax.legend(fontsize=6)
