@@ -18,6 +18,8 @@ writes ``results.json`` and the figures into ``experiments/implementation/result
   period) runs every variant (``vmap``).
 * **delay**: at 1 kHz, the variants that converge there, one-way delay on every
   edge 0..32 samples (one program: the ring buffer sized for the largest).
+* **delay_map**: ``gentle, adaptation x0.01`` (it tracks at every period),
+  one-way delay 0-32 ms against the period 1e-4 to 1e-2 s.
 * **noise**: at 1 kHz, the same variants with encoder quantization
   ``2π/4096`` or ``2π/65536`` and velocity noise, and 1 %, 5 %, 10 % packet
   loss, three seeds each.
@@ -60,10 +62,14 @@ CONTINUOUS = {"c29": mrmjax.RK4(dt=1e-3, schedule=((1.0, 2.5e-5),)),
               "c43": mrmjax.RK4(dt=5e-4, schedule=((1.0, 6.25e-6), (2.0, 5e-5)))}
 ADAPT = ("gamma1", "gamma2", "gamma3", "gamma4")
 CONTROL = ("k4", "k5", "k6", "alpha")
+#: The delay map: one variant that tracks at every period, delays in milliseconds.
+MAP_VARIANT = "gentle, adaptation x0.01"
+MAP_DELAYS_MS = (0, 1, 2, 4, 8, 16, 32)
 FULL = dict(periods=(2.5e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2), horizon=10.0,
-            times=(0.1, 0.5, 1.0, 2.0, 5.0, 10.0), delays=(0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32), seeds=3)
+            times=(0.1, 0.5, 1.0, 2.0, 5.0, 10.0), delays=(0, 1, 2, 3, 4, 6, 8, 12, 16, 24, 32), seeds=3,
+            map_delays_ms=MAP_DELAYS_MS)
 QUICK = dict(periods=(2.5e-5, 1e-4, 1e-3, 1e-2), horizon=2.0, times=(0.1, 0.5, 1.0, 2.0),
-             delays=(0, 1, 2, 4, 8), seeds=1)
+             delays=(0, 1, 2, 4, 8), seeds=1, map_delays_ms=(0, 4, 16))
 
 
 # -- variants --------------------------------------------------------------------------
@@ -263,6 +269,27 @@ def delay_sweep(cfg, periods_res, log) -> dict:
     return out
 
 
+def delay_map(cfg, log) -> dict:
+    """Late RMS error against control period and one-way delay (in time: the
+    delay in samples is ``round(d / T_s)``), for :data:`MAP_VARIANT`."""
+    out = {}
+    periods = [T for T in cfg["periods"] if T >= 1e-4]
+    for controller in ("c29", "c43"):
+        p, s = variants(controller)[MAP_VARIANT]
+        res = {}
+        for period in periods:
+            ks = [round(d * 1e-3 / period) for d in cfg["map_delays_ms"]]
+            base = mrmjax.sampling(4, controller, period, substeps=_substeps(period), delay=max(ks))
+            members = [p.replace(sampling=base.replace(delay=jnp.full((4, 4), k, jnp.int32))) for k in ks]
+            sol, wall = _run_batch(_stack(members), _stack([s] * len(ks)), cfg["horizon"], SAVE)
+            res[f"{period:g}"] = {str(d): summarise(sol, b, cfg["times"], cfg["horizon"], False) | dict(samples=k)
+                                  for b, (d, k) in enumerate(zip(cfg["map_delays_ms"], ks))}
+            log(f"{controller} delay map T_s={period:g} ({wall:.1f} s): " + " ".join(
+                f"{d}ms:{r['status'][0]}" for d, r in res[f"{period:g}"].items()))
+        out[controller] = dict(variant=MAP_VARIANT, delays_ms=list(cfg["map_delays_ms"]), runs=res)
+    return out
+
+
 def _conditions(controller: str) -> dict:
     """name -> sampling keywords (every condition has the same keys: one program)."""
     enc12, enc16, none = 2 * math.pi / 4096, 2 * math.pi / 65536, 1e-9
@@ -419,6 +446,29 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
         plt.close(fig)
         written.append("delay.png")
 
+    dm = res.get("delay_map", {})
+    if dm:
+        fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
+        for ax, (controller, d) in zip(axes, dm.items()):
+            ps, ds = list(d["runs"]), d["delays_ms"]
+            grid = np.full((len(ds), len(ps)), np.nan)
+            for j, T in enumerate(ps):
+                for i, dd in enumerate(ds):
+                    rr = d["runs"][T][str(dd)]
+                    grid[i, j] = np.log10(rr["err_rms_late"]) if rr["err_rms_late"] is not None else np.nan
+                    ax.text(j, i, "div" if rr["status"] == "diverged" else f"{rr['err_rms_late']:.2g}", ha="center",
+                            va="center", fontsize=7, color="red" if rr["status"] == "diverged" else "w")
+            im = ax.imshow(grid, cmap="viridis_r", vmin=-2, vmax=0.5, aspect="auto", origin="lower")
+            ax.set_xticks(range(len(ps)), ps, fontsize=7)
+            ax.set_yticks(range(len(ds)), ds, fontsize=7)
+            ax.set(xlabel="control period T_s (s)", ylabel="one-way delay, every edge (ms)",
+                   title=f"{SCENARIO[controller]}, {d['variant']}: log10 late RMS error (m)")
+            fig.colorbar(im, ax=ax, shrink=0.8)
+        fig.tight_layout()
+        fig.savefig(out / "delay_map.png", dpi=110)
+        plt.close(fig)
+        written.append("delay_map.png")
+
     nl = res.get("noise", {})
     if any(d.get("variants") for d in nl.values()):
         fig, axes = plt.subplots(1, 2, figsize=(13, 5))
@@ -488,6 +538,15 @@ def summary(res: dict) -> str:
                 (f"div@{x['t_diverged']:.3g}" if x["status"] == "diverged" else f"{x['err_rms_late']:.3g}")
                 for x in (d["runs"][v][str(k)] for k in d["delays"])) + " |")
         lines.append("")
+    for controller, d in res.get("delay_map", {}).items():
+        ps = list(d["runs"])
+        lines += [f"### {SCENARIO[controller]}, {d['variant']}: late RMS error (m), one-way delay (ms) x period", "",
+                  "| delay (ms) | " + " | ".join(ps) + " |", "| --- | " + " | ".join("---" for _ in ps) + " |"]
+        for dd in d["delays_ms"]:
+            lines.append(f"| {dd} | " + " | ".join(
+                (f"div@{x['t_diverged']:.3g}" if x["status"] == "diverged" else f"{x['err_rms_late']:.3g}")
+                for x in (d["runs"][T][str(dd)] for T in ps)) + " |")
+        lines.append("")
     for controller, d in res.get("noise", {}).items():
         if not d.get("variants"):
             lines += [f"Noise and loss, {SCENARIO[controller]}: {d.get('note')}", ""]
@@ -509,7 +568,7 @@ def main(argv=None) -> None:
     ap.add_argument("--quick", action="store_true", help="fewer periods, 2 s horizon (a few minutes)")
     ap.add_argument("--out", type=pathlib.Path, default=None)
     ap.add_argument("--replot", action="store_true", help="redraw the figures from OUT/results.json")
-    ap.add_argument("--parts", nargs="+", default=["onset", "period", "delay", "noise"])
+    ap.add_argument("--parts", nargs="+", default=["onset", "period", "delay", "noise", "delay_map"])
     args = ap.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     out = args.out or HERE / ("results_quick" if args.quick else "results")
@@ -533,6 +592,8 @@ def main(argv=None) -> None:
         res["delay"] = delay_sweep(cfg, res["period"], log)
     if "noise" in args.parts:
         res["noise"] = noise_loss(cfg, res["period"], log)
+    if "delay_map" in args.parts:
+        res["delay_map"] = delay_map(cfg, log)
     res["wall_s"] = time.perf_counter() - t_start
     res["config"]["load_at_end"] = " ".join(pathlib.Path("/proc/loadavg").read_text().split()[:3]) \
         if pathlib.Path("/proc/loadavg").exists() else "?"
