@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import pathlib
 import time
 import tomllib
@@ -78,8 +79,8 @@ def _gentle_initial() -> dict:
 
 
 def _scale(gains: mrmjax.Gains, names, factor: float) -> mrmjax.Gains:
-    return gains.replace(**{n: getattr(gains, n) * factor for n in names}) if hasattr(gains, "replace") else \
-        type(gains)(**{f: getattr(gains, f) * (factor if f in names else 1.0) for f in mrmjax.GAIN_NAMES})
+    """``gains`` with each of ``names`` multiplied by ``factor``."""
+    return gains.replace(**{n: getattr(gains, n) * factor for n in names})
 
 
 def variants(controller: str) -> dict:
@@ -584,7 +585,7 @@ def main(argv=None) -> None:
     load = " ".join(pathlib.Path("/proc/loadavg").read_text().split()[:3]) if pathlib.Path("/proc/loadavg").exists() else "?"
     res = dict(config=dict(cfg, quick=args.quick, tracks_below_m=TRACKS, late_fraction=LATE, diverged_q_above=DIVERGED_Q,
                            save_every=SAVE, plant_substep_max=PLANT_H, load_at_start=load,
-                           cpu_count=__import__("os").cpu_count(), jax=jax.__version__))
+                           cpu_count=os.cpu_count(), jax=jax.__version__))
     if "onset" in args.parts:
         res["onset"] = onset(log)
     res["period"] = period_map(cfg, log)
