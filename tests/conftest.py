@@ -10,9 +10,9 @@ The tests check the mathematics, not the compiler's optimisations, so they
 compile with most of XLA's optimisations off (``jax_disable_most_optimizations``:
 LLVM at level 0, no expensive LLVM passes) and with XLA's legacy CPU fusion
 emitters: measured on this machine, a quarter less CPU for the heavy modules
-with the same results to round-off. ``tests/test_paper.py`` runs ``mrmjax
-reproduce`` as users get it (the defaults) and pins its figures there.
-``MRMJAX_TEST_XLA_DEFAULTS=1`` runs the whole suite with XLA's defaults.
+with the same results to round-off (``mrmjax reproduce``'s pinned figures
+to 3e-8). ``MRMJAX_TEST_XLA_DEFAULTS=1`` runs the whole suite with XLA's
+defaults.
 Set in the environment too, so that the tests' subprocesses inherit them.
 """
 

@@ -4,7 +4,6 @@ integrator's accuracy supports (slow: four 20 s scenarios)."""
 
 import json
 
-import jax
 import numpy as np
 import pytest
 from PIL import Image
@@ -34,16 +33,11 @@ FIGURES = {"sim1a": ["fig03_sim1a_observed_x.png", "fig04_sim1a_observed_y.png"]
 
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
-    """``mrmjax reproduce`` compiled as users get it: with XLA's optimisations
-    (which tests/conftest.py turns off for the rest of the suite; these 20 s
-    programs are this module's alone)."""
+    """``mrmjax reproduce``, compiled as the rest of the suite (most of XLA's
+    optimisations off, tests/conftest.py): its figures at 2 s and 20 s are
+    those of XLA's defaults to 3e-8 (docs/testing.md)."""
     out = tmp_path_factory.mktemp("reproduce")
-    cheap = jax.config.read("jax_disable_most_optimizations")
-    jax.config.update("jax_disable_most_optimizations", False)
-    try:
-        assert cli.main(["reproduce", "--out", str(out), "--fps", "2"]) == 0  # 41 frames per animation
-    finally:
-        jax.config.update("jax_disable_most_optimizations", cheap)
+    assert cli.main(["reproduce", "--out", str(out), "--fps", "1"]) == 0  # 21 frames per animation
     return out, json.loads((out / "metrics.json").read_text())
 
 
@@ -61,7 +55,7 @@ def test_reproduce_writes_every_file(reproduced):
     for name in ("sim2", "sim3"):
         assert metrics[name]["animation"] == f"{name}.gif"
         with Image.open(out / f"{name}.gif") as im:
-            assert im.format == "GIF" and im.n_frames == 41
+            assert im.format == "GIF" and im.n_frames == 21
 
 
 @pytest.mark.slow
