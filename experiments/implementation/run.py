@@ -337,6 +337,16 @@ def noise_loss(cfg, periods_res, log) -> dict:
 
 
 # -- figures -----------------------------------------------------------------------------
+def _save(fig, out: pathlib.Path, name: str) -> str:
+    """Lay out, write ``out/name`` and close ``fig``; returns ``name``."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
 def figures(res: dict, out: pathlib.Path) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
@@ -373,10 +383,7 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
         ax_e.legend(fontsize=7)
     for ax in axes[1]:
         ax.set_xlabel("control period T_s (s)")
-    fig.tight_layout()
-    fig.savefig(out / "period.png", dpi=110)
-    plt.close(fig)
-    written.append("period.png")
+    written.append(_save(fig, out, "period.png"))
 
     fig, axes = plt.subplots(1, 2, figsize=(14, 5.5))
     for ax, (controller, r) in zip(axes, pm.items()):
@@ -397,10 +404,7 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
         ax.set_yticks(range(len(r["variants"])), r["variants"], fontsize=7)
         ax.set(xlabel="control period T_s (s)", title=f"{SCENARIO[controller]} ({controller}): log10 late RMS error (m)")
         fig.colorbar(im, ax=ax, shrink=0.8)
-    fig.tight_layout()
-    fig.savefig(out / "map.png", dpi=110)
-    plt.close(fig)
-    written.append("map.png")
+    written.append(_save(fig, out, "map.png"))
 
     series = out / "series.npz"
     if series.exists():
@@ -422,10 +426,7 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
             ax.set(yscale="log", xlabel="t (s)", ylabel="max_i |X_i - X0| (m)",
                    title=f"{SCENARIO[controller]}: 1 kHz (solid) vs continuous (dotted), runs not diverged at 1 kHz")
             ax.legend(fontsize=6)
-        fig.tight_layout()
-        fig.savefig(out / "timeseries_1khz.png", dpi=110)
-        plt.close(fig)
-        written.append("timeseries_1khz.png")
+        written.append(_save(fig, out, "timeseries_1khz.png"))
 
     dl = res.get("delay", {})
     if any(d.get("variants") for d in dl.values()):
@@ -442,10 +443,7 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
             ax.set(yscale="log", xlabel="one-way delay on every edge (samples of 1 ms)",
                    ylabel="late RMS tracking error (m)", title=f"{SCENARIO[controller]} at 1 kHz (x: diverged)")
             ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "delay.png", dpi=110)
-        plt.close(fig)
-        written.append("delay.png")
+        written.append(_save(fig, out, "delay.png"))
 
     dm = res.get("delay_map", {})
     if dm:
@@ -465,10 +463,7 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
             ax.set(xlabel="control period T_s (s)", ylabel="one-way delay, every edge (ms)",
                    title=f"{SCENARIO[controller]}, {d['variant']}: log10 late RMS error (m)")
             fig.colorbar(im, ax=ax, shrink=0.8)
-        fig.tight_layout()
-        fig.savefig(out / "delay_map.png", dpi=110)
-        plt.close(fig)
-        written.append("delay_map.png")
+        written.append(_save(fig, out, "delay_map.png"))
 
     nl = res.get("noise", {})
     if any(d.get("variants") for d in nl.values()):
@@ -486,10 +481,7 @@ def figures(res: dict, out: pathlib.Path) -> list[str]:
             ax.axhline(TRACKS, color="k", lw=0.8)
             ax.set(yscale="log", ylabel="late RMS tracking error (m)", title=f"{SCENARIO[controller]} at 1 kHz, per seed")
             ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "noise_loss.png", dpi=110)
-        plt.close(fig)
-        written.append("noise_loss.png")
+        written.append(_save(fig, out, "noise_loss.png"))
     return written
 
 
