@@ -40,3 +40,20 @@ def sr_inverse(j: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple[jax.Array, 
     inv = j.T @ solve(jjt + mu2 * eye, eye)
     # w is reported, never differentiated (sqrt' is infinite at a singularity).
     return inv, jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
+
+
+@jax.custom_jvp
+def max_last(a):
+    """``jnp.max`` over the last axis, its derivative at the argmax entry."""
+    return jnp.max(a, axis=-1)
+
+
+@max_last.defjvp
+def _max_last_jvp(primals, tangents):
+    # jnp.max's own derivative divides by the number of entries equal to the
+    # maximum, which XLA can make 0 (an infinite gradient) by computing the
+    # entries twice and rounding the copies differently (measured: controller
+    # (43)'s peak-torque gradient at XLA's optimisation level 0). The entry at
+    # argmax carries the whole derivative instead; the value is jnp.max's.
+    (a,), (da,) = primals, tangents
+    return max_last(a), jnp.take_along_axis(da, jnp.argmax(a, axis=-1, keepdims=True), axis=-1)[..., 0]

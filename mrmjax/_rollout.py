@@ -16,13 +16,13 @@ import jax
 import jax.numpy as jnp
 
 from mrmjax._checkpoint import SegmentPlan, minimal_plan, peak_bytes, plan_segments
-from mrmjax._controller import saturate
 from mrmjax._field import system_for
+from mrmjax._linalg import max_last
 from mrmjax._graph import SwitchingGraph
 from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, fusion_barrier, located_dp5_step, rk4_step,
                                segments, spectral_radius, switched_rk4_step, tree_finite, tree_norm)
 from mrmjax._sampled import rollout_sampled
-from mrmjax._system import Params, State, measure
+from mrmjax._system import Params, State, records
 
 
 @jax.tree_util.register_dataclass
@@ -74,38 +74,14 @@ class Solution:
 
 
 def default_save(params: Params, state: State, t: jax.Array) -> dict:
-    """The ``.npz`` fields: leader ``X0, Xd0``; per agent ``X, q, qd, tau``
-    (commanded), ``vhat, ahat_d, ahat_k``, and with torque limits
-    ``tau_applied`` (what the plant receives)."""
-    lead = params.leader.derivatives(t, 1)
-    x, _ = measure(params, state)
-    _, aux = system_for(params).state.rates(state, t)
-    out = dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=aux.tau,
-               vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
-    if params.tau_max is not None:
-        out["tau_applied"] = saturate(aux.tau, params.tau_max)
-    return out
-
-
-@jax.custom_jvp
-def _max_joint(a):
-    return jnp.max(a, axis=-1)
-
-
-@_max_joint.defjvp
-def _max_joint_jvp(primals, tangents):
-    # jnp.max's own derivative divides by the number of entries equal to the
-    # maximum, which XLA can make 0 (an infinite gradient) by computing the
-    # entries twice and rounding the copies differently (measured: controller
-    # (43)'s peak-torque gradient at XLA's optimisation level 0). The entry at
-    # argmax carries the whole derivative instead; the value is jnp.max's.
-    (a,), (da,) = primals, tangents
-    return _max_joint(a), jnp.take_along_axis(da, jnp.argmax(a, axis=-1, keepdims=True), axis=-1)[..., 0]
+    """The ``.npz`` fields (:func:`mrmjax._system.records`), ``tau`` the
+    commanded torque of the field at ``state``."""
+    return records(params, state, t, system_for(params).state.rates(state, t)[1].tau)
 
 
 def _peak(aux):
-    """The largest ``|τ|`` per agent (its derivative: :func:`_max_joint`)."""
-    return _max_joint(jnp.abs(aux.tau))
+    """The largest ``|τ|`` per agent (its derivative: :func:`~mrmjax._linalg.max_last`)."""
+    return max_last(jnp.abs(aux.tau))
 
 
 def _saturated(aux, tau_max):
@@ -151,7 +127,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     dtype = jnp.result_type(*jax.tree.leaves(state0))
     if params.sampling is not None:  # a digital controller (spec section 10): the integrator does not apply
         y, saved, stats, counts = rollout_sampled(params, state0, horizon, save_every,
-                                                  None if save is default_save else save, _in_force, _max_joint)
+                                                  None if save is default_save else save, _in_force)
         health = _health(tree_finite(y) & tree_finite(saved), counts, stats, horizon, params.w0)
         ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
         return Solution(ts=ts, ys=saved, final=y, health=health)

@@ -28,7 +28,8 @@ import numpy as np
 from mrmjax._controller import forward_dynamics, saturate
 from mrmjax._field import system_for
 from mrmjax._integrate import rk4_step
-from mrmjax._system import Params, Readings, State, measure, messages
+from mrmjax._linalg import max_last
+from mrmjax._system import Params, Readings, State, measure, messages, records
 from mrmjax.robots.team import per_agent
 
 #: The states each agent advances at a sample (the rest, ``q, q̇``, is the plant).
@@ -327,18 +328,6 @@ def plant_steps(params: Params, q, qd, tau_applied, h, n: int):
 
 
 # -- the rollout -------------------------------------------------------------------------
-def held_save(params: Params, state: State, t, tau) -> dict:
-    """:func:`mrmjax.default_save`'s fields for a sampled rollout: ``tau`` is
-    the torque commanded at the last sample at or before ``t`` (held since)."""
-    lead = params.leader.derivatives(t, 1)
-    x, _ = measure(params, state)
-    out = dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=tau,
-               vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
-    if params.tau_max is not None:
-        out["tau_applied"] = saturate(tau, params.tau_max)
-    return out
-
-
 def grid(horizon: float, save_every: float, period: float, substeps: int) -> tuple[int, int, int]:
     """``(samples, samples per save, saves per sample)``: the horizon a whole
     number of periods, a save every whole number of periods or a whole
@@ -360,14 +349,13 @@ def grid(horizon: float, save_every: float, period: float, substeps: int) -> tup
 
 
 def rollout_sampled(params: Params, state0: State, horizon: float, save_every: float, save: Callable | None,
-                    in_force: Callable, max_joint: Callable = lambda a: jnp.max(a, axis=-1)):
+                    in_force: Callable):
     """The sampled rollout: ``(final, saved, (min_w, peak_torque, time
     saturated), counts)`` as :func:`mrmjax.rollout` assembles them (time
     saturated: ``T_s`` per sample whose commanded ``τ`` exceeds a limit).
     ``save(params, state, t)`` (``save(params, state, t, tau=...)`` if it
-    has a ``tau`` parameter: the torque held), or None for :func:`held_save`;
-    ``in_force(params, t)`` takes the graph in force; ``max_joint(a)`` the
-    largest entry per agent (the peak torque's, with its derivative).
+    has a ``tau`` parameter: the torque held), or None for :func:`mrmjax._system.records` of the held torque;
+    ``in_force(params, t)`` takes the graph in force.
 
     A record at a sample time holds the state before that sample's update
     and the torque it commands; between samples, the plant where it is, the
@@ -386,7 +374,7 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
     period, h = jnp.asarray(smp.period, dtype), jnp.asarray(smp.period / smp.substeps, dtype)
     every = jnp.asarray(save_every, dtype)
     if save is None:
-        record = held_save
+        record = records  # the torque held since the last sample at or before t
     elif "tau" in inspect.signature(save).parameters:  # a save that asks for the held torque gets it
         record = lambda p, s, t, tau: save(p, s, t, tau=tau)
     else:
@@ -409,7 +397,7 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
         p = in_force(params, t)
         new, comms1, aux = controller_update(p, state, comms, k, t)
         tau, lim = aux.tau, p.tau_max
-        stats = (jnp.where(live, jnp.fmin(mw, aux.w), mw), jnp.where(live, jnp.fmax(pt, max_joint(jnp.abs(tau))), pt),
+        stats = (jnp.where(live, jnp.fmin(mw, aux.w), mw), jnp.where(live, jnp.fmax(pt, max_last(jnp.abs(tau))), pt),
                  sat + (jnp.zeros(w_shape, dtype) if lim is None else
                         (live & jnp.any(jnp.abs(tau) > lim, -1)).astype(dtype)))
         tau_block = jnp.where(k % per_save == 0, tau, tau_block)

@@ -183,6 +183,19 @@ def messages(params: Params, state: State, x: jax.Array, xdot: jax.Array) -> dic
     return out
 
 
+def records(params: Params, state: State, t: jax.Array, tau: jax.Array) -> dict:
+    """The ``.npz`` fields of a record with the commanded torque ``tau``:
+    leader ``X0, Xd0``; per agent ``X, q, qd, tau``, ``vhat, ahat_d,
+    ahat_k``, and with torque limits ``tau_applied`` (what the plant receives)."""
+    lead = params.leader.derivatives(t, 1)
+    x, _ = measure(params, state)
+    out = dict(X0=lead[0], Xd0=lead[1], X=x, q=state.q, qd=state.qd, tau=tau,
+               vhat=state.vhat, ahat_d=state.ahat_d, ahat_k=state.ahat_k)
+    if params.tau_max is not None:
+        out["tau_applied"] = saturate(tau, params.tau_max)
+    return out
+
+
 def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
     """Task-space position and velocity with the TRUE kinematics, Eqs. (4)-(5)."""
     x = per_agent(params.robot, lambda r, q, ak: r.forward_kinematics(q, ak), state.q, params.a_k) + params.base
