@@ -2,10 +2,12 @@
 2's team of it tracking the leader (controller (29), the generic pipeline), the
 run's page and animation.
 
-    python examples/urdf_robot.py [--horizon T] [--out DIR]     # --horizon 0: build and check only
+    python examples/urdf_robot.py [--horizon T] [--rk4 DT] [--out DIR]     # --horizon 0: build and check only
 
 The generic pipeline's adaptive rollout compiles for minutes on a small CPU
 (6 min here, 2 cores shared), once per arm; the run itself takes seconds.
+``--rk4 DT`` integrates with fixed RK4 steps of DT seconds instead, whose
+program compiles in seconds (DT = 2.5e-5 is stable from Simulation 2's start).
 """
 
 import argparse
@@ -20,6 +22,7 @@ from mrmjax._animate import animate_run
 HERE = pathlib.Path(__file__).parent
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--horizon", type=float, default=5.0, help="seconds (default 5; 0 builds and checks only)")
+ap.add_argument("--rk4", type=float, default=None, metavar="DT", help="fixed RK4 steps of DT s (default: adaptive)")
 ap.add_argument("--out", default="out/examples/urdf_robot")
 args = ap.parse_args()
 
@@ -36,6 +39,8 @@ scenario = {"extends": "sim2", "name": "urdf_robot",
             "initial": {"ahat_k": (0.8 * a_k).tolist(), "ahat_d": (1.2 * a_d).tolist()}}
 if args.horizon > 0:
     scenario["horizon"] = args.horizon
+if args.rk4:
+    scenario["integrator"] = {"method": "rk4", "dt": args.rk4}
 lines, ok = cli.check_report(scenario)
 print("\n".join(lines))
 if args.horizon > 0:

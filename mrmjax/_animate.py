@@ -1,11 +1,11 @@
 """Animations of a team: each arm's links and joints (the robot model's
 :meth:`~mrmjax.robots.Robot.joint_positions`), the leader's path, each end
 effector's trail, time and tracking error on screen; 2-D, or 3-D for a spatial
-task. GIF through matplotlib's Pillow writer; MP4 through ffmpeg where it exists.
+task. GIF through matplotlib's Pillow writer; MP4 through ffmpeg where it exists (on
+``PATH``, or the binary of the ``imageio-ffmpeg`` wheel where that is installed).
 
-The figure is drawn once; each GIF frame moves the same artists (``set_data``),
-blits them onto the saved background and grabs the canvas (MP4 frames are
-matplotlib's full redraws).
+The figure is drawn once; each frame moves the same artists (``set_data``),
+blits them onto the saved background and hands the canvas to the writer.
 """
 
 from __future__ import annotations
@@ -24,15 +24,28 @@ class AnimationError(ValueError):
     """An animation that cannot be written as asked (format, missing ffmpeg, run folder)."""
 
 
+def ffmpeg() -> str | None:
+    """The ffmpeg binary MP4s are written with: ``ffmpeg`` on ``PATH``, else the one
+    the ``imageio-ffmpeg`` wheel ships (``pip install imageio-ffmpeg``), else None."""
+    found = shutil.which("ffmpeg")
+    if found is None:
+        try:
+            import imageio_ffmpeg
+            found = imageio_ffmpeg.get_ffmpeg_exe()
+        except (ImportError, RuntimeError):  # not installed, or its binary missing
+            return None
+    return found
+
+
 def check_output(out) -> pathlib.Path:
     """``out`` as a path, or :class:`AnimationError` for a format this machine cannot write
     (raised before anything is simulated)."""
     out = pathlib.Path(out)
     if out.suffix.lower() not in WRITERS:
         raise AnimationError(f"--out {out}: write a .gif (Pillow, always available) or an .mp4 (needs ffmpeg)")
-    if out.suffix.lower() == ".mp4" and shutil.which("ffmpeg") is None:
-        raise AnimationError(f"--out {out}: MP4 needs ffmpeg on PATH, which this machine lacks (Debian: apt-get "
-                             "install ffmpeg); write a .gif instead")
+    if out.suffix.lower() == ".mp4" and ffmpeg() is None:
+        raise AnimationError(f"--out {out}: MP4 needs ffmpeg, which this machine lacks (put it on PATH, e.g. "
+                             "Debian: apt-get install ffmpeg, or pip install imageio-ffmpeg); write a .gif instead")
     return out
 
 
@@ -79,13 +92,23 @@ def _gif_writer(fps: float, colours):
     return Writer(fps=fps)
 
 
+def _mp4_writer(fps: float):
+    """matplotlib's ffmpeg writer, fed the canvas's RGBA buffer as it stands (the
+    caller has blitted the frame) instead of a full redraw per frame."""
+    from matplotlib import animation
+
+    class Writer(animation.FFMpegWriter):
+        def grab_frame(self, **savefig_kwargs):
+            self._proc.stdin.write(self.fig.canvas.buffer_rgba())
+
+    return Writer(fps=fps)
+
+
 def render(out, t: np.ndarray, x: np.ndarray, x0: np.ndarray, points: np.ndarray, *, fps: float = 25.0,
            title: str = "", dpi: int = 80) -> dict:
     """Write the animation of frames ``t`` (F,): end effectors ``x`` (F, N, d),
     leader ``x0`` (F, d), arms ``points`` (F, N, P, d), ``d`` = 2 or 3.
     Returns ``{"frames", "seconds", "file"}``."""
-    from matplotlib import animation
-
     from mrmjax._plots import _plt
 
     out = check_output(out)
@@ -134,14 +157,14 @@ def render(out, t: np.ndarray, x: np.ndarray, x0: np.ndarray, points: np.ndarray
     gif = out.suffix.lower() == ".gif"
     from matplotlib.colors import to_rgb
 
-    writer = _gif_writer(fps, [to_rgb(f"C{i}") for i in range(n)]) if gif else animation.FFMpegWriter(fps=fps)
+    writer = _gif_writer(fps, [to_rgb(f"C{i}") for i in range(n)]) if gif else _mp4_writer(fps)
     out.parent.mkdir(parents=True, exist_ok=True)
     canvas = fig.canvas
     for a in moving:
         a.set_animated(True)
-    canvas.draw()  # the still background, once
-    background = canvas.copy_from_bbox(fig.bbox)
-    with writer.saving(fig, str(out), dpi):
+    with plt.rc_context({} if gif else {"animation.ffmpeg_path": ffmpeg()}), writer.saving(fig, str(out), dpi):
+        canvas.draw()  # the still background, once (after the writer's set-up, which may round the size)
+        background = canvas.copy_from_bbox(fig.bbox)
         if gif:  # the palette from the last frame, which has every trail
             frame(n_frames - 1)
             for a in moving:
@@ -150,11 +173,10 @@ def render(out, t: np.ndarray, x: np.ndarray, x0: np.ndarray, points: np.ndarray
             writer._frames.clear()
         for k in range(n_frames):
             frame(k)
-            if gif:  # blit: the background, then only what moves
-                canvas.restore_region(background)
-                for a in moving:
-                    ax.draw_artist(a)
-            writer.grab_frame()  # ffmpeg: matplotlib's own full redraw
+            canvas.restore_region(background)  # blit: the background, then only what moves
+            for a in moving:
+                ax.draw_artist(a)
+            writer.grab_frame()
     plt.close(fig)
     return {"frames": n_frames, "seconds": time.perf_counter() - t0, "file": str(out)}
 

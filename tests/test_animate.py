@@ -36,6 +36,21 @@ def test_animate_run_folder(tiny_run, tmp_path, capsys):
     assert np.abs(frames[0] - frames[1]).sum() > 0
 
 
+def test_animate_run_folder_as_mp4(tiny_run, tmp_path, capsys):
+    """The same run as an MP4 through ffmpeg (the imageio-ffmpeg wheel of the test
+    extra where none is on PATH): decoded by ffmpeg again, 6 frames of 208 x 208 at
+    100/s, the first and the last different."""
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="pip install imageio-ffmpeg (the test extra has it)")
+    out = tmp_path / "tiny.mp4"
+    assert cli.main(["animate", str(tiny_run), "--out", str(out), "--fps", "100", "--dpi", "40"]) == 0
+    assert "6 frames at 100/s" in capsys.readouterr().out
+    reader = imageio_ffmpeg.read_frames(str(out))
+    meta = next(reader)
+    assert tuple(meta["size"]) == (208, 208) and meta["fps"] == 100
+    frames = [np.frombuffer(f, np.uint8).astype(int) for f in reader]
+    assert len(frames) == 6 and np.abs(frames[0] - frames[-1]).sum() > 0
+
+
 def test_animate_a_scenario_simulates_it_first(tiny_run, tmp_path, capsys):
     """From a scenario file: simulated (tiny_run's program, already compiled), then drawn."""
     out = tmp_path / "from_toml.gif"
@@ -64,7 +79,7 @@ def test_spatial_dh_arm_in_3d(tmp_path):
 def test_errors_are_named_before_simulating(tiny_run, tmp_path, capsys, monkeypatch):
     assert cli.main(["animate", "sim2", "--out", str(tmp_path / "a.avi")]) == 2
     assert "write a .gif" in capsys.readouterr().err
-    monkeypatch.setattr(_animate.shutil, "which", lambda name: None)
+    monkeypatch.setattr(_animate, "ffmpeg", lambda: None)
     assert cli.main(["animate", "sim2", "--out", str(tmp_path / "a.mp4")]) == 2
     assert "MP4 needs ffmpeg" in capsys.readouterr().err
     assert cli.main(["animate", str(tmp_path), "--out", str(tmp_path / "a.gif")]) == 2

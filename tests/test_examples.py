@@ -21,7 +21,8 @@ CASES = {
     "reproduce": (["--horizon", "0.05", "sim2"], ["index.html", "sim2.gif", "sim2.npz", "fig08_sim2_paths.png"]),
     "custom_graph": (["--horizon", "0.05"], ["index.html", "custom_graph.gif", "custom_graph.scenario.json"]),
     "sweep": (["--n-scenarios", "4", "--horizon", "0.2"], ["index.html", "summary.json", "plots/by_family.png"]),
-    "urdf_robot": (["--horizon", "0"], []),  # the URDF arm's rollout compiles for ~40 s: built and checked only
+    # Fixed RK4 steps: the URDF arm's adaptive rollout compiles for minutes, this one in ~15 s of CPU.
+    "urdf_robot": (["--horizon", "0.01", "--rk4", "2.5e-5"], ["index.html", "urdf_robot.gif", "urdf_robot.npz"]),
 }
 
 
@@ -50,6 +51,9 @@ def test_example_runs(name, tmp_path, monkeypatch, capsys):
         assert cfg["graph"]["edges"] == [[1, 2], [2, 3], [3, 4]] and "[ok] graph: undirected; Lemma 2" in out
     if name == "urdf_robot":
         assert "a_d: 4 base parameters of 20" in out and "[ok] graph: Lemma 3: k1 < 4 k2" in out
+        with np.load(tmp_path / "out" / "urdf_robot.npz") as run:
+            assert run["t"][-1] == pytest.approx(0.01) and np.all(np.isfinite(run["q"]))
+            assert np.max(np.abs(run["q"][-1] - run["q"][0])) > 1e-4  # the arms moved
 
 
 def test_readme_urdf_team_scenario():
