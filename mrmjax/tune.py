@@ -8,6 +8,13 @@ learning rate and skips the update; the tuner state is checkpointed to disk
 after every step so a run resumes. Evaluation uses the exact ``sgn`` and the
 adaptive integrator on a held-out set drawn from another seed.
 
+A sampled base scenario (``[implementation] control_period``, spec section 10)
+is tuned as it runs: the digital controller's rollout (its plant sub-steps
+replace ``[integrator]``), the effort term on the torque it holds, each member
+of a mini-batch with its own draw of sensor noise and packet loss (a fixed key
+per member and step: the noise enters by reparameterisation, the losses as
+fixed draws), the held-out set with draws of its own seed.
+
     mrmjax tune TUNE.toml --out DIR [--resume]
 """
 
@@ -33,6 +40,7 @@ import mrmjax
 from mrmjax._config import INT, LIST, NUM, STR, check_keys, is_number, merge as _merge
 from mrmjax._graph import is_symmetric
 from mrmjax._integrate import RK4
+from mrmjax._sampled import SamplingError, grid
 from mrmjax._scenario import Scenario, ScenarioError
 from mrmjax._system import GAIN_NAMES, Gains, initial_state, measure
 from mrmjax.quantity import settle_time
@@ -122,10 +130,14 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
         raise TuneError(f"scenario: {err}") from None
     if base.params.controller == "observer":
         raise TuneError("scenario: tuning needs a controller (c29 or c43), not an observer-only scenario")
-    if base.params.sampling is not None:
-        raise TuneError("scenario: tuning a sampled controller ([implementation] control_period) is not built yet "
-                        "(its effort term would read the continuous torque, not the held one); tune the continuous "
-                        "scenario, or drop control_period")
+    smp = base.params.sampling
+    if smp is not None:  # the sample grid of the training and evaluation horizons, before anything compiles
+        for key, horizon in (("horizon", cfg["horizon"]), ("evaluation.horizon", cfg["evaluation"]["horizon"])):
+            try:
+                grid(float(horizon), float(cfg["save_every"]), smp.period, smp.substeps)
+            except SamplingError as err:
+                raise TuneError(f"{key} = {horizon} with the scenario's implementation.control_period = "
+                                f"{smp.period}: {err}") from None
     if cfg["sign_eps"] <= 0:
         raise TuneError("sign_eps must be > 0: the exact sgn has no useful gradient")
     graph = base.params.graph
@@ -178,13 +190,35 @@ def draw_states(cfg: TuneConfig, params, key: jax.Array, n: int):
     return jax.vmap(one)(jax.random.split(key, n))
 
 
+def draw_keys(cfg: TuneConfig, key: jax.Array, n: int) -> jax.Array | None:
+    """``(n, 2)``: one sampled-controller key per member drawn with ``key``
+    (sensor noise and packet losses differ between members, :mod:`mrmjax._sampled`);
+    None for a continuous base scenario."""
+    if cfg.base.params.sampling is None:
+        return None
+    return jax.random.split(jax.random.fold_in(key, 1), n)
+
+
+def _rollouts(params, states, keys, horizon: float, save, **kw):
+    """The batch's rollouts: :func:`mrmjax.rollout_batch`, or with ``keys``
+    (a sampled controller) each member under its own key."""
+    if keys is None:
+        return mrmjax.rollout_batch(params, states, horizon, save=save, **kw)
+    one = lambda s, k: mrmjax.rollout(params.replace(sampling=params.sampling.replace(key=k)), s, horizon,
+                                      save=save, **kw)
+    return jax.vmap(one)(states, keys)
+
+
 # -- objective ---------------------------------------------------------------------------
-def _save(params, state, t):
+def _save(params, state, t, tau=None):
+    """Squared tracking error and torque; ``tau``: the torque a sampled
+    controller holds (it passes it), else the continuous field's at ``state``."""
     x, _ = measure(params, state)
     x0 = params.leader.derivatives(t, 0)[0]
     e2 = jnp.mean(jnp.sum((x - x0) ** 2, -1))
-    _, aux = mrmjax.evaluate(params, state, t)
-    return {"e2": e2, "tau2": jnp.mean(jnp.sum(aux.tau**2, -1))}
+    if tau is None:
+        tau = mrmjax.evaluate(params, state, t)[1].tau
+    return {"e2": e2, "tau2": jnp.mean(jnp.sum(tau**2, -1))}
 
 
 def gains_from(theta: dict, fixed: Gains) -> Gains:
@@ -208,14 +242,15 @@ def observer_bound_sum(leader, k1, horizon: float, n_grid: int = 2001) -> jax.Ar
 
 
 def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0.01):
-    """``loss(theta, states) -> (loss, terms)`` over a batch of initial states."""
+    """``loss(theta, states, keys=None) -> (loss, terms)`` over a batch of
+    initial states (``keys``: :func:`draw_keys`, for a sampled controller)."""
     params, w = cfg.base.params, cfg.objective
     lam = float(mrmjax.lambda_min_h(params.graph))
 
-    def loss(theta, states):
+    def loss(theta, states, keys=None):
         gains = gains_from(theta, params.gains)
         p = params.replace(gains=gains)
-        sols = mrmjax.rollout_batch(p, states, horizon, save_every=save_every, integrator=integrator, save=_save)
+        sols = _rollouts(p, states, keys, horizon, _save, save_every=save_every, integrator=integrator)
         ts = sols.ts[0]
         peak = jnp.max(sols.health.peak_torque, -1)
         trap = lambda y: jnp.sum((y[:, 1:] + y[:, :-1]) * 0.5, -1) * save_every
@@ -280,8 +315,9 @@ def tune(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False, log=print,
     n_steps, batch = cfg.optimizer["steps"], cfg.optimizer["batch"]
     t0 = time.perf_counter()
     for step in range(start, n_steps):
-        states = draw_states(cfg, cfg.base.params, jax.random.fold_in(key, step), batch)
-        (value, terms), grads = grad_fn(theta, states)
+        k_step = jax.random.fold_in(key, step)
+        states, keys = draw_states(cfg, cfg.base.params, k_step, batch), draw_keys(cfg, k_step, batch)
+        (value, terms), grads = grad_fn(theta, states) if keys is None else grad_fn(theta, states, keys)
         finite = bool(np.isfinite(float(value))) and all(bool(np.isfinite(float(g))) for g in grads.values())
         if finite:
             updates, opt_state = opt.update(grads, opt_state, theta)
@@ -308,10 +344,11 @@ def tune(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False, log=print,
 
 
 # -- evaluation ------------------------------------------------------------------------------
-def evaluate_gains(cfg: TuneConfig, gains: Gains, states, horizon: float) -> dict:
-    """Held-out figures with the exact ``sgn`` and the adaptive integrator."""
+def evaluate_gains(cfg: TuneConfig, gains: Gains, states, horizon: float, keys=None) -> dict:
+    """Held-out figures with the exact ``sgn`` and the adaptive integrator
+    (a sampled controller: its own rollout, member ``i`` under ``keys[i]``)."""
     params = cfg.base.params.replace(gains=gains, sign_eps=0.0)
-    sols = _evaluation_program(horizon)(params, states)
+    sols = _evaluation_program(horizon, keys is not None)(params, states, keys)
     ts = np.asarray(sols.ts[0])
     e = np.asarray(sols.ys["emax"])
     e2 = np.asarray(sols.ys["e2"])
@@ -338,11 +375,14 @@ def evaluate_gains(cfg: TuneConfig, gains: Gains, states, horizon: float) -> dic
 
 
 @functools.lru_cache(maxsize=None)
-def _evaluation_program(horizon: float):
-    """The jitted held-out rollout: one compilation serves the paper's and
-    the tuned gains (they are array leaves of ``params``)."""
+def _evaluation_program(horizon: float, keyed: bool = False):
+    """The jitted held-out rollout ``(params, states, keys)``: one compilation
+    serves the paper's and the tuned gains (they are array leaves of ``params``)."""
+    if keyed:
+        return jax.jit(lambda p, s, k: _rollouts(p, s, k, horizon, _save_eval))
     run = lambda p, s: mrmjax.rollout(p, s, horizon, integrator=mrmjax.Adaptive(), save=_save_eval)
-    return jax.jit(jax.vmap(run, in_axes=(None, 0)))
+    batch = jax.jit(jax.vmap(run, in_axes=(None, 0)))
+    return lambda p, s, k: batch(p, s)
 
 
 def _save_eval(params, state, t):
@@ -413,10 +453,11 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     res = tune(cfg, out, resume=resume, log=lambda s: print(s, file=sys.stderr, flush=True))
     tuned_gains = {k: float(jnp.exp(v)) for k, v in res["theta"].items()}
     ev = cfg.evaluation
-    held = draw_states(cfg, cfg.base.params, jax.random.PRNGKey(ev["seed"]), ev["n"])
+    k_held = jax.random.PRNGKey(ev["seed"])
+    held, keys = draw_states(cfg, cfg.base.params, k_held, ev["n"]), draw_keys(cfg, k_held, ev["n"])
     print(f"evaluating on {ev['n']} held-out scenarios over {ev['horizon']:g} s ...", file=sys.stderr, flush=True)
-    paper = evaluate_gains(cfg, cfg.base.params.gains.replace(), held, float(ev["horizon"]))
-    tuned = evaluate_gains(cfg, gains_from(res["theta"], cfg.base.params.gains), held, float(ev["horizon"]))
+    paper = evaluate_gains(cfg, cfg.base.params.gains.replace(), held, float(ev["horizon"]), keys)
+    tuned = evaluate_gains(cfg, gains_from(res["theta"], cfg.base.params.gains), held, float(ev["horizon"]), keys)
     figs = _plots(out, res["history"], paper, tuned)
     strip = lambda r: {k: v for k, v in r.items() if not k.startswith("_")}
     report = {"paper": strip(paper), "tuned": strip(tuned),

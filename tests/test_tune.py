@@ -235,3 +235,38 @@ def test_lemma3_penalty_refused_on_a_directed_graph(tmp_path):
 def test_example_file_loads():
     cfg = tune.load_config("experiments/tune/small.toml")
     assert cfg.tune == ("k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2") and cfg.integrator.checkpoint
+
+
+def test_a_sampled_scenario_is_tuned_as_it_runs():
+    """Around examples/gentle_1khz.toml (1 kHz, noisy sensors, delay, loss):
+    the loss's ISE and effort are those of each member's own sampled rollout
+    (``mrmjax.rollout`` under that member's key, the torque it holds, records
+    summed here by the trapezoid rule), averaged; two members from one initial
+    state differ through their keys alone. The training horizon must lie on the
+    sample grid, said before compiling."""
+    with pytest.raises(tune.TuneError, match=r"horizon = 0.0215 with the scenario's implementation.control_period"):
+        _cfg(str(REPO / "examples" / "gentle_1khz.toml"), horizon=0.0215)
+    cfg = _cfg(str(REPO / "examples" / "gentle_1khz.toml"), horizon=0.02, save_every=0.01)
+    p = cfg.base.params
+    one = tune.draw_states(cfg, p, jax.random.PRNGKey(4), 1)
+    states = jax.tree.map(lambda a: jnp.concatenate([a, a]), one)
+    keys = tune.draw_keys(cfg, jax.random.PRNGKey(4), 2)
+    assert keys.shape == (2, 2) and not np.array_equal(keys[0], keys[1])
+    theta = {k: jnp.log(getattr(p.gains, k)) for k in cfg.tune}
+    loss = jax.jit(tune.make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every))
+    _, terms = loss(theta, states, keys)
+    _, same = loss(theta, states, jnp.stack([keys[0], keys[0]]))
+    # mrmjax.simulate as `mrmjax simulate` calls it: test_sampled.py's run of the example is this program.
+    direct = lambda k, s: mrmjax.simulate(p.replace(sampling=p.sampling.replace(key=k)), s, 0.02, save_every=0.01,
+                                          integrator=cfg.base.integrator).ys
+    ise, effort = [], []
+    for i in range(2):
+        rec = direct(keys[i], jax.tree.map(lambda a: a[0], one))
+        e2 = np.mean(np.sum((np.asarray(rec["X"]) - np.asarray(rec["X0"])[:, None]) ** 2, -1), -1)
+        tau2 = np.mean(np.sum(np.asarray(rec["tau"]) ** 2, -1), -1)
+        ise.append(np.sum(e2[1:] + e2[:-1]) * 0.005)
+        effort.append(np.sum(tau2[1:] + tau2[:-1]) * 0.005)
+    assert abs(effort[0] - effort[1]) > 1e-6 * effort[0]  # the keys' noise moves the torque
+    np.testing.assert_allclose([float(terms["ise"]), float(terms["effort"])], [np.mean(ise), np.mean(effort)],
+                               rtol=1e-12)
+    np.testing.assert_allclose(float(same["effort"]), effort[0], rtol=1e-12)
