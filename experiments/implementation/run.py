@@ -23,6 +23,10 @@ writes ``results.json`` and the figures into ``experiments/implementation/result
 * **noise**: at 1 kHz, the same variants with encoder quantization
   ``2π/4096`` or ``2π/65536`` and velocity noise, and 1 %, 5 %, 10 % packet
   loss, three seeds each.
+* **tuned**: ``tuned_gains.py`` (into ``OUT/tuned_1khz/``): controller (29) tuned
+  with ``mrmjax tune`` for ``examples/gentle_1khz.toml`` (1 kHz, noise, delay,
+  loss), against the paper's and the continuous-tuned gains on held-out 1 kHz
+  noisy runs.
 
 Every run is float64 on the CPU. Tracking error: ``max_i |X_i − X0|`` (m).
 Status: ``diverged`` (non-finite, ``Health.nonfinite``, or ``|q| > 1e3`` at a
@@ -553,6 +557,8 @@ def summary(res: dict) -> str:
             lines.append(f"| {v} | {fmt(d['clean'][v])} | " + " | ".join(
                 ", ".join(fmt(x) for x in d["runs"][v][c]) for c in conds) + " |")
         lines.append("")
+    if "tuned" in res:
+        lines += ["### Controller (29) tuned for 1 kHz with noise (tuned_1khz/)", "", res["tuned"]["table"], ""]
     return "\n".join(lines)
 
 
@@ -561,7 +567,7 @@ def main(argv=None) -> None:
     ap.add_argument("--quick", action="store_true", help="fewer periods, 2 s horizon (a few minutes)")
     ap.add_argument("--out", type=pathlib.Path, default=None)
     ap.add_argument("--replot", action="store_true", help="redraw the figures from OUT/results.json")
-    ap.add_argument("--parts", nargs="+", default=["onset", "period", "delay", "noise", "delay_map"])
+    ap.add_argument("--parts", nargs="+", default=["onset", "period", "delay", "noise", "delay_map", "tuned"])
     args = ap.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     out = args.out or HERE / ("results_quick" if args.quick else "results")
@@ -587,6 +593,11 @@ def main(argv=None) -> None:
         res["noise"] = noise_loss(cfg, res["period"], log)
     if "delay_map" in args.parts:
         res["delay_map"] = delay_map(cfg, log)
+    if "tuned" in args.parts:
+        import tuned_gains  # beside this script
+
+        log("tuned: mrmjax tune for 1 kHz with noise, then the three gain sets on one held-out set")
+        res["tuned"] = tuned_gains.compare(out / "tuned_1khz", quick=args.quick)
     res["wall_s"] = time.perf_counter() - t_start
     res["config"]["load_at_end"] = " ".join(pathlib.Path("/proc/loadavg").read_text().split()[:3]) \
         if pathlib.Path("/proc/loadavg").exists() else "?"
