@@ -467,8 +467,8 @@ def test_grid_and_observer_sensor_checks():
         sampling(4, "observer", 1e-3, noise_X=0.1)
     from mrmjax.tune import TuneError, load_config
 
-    with pytest.raises(TuneError, match=r"tuning a sampled controller"):
-        load_config({"scenario": EXAMPLE, "tune": ["k4"]})
+    with pytest.raises(TuneError, match=r"evaluation.horizon = 20.0005 with the scenario's implementation"):
+        load_config({"scenario": EXAMPLE, "tune": ["k4"], "horizon": 0.02, "evaluation": {"horizon": 20.0005}})
     sc = mrmjax.load_scenario("sim2", overrides={"implementation": {"control_period": 1e-3, "delay": DELAY}})
     assert sc.params.sampling.buffer == 4 and sc.params.sampling.delay.dtype == jnp.int32
     wrong = sc.params.replace(sampling=sampling(3, "c29", 1e-3, delay=1))
