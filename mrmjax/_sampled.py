@@ -60,6 +60,13 @@ class Sampling:
       loss: (N, N), the probability that a message from ``j`` never reaches ``i``.
       leader_delay: (N,) int32, samples from the leader to each agent: agent
         ``i`` uses ``X0, Ẋ0`` of ``t_{k − d_i}`` (of t = 0 before that).
+      ticks_per_sample: () int32 ``m ≥ 1``, or None: the controller samples
+        every ``m`` ticks of ``period``, ``T_s = m · period`` (a value per
+        scenario under ``vmap``, so one compiled program serves many control
+        periods; a sweep's drawn periods); the plant takes ``substeps`` per
+        tick, the controller is evaluated at every tick and its update kept at
+        the sample ticks only; delays and the draws count samples. None: every
+        tick is a sample.
     Static:
       period: ``T_s`` (s); substeps: plant RK4 sub-steps per sample;
       filter_update: ``"euler"`` or ``"exact"`` (the filters ``z, W`` of (43)
@@ -76,6 +83,7 @@ class Sampling:
     delay: Any = None
     loss: Any = None
     leader_delay: Any = None
+    ticks_per_sample: Any = None
     period: float = dataclasses.field(default=1e-3, metadata=dict(static=True))
     substeps: int = dataclasses.field(default=4, metadata=dict(static=True))
     filter_update: str = dataclasses.field(default="euler", metadata=dict(static=True))
@@ -83,6 +91,11 @@ class Sampling:
 
     def replace(self, **kw) -> "Sampling":
         return dataclasses.replace(self, **kw)
+
+    def sample_period(self, dtype) -> jax.Array:
+        """``T_s``: ``period``, or ``ticks_per_sample · period``."""
+        period = jnp.asarray(self.period, dtype)
+        return period if self.ticks_per_sample is None else self.ticks_per_sample.astype(dtype) * period
 
 
 def _per_edge(value, n: int, name: str, *, integer: bool, seed: int = 0) -> np.ndarray:
@@ -291,7 +304,8 @@ def communicate(smp: Sampling, graph, comms: Comms, msgs: dict, k, u=None) -> tu
 def controller_update(params: Params, state: State, comms: Comms, k, t):
     """One sample of every agent's controller: ``(state, comms, aux)`` with
     the controller states advanced to ``t_{k+1}`` and ``aux.tau`` the
-    commanded torque to hold. ``params`` carries the graph in force."""
+    commanded torque to hold. ``k`` counts samples, ``t`` is ``t_k``;
+    ``params`` carries the graph in force."""
     smp = params.sampling
     x_dim = params.base.shape[-1]
     n, n_q = state.q.shape
@@ -301,11 +315,11 @@ def controller_update(params: Params, state: State, comms: Comms, k, t):
                                None if draws is None else draws[0])
     leader = None
     if smp.leader_delay is not None:  # each agent's X0, Ẋ0 as sent at t_{k − d_i}
-        sent_at = jnp.maximum(k - smp.leader_delay, 0).astype(state.q.dtype) * jnp.asarray(smp.period, state.q.dtype)
+        sent_at = jnp.maximum(k - smp.leader_delay, 0).astype(state.q.dtype) * smp.sample_period(state.q.dtype)
         lead = jax.vmap(lambda t_: params.leader.derivatives(t_, 1))(sent_at)
         leader = (lead[:, 0], lead[:, 1])
     rates, aux = system_for(params).state.rates(sensed, t, None, Readings(x, xdot, heard, leader))
-    h = jnp.asarray(smp.period, state.q.dtype)
+    h = smp.sample_period(state.q.dtype)
     steps = dict.fromkeys(CONTROLLER_STATES, h)
     if smp.filter_update == "exact":  # z, W: dz/dt = λ1 (X − z) with X held, exactly: z + (1 − e^{−λ1 h})/λ1 ż
         lam = params.gains.lambda1
@@ -388,18 +402,30 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
     stats0 = (jnp.full(w_shape, jnp.inf, dtype), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
     keep = lambda live, new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)
 
+    ticks = smp.ticks_per_sample
+
     def sample(carry, k, emit: bool):
-        """Sample ``k``: its records (``emit``: at ``t_k`` and inside the
-        period) or None, the carry after it; past the horizon, the carry kept."""
-        state, comms, tau_block, (mw, pt, sat) = carry
+        """Sample (or tick) ``k``: its records (``emit``: at ``t_k`` and
+        inside the period) or None, the carry after it; past the horizon, the
+        carry kept. With ``ticks_per_sample``, the controller's update is kept
+        at the sample ticks only, ``τ`` held in between."""
+        state, comms, tau_block, (mw, pt, sat), held = carry
         live = k < n_samples
         t = k.astype(dtype) * period
         p = in_force(params, t)
-        new, comms1, aux = controller_update(p, state, comms, k, t)
-        tau, lim = aux.tau, p.tau_max
-        stats = (jnp.where(live, jnp.fmin(mw, aux.w), mw), jnp.where(live, jnp.fmax(pt, max_last(jnp.abs(tau))), pt),
+        if ticks is None:
+            new, comms1, aux = controller_update(p, state, comms, k, t)
+            tau, counted = aux.tau, live
+        else:
+            at = k % ticks == 0
+            new, comms1, aux = controller_update(p, state, comms, k // ticks, t)
+            new, comms1 = keep(at, new, state), keep(at, comms1, comms)
+            tau, counted = jnp.where(at, aux.tau, held), live & at
+        lim = p.tau_max
+        stats = (jnp.where(counted, jnp.fmin(mw, aux.w), mw),
+                 jnp.where(counted, jnp.fmax(pt, max_last(jnp.abs(tau))), pt),
                  sat + (jnp.zeros(w_shape, dtype) if lim is None else
-                        (live & jnp.any(jnp.abs(tau) > lim, -1)).astype(dtype)))
+                        (counted & jnp.any(jnp.abs(tau) > lim, -1)).astype(dtype)))
         tau_block = jnp.where(k % per_save == 0, tau, tau_block)
         tau_a = saturate(tau, lim)
 
@@ -420,10 +446,10 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
             first = record(p, state, (k * per_sample).astype(dtype) * every, tau)
             recs = jax.tree.map(lambda a: a[None], first) if recs is None else jax.tree.map(
                 lambda a, b: jnp.concatenate([a[None], b[:-1]]), first, recs)
-        carry = (keep(live, new, state), keep(live, comms1, comms), tau_block, stats)
+        carry = (keep(live, new, state), keep(live, comms1, comms), tau_block, stats, tau)
         return carry, recs
 
-    carry0 = (state0, comms0, jnp.zeros_like(state0.q), stats0)
+    carry0 = (state0, comms0, jnp.zeros_like(state0.q), stats0, jnp.zeros_like(state0.q))
     if per_save == 1:
         carry, recs = jax.lax.scan(lambda c, k: sample(c, k, True), carry0, jnp.arange(n_samples + 1, dtype=jnp.int32))
         saved = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_samples * per_sample + 1], recs)
@@ -436,6 +462,6 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
 
         ks = jnp.arange(n_samples + per_save, dtype=jnp.int32).reshape(-1, per_save)
         carry, saved = jax.lax.scan(block, carry0, ks)
-    final, _, _, (mw, pt, sat) = carry
+    final, _, _, (mw, pt, sat), _ = carry
     counts = (jnp.asarray(n_samples * smp.substeps), jnp.asarray(0), h, jnp.asarray(False))
-    return final, saved, (mw, pt, sat * period), counts
+    return final, saved, (mw, pt, sat * smp.sample_period(dtype)), counts

@@ -47,6 +47,9 @@ SCHEMA: dict[str, Any] = {
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
     "trajectories": {"indices": _LIST, "every": _NUM},
+    # A digital controller on a network, drawn per scenario (mrmjax.sweep._implementation; not in DEFAULTS:
+    # without it the continuous model).
+    "implementation": _ANY,
 }
 
 #: What a sweep file may omit: the paper's arm, leader and gains (spec section 8).
@@ -92,6 +95,12 @@ class SweepSpec:
     digest: str
     robot: Any = None
     leader: Any = None
+    implementation: Any = None
+
+    @property
+    def sampled(self) -> bool:
+        """Whether the scenarios run as a digital controller (``[implementation]``)."""
+        return self.implementation is not None
 
     @property
     def serial(self) -> bool:
@@ -251,6 +260,10 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     _require(k >= 1 and abs(k * cfg["save_every"] - tr["every"]) <= 1e-9 * tr["every"],
              f"trajectories.every = {tr['every']} must be a whole multiple of save_every = {cfg['save_every']}")
     tr["indices"] = sorted(set(tr["indices"]))
+    impl = None
+    if "implementation" in cfg:
+        from mrmjax.sweep._implementation import parse as _parse_implementation
+        impl = _parse_implementation(cfg, raw)
 
     # A key added after sweeps were run counts in the digest only when set
     # off its default, so those sweeps still resume.
@@ -260,7 +273,8 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
         del hashed["integrator"]["locate_switches"]
     canon = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     return SweepSpec(config=cfg, sizes=tuple(sizes), per_size=cfg["n_scenarios"] // len(sizes), gains=gains,
-                     digest=hashlib.sha256(canon.encode()).hexdigest(), robot=robot, leader=leader)
+                     digest=hashlib.sha256(canon.encode()).hexdigest(), robot=robot, leader=leader,
+                     implementation=impl)
 
 
 def _check_planar(cfg: dict) -> None:

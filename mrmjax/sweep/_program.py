@@ -40,6 +40,7 @@ from mrmjax._field import evaluate
 from mrmjax._system import Gains, Params, initial_state, measure
 from mrmjax.robots import PlanarTwoLink
 from mrmjax.sweep._config import SweepSpec
+from mrmjax.sweep._implementation import sampling_of
 from mrmjax.sweep._sample import Draw
 
 #: Per-scenario scalar summaries the program returns (besides the draw itself).
@@ -63,14 +64,16 @@ SUMMARY_FIELDS = (
 )
 
 
-def tracking_save(params: Params, state, t: jax.Array) -> dict:
+def tracking_save(params: Params, state, t: jax.Array, tau=None) -> dict:
     """What a sweep records per sample: each agent's tracking error
-    ``‖X_i − X0‖``, ``‖τ_i‖²`` and ``max_j |τ_ij|`` (3 N numbers)."""
+    ``‖X_i − X0‖``, ``‖τ_i‖²`` and ``max_j |τ_ij|`` (3 N numbers); ``tau``
+    the field's at ``state``, or, from a sampled rollout, the torque held."""
     x, _ = measure(params, state)
     x0 = params.leader.derivatives(t, 0)[0]
-    _, aux = evaluate(params, state, t)
-    return dict(err=jnp.linalg.norm(x - x0, axis=-1), tau2=jnp.sum(aux.tau**2, -1),
-                tau_max=jnp.max(jnp.abs(aux.tau), -1))
+    if tau is None:
+        tau = evaluate(params, state, t)[1].tau
+    return dict(err=jnp.linalg.norm(x - x0, axis=-1), tau2=jnp.sum(tau**2, -1),
+                tau_max=jnp.max(jnp.abs(tau), -1))
 
 
 def integrator(spec: SweepSpec) -> RK4:
@@ -80,7 +83,10 @@ def integrator(spec: SweepSpec) -> RK4:
 
 
 def steps_per_scenario(spec: SweepSpec) -> int:
-    """RK4 steps one rollout takes (for agent-steps/s)."""
+    """RK4 steps one rollout takes (for agent-steps/s); with
+    ``[implementation]``, the plant's sub-steps."""
+    if spec.sampled:
+        return round(spec["horizon"] / spec.implementation["plant_step"])
     return sum(n_seg * n_sub for n_seg, n_sub, _ in segments(integrator(spec), spec["horizon"], spec["save_every"]))
 
 
@@ -96,10 +102,11 @@ def params_of(spec: SweepSpec, d: Draw) -> Params:
     n = d.a_k.shape[0]
     robot = spec.robot if spec.serial else PlanarTwoLink(gravity=False)
     leader = spec.leader if spec.serial else Circle(f(lead["center"]), f(lead["radius"]), f(lead["omega"]), f(lead["phase"]))
+    sampling = None if not spec.sampled else sampling_of(spec.implementation, d.implementation, n)
     return Params(
         graph=Graph(d.adjacency, d.leader_access), gains=gains, leader=leader,
         a_k=d.a_k, a_d=d.a_d, base=jnp.zeros((n, robot.n_x)), w0=f(sing["w0"]), mu0=f(sing["mu0"]),
-        robot=robot, controller=spec["controller"], sign_eps=float(spec["observer"]["sign_eps"]))
+        robot=robot, controller=spec["controller"], sign_eps=float(spec["observer"]["sign_eps"]), sampling=sampling)
 
 
 def summarize_batch(spec: SweepSpec, ds: Draw) -> dict:

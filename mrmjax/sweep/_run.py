@@ -41,6 +41,7 @@ def _columns(d: Draw, res: dict, n: int, indices: np.ndarray, keep: int) -> dict
     for f in ("a_k", "a_d", "q", "qd", "vhat", "ahat_k", "ahat_d"):
         cols[f] = cut(getattr(d, f))
     cols.update({f"gain_{k}": cut(v) for k, v in d.gains.items()})
+    cols.update({k: cut(v) for k, v in d.implementation.items()})  # impl_control_period, impl_delay, ...
     return cols
 
 

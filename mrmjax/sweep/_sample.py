@@ -42,7 +42,9 @@ class Draw:
     (N, n_d) their parameters; ``q, qd`` (N, n_q), ``vhat`` (N, n_x) the
     initial state; ``ahat_k, ahat_d`` the initial estimates; ``gains`` a dict
     of scalars; ``ok_graph, ok_leader, ok_q`` whether rejection sampling found
-    an acceptable candidate.
+    an acceptable candidate; ``implementation`` the drawn ``[implementation]``
+    values, ``{impl_<key>: scalar}`` (:func:`mrmjax.sweep._implementation.draw`;
+    empty for the continuous model).
     """
 
     adjacency: jax.Array
@@ -60,6 +62,7 @@ class Draw:
     ok_graph: jax.Array
     ok_leader: jax.Array
     ok_q: jax.Array
+    implementation: dict = dataclasses.field(default_factory=dict)
 
     def __getattr__(self, name):  # the planar arm's d.l1, d.m2, ...
         body = self.__dict__.get("body", {})
@@ -229,9 +232,15 @@ def n_uniforms(spec: SweepSpec, n: int) -> int:
 
 
 def draw_one(spec: SweepSpec, n: int, key) -> Draw:
-    """One scenario of ``n`` agents from ``key`` (pure; vmap it over keys)."""
-    return (_draw_serial if spec.serial else _draw)(spec, n, _Uniforms(
+    """One scenario of ``n`` agents from ``key`` (pure; vmap it over keys);
+    its ``[implementation]`` values from their own stream of ``key``, so the
+    team is the one the same file without that table draws."""
+    d = (_draw_serial if spec.serial else _draw)(spec, n, _Uniforms(
         jax.random.uniform(key, (n_uniforms(spec, n),), jnp.float64)))
+    if spec.sampled:
+        from mrmjax.sweep._implementation import draw
+        d = dataclasses.replace(d, implementation=draw(spec.implementation, key))
+    return d
 
 
 @functools.lru_cache(maxsize=None)
