@@ -514,3 +514,113 @@ def test_sweep_around_a_serial_arm_scenario():
         with pytest.raises(SweepError, match=match):
             parse_sweep({**cfg, **bad, "initial": {}, "leader": {"kind": "circle", "center": [0.45, -0.05, 0.3],
                                                                  "radius": 0.1, "omega": 1.0, "normal": [0, 0, 1]}})
+
+
+# -- implementation effects drawn (issue 12 item 6) ------------------------------------------------
+#: BASE as digital controllers: distinct distributions for each drawn key, so a swap shows.
+SAMPLED = dict(
+    {k: v for k, v in BASE.items() if k not in ("integrator", "trajectories")},
+    name="tiny_sampled", n_scenarios=2, chunk_size=2, seed=8,
+    initial={"qd_max": 0.1, "vhat_spread": 0.1, "ahat_k_error": 0.05, "ahat_d_error": 0.1},
+    implementation={"plant_step": 2.5e-4, "control_period": {"choice": [5e-4, 1e-3]}, "delay": [1, 3],
+                    "loss": [0.05, 0.3], "noise_q": {"log_uniform": [1e-5, 1e-3]}, "noise_dX": 2e-3,
+                    "quantization_q": {"choice": [1e-4, 2e-4]}})
+
+
+def _sampled_with(**impl) -> dict:
+    cfg = copy.deepcopy(SAMPLED)
+    cfg["implementation"].update(impl)
+    return cfg
+
+
+@pytest.mark.parametrize("impl, names", [
+    ({"plant_step": None}, r"implementation\.plant_step is missing"),
+    ({"control_period": None}, r"implementation\.control_period is missing"),
+    ({"plant_step": 3e-4}, r"whole multiple of implementation\.plant_step"),
+    ({"control_period": [5e-4, 1.1e-3]}, r"whole multiple of implementation\.plant_step"),
+    ({"control_period": 1e-4}, r"implementation\.control_period.*outside"),
+    ({"delay": [0, 1.5]}, r"implementation\.delay.*whole numbers"),
+    ({"delay": {"choice": [-1, 2]}}, r"implementation\.delay.*outside"),
+    ({"loss": [0.1, 1.5]}, r"implementation\.loss.*outside"),
+    ({"loss": [0.3, 0.1]}, r"implementation\.loss.*low must be ≤ high"),
+    ({"noise_q": {"log_uniform": [0.0, 1e-3]}}, r"implementation\.noise_q.*low > 0"),
+    ({"noise_q": {"choice": []}}, r"implementation\.noise_q.*choice takes"),
+    ({"noise_X": {"normal": [0, 1]}}, r"implementation\.noise_X.*must be a number"),
+    ({"noise_X": [1e-3]}, r"implementation\.noise_X.*\[low, high\]"),
+    ({"seed": 3}, r"'implementation\.seed'.*impl_seed"),
+    ({"filter_update": "exact"}, r"implementation\.filter_update"),
+])
+def test_bad_implementation_entry_is_rejected_before_compiling(impl, names):
+    cfg = _sampled_with(**{k: v for k, v in impl.items() if v is not None})
+    for k in [k for k, v in impl.items() if v is None]:
+        del cfg["implementation"][k]
+    with _Compiles() as c:
+        with pytest.raises(SweepError, match=names):
+            parse_sweep(cfg)
+    assert c.count == 0
+
+
+def test_implementation_excludes_the_integrator_and_needs_the_save_grid_on_plant_steps():
+    with pytest.raises(SweepError, match=r"\[integrator\] does not apply"):
+        parse_sweep(dict(SAMPLED, integrator={"dt": 5e-4}))
+    with pytest.raises(SweepError, match=r"save_every = 0\.050125 must be a whole multiple of implementation\.plant_step"):
+        parse_sweep(dict(SAMPLED, horizon=0.10025, save_every=0.050125, trajectories={"every": 0.050125}))
+
+
+def test_implementation_draws_follow_their_distributions_and_keep_the_teams():
+    cfg = dict(SAMPLED, n_scenarios=64, chunk_size=64)
+    spec = parse_sweep(cfg)
+    d = sweep.draw_scenarios(spec, 3, np.arange(64))
+    v = d.implementation
+    assert set(v) == {"impl_control_period", "impl_ticks", "impl_delay", "impl_loss", "impl_noise_q",
+                      "impl_noise_dX", "impl_quantization_q", "impl_seed"}
+    assert set(np.unique(v["impl_control_period"])) == {5e-4, 1e-3}
+    assert np.array_equal(v["impl_ticks"] * 2.5e-4, v["impl_control_period"])
+    assert v["impl_delay"].dtype == np.int32 and set(np.unique(v["impl_delay"])) == {1, 2, 3}
+    assert np.all((v["impl_loss"] >= 0.05) & (v["impl_loss"] <= 0.3)) and np.ptp(v["impl_loss"]) > 0.15
+    log_q = np.log10(v["impl_noise_q"])
+    assert np.all((log_q >= -5) & (log_q <= -3)) and np.sum(log_q < -4) >= 20 and np.sum(log_q > -4) >= 20
+    assert np.all(v["impl_noise_dX"] == 2e-3) and set(np.unique(v["impl_quantization_q"])) == {1e-4, 2e-4}
+    assert np.unique(v["impl_seed"]).size == 64
+    # The teams are those of the same file without [implementation] (their own stream of the key).
+    plain = sweep.draw_scenarios(parse_sweep(dict(BASE, seed=SAMPLED["seed"], initial=SAMPLED["initial"])), 3, np.arange(8))
+    for f in ("adjacency", "q", "ahat_d", "vhat"):
+        assert np.array_equal(getattr(plain, f), getattr(d, f)[:8]), f
+
+
+def test_a_sampled_sweep_scenario_equals_it_run_alone(tmp_path):
+    """Two scenarios of different drawn control periods, delays and losses in
+    one compiled program; each, run alone through ``mrmjax.simulate`` with
+    ``mrmjax.sampling`` of its stored values (the period's own sample loop,
+    ``substeps`` plant steps per sample), gives the same summaries."""
+    from mrmjax.sweep._implementation import alone
+    from mrmjax.sweep._program import params_of
+
+    spec = parse_sweep(SAMPLED)
+    body = sweep.run_sweep(spec, tmp_path / "run", progress=False)
+    assert sweep.program(spec, 3).n_compiles == 1 and body["timing"]["rk4_steps_per_scenario"] == 800
+    cols = sweep.load_columns(tmp_path / "run")
+    d = sweep.draw_scenarios(spec, 3, np.arange(2))
+    for k, v in d.implementation.items():
+        assert np.array_equal(cols[k], v), k
+    assert cols["impl_control_period"].tolist() == [5e-4, 1e-3] and cols["impl_delay"].tolist() == [3, 2]
+    assert set(body["by_control_period"]) == {"0.0005", "0.001"} and body["implementation"]["delay"]["max"] == 3
+    for i in range(2):
+        di = jax.tree.map(lambda a: a[i], d)
+        period, kw = alone(spec.implementation, di.implementation, 3, "c29")
+        p = params_of(spec, di)
+        p = p.replace(sampling=mrmjax.sampling(3, "c29", period, **kw))
+        sol = mrmjax.simulate(p, mrmjax.initial_state(p, di.q, di.qd, di.vhat, di.ahat_k, di.ahat_d), 0.2,
+                              save_every=0.05)
+        worst = np.linalg.norm(np.asarray(sol.ys["X"]) - np.asarray(sol.ys["X0"])[:, None], axis=-1).max(-1)
+        tau2 = np.sum(np.asarray(sol.ys["tau"]) ** 2, axis=(1, 2))
+        assert cols["final_error"][i] == pytest.approx(worst[-1], rel=1e-10)
+        assert cols["peak_error"][i] == pytest.approx(worst.max(), rel=1e-10)
+        assert cols["effort"][i] == pytest.approx(np.sum(0.5 * (tau2[1:] + tau2[:-1]) * 0.05), rel=1e-10)
+        assert cols["peak_torque"][i] == pytest.approx(float(np.max(sol.health.peak_torque)), rel=1e-10)
+        assert cols["min_w"][i] == pytest.approx(float(np.min(sol.health.min_w)), rel=1e-10)
+    # Each scenario's implementation matters: the noise-free, undelayed run differs.
+    p = p.replace(sampling=mrmjax.sampling(3, "c29", period, substeps=kw["substeps"]))
+    quiet = mrmjax.simulate(p, mrmjax.initial_state(p, di.q, di.qd, di.vhat, di.ahat_k, di.ahat_d), 0.2,
+                            save_every=0.05)
+    assert not np.allclose(np.asarray(quiet.ys["X"]), np.asarray(sol.ys["X"]), rtol=0, atol=1e-9)

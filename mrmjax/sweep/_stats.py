@@ -24,7 +24,10 @@ def describe(x: np.ndarray, mask: np.ndarray) -> dict:
 
 def summary(cols: dict, n_scenarios: int) -> dict:
     """The ``summary.json`` body: counts, then final tracking error and settling
-    time (settled, healthy scenarios only) overall and per team size."""
+    time (settled, healthy scenarios only) overall and per team size; with
+    ``[implementation]`` columns (``impl_*``), each drawn value's range under
+    ``implementation`` and the same blocks per control period under
+    ``by_control_period`` (up to 16 distinct periods)."""
     def block(sel):
         ok = healthy(cols) & sel
         settled = ok & np.isfinite(cols["settling_time"])
@@ -39,4 +42,11 @@ def summary(cols: dict, n_scenarios: int) -> dict:
     top = block(every)
     out = {"n_scenarios": int(n_scenarios), "n_complete": top.pop("n"), **top}
     out["by_n_agents"] = {str(int(n)): block(cols["n_agents"] == n) for n in np.unique(cols["n_agents"])}
+    drawn = sorted(k for k in cols if k.startswith("impl_") and k != "impl_seed")
+    if drawn:  # [implementation]: the drawn values' ranges, and the same blocks per control period
+        out["implementation"] = {k[len("impl_"):]: {"min": float(np.min(cols[k])), "max": float(np.max(cols[k])),
+                                                    "n_distinct": int(np.unique(cols[k]).size)} for k in drawn}
+        periods = np.unique(cols["impl_control_period"])
+        if periods.size <= 16:
+            out["by_control_period"] = {f"{t:g}": block(cols["impl_control_period"] == t) for t in periods}
     return out
