@@ -203,15 +203,23 @@ def random_draws(smp: Sampling, k, n: int, sizes, dtype) -> tuple[jax.Array, jax
     """Every random number of sample ``k``, or None where nothing is random:
     ``(u, z)``, ``u`` (N, N) uniform on [0, 1) (row ``i``: agent ``i``'s
     incoming messages), ``z`` (N, Σ sizes) standard normal (the sensed
-    signals of :data:`NOISES`, ``sizes`` per agent, in that order). Agent
-    ``i`` draws one uniform vector from ``fold_in(fold_in(key, k), i)``: the
-    losses first, then the sensors, whatever is set (one signal's draws do
-    not depend on another's settings); normals by ``√2 erfinv(2u − 1)``."""
-    if smp.loss is None and all(getattr(smp, name) is None for name in NOISES):
+    signals of :data:`NOISES`, ``sizes`` per agent, in that order; cut after
+    the last signal that is set). Agent ``i`` draws one uniform vector from
+    ``fold_in(fold_in(key, k), i)``: the losses first, then the sensors,
+    whatever is set (one signal's draws do not depend on another's
+    settings); normals by ``√2 erfinv(2u − 1)``. Only the vector's prefix up
+    to the last signal set is drawn: with JAX's partitionable threefry (its
+    default) each number comes from its own counter, so the prefix holds the
+    numbers of the whole vector (a loss alone draws N numbers, not N + Σ sizes)."""
+    set_ = [getattr(smp, name) is not None for name in NOISES]
+    if smp.loss is None and not any(set_):
         return None
+    last = max((j + 1 for j, on in enumerate(set_) if on), default=0)
+    if not getattr(jax.config, "jax_threefry_partitionable", False):  # then a prefix is not the vector's start
+        last = len(NOISES)
     ks = jax.random.fold_in(smp.key, k)
     keys = jax.vmap(lambda i: jax.random.fold_in(ks, i))(jnp.arange(n))
-    u = jax.vmap(lambda kk: jax.random.uniform(kk, (n + sum(sizes),), dtype))(keys)
+    u = jax.vmap(lambda kk: jax.random.uniform(kk, (n + sum(sizes[:last]),), dtype))(keys)
     lo = jnp.nextafter(jnp.asarray(-1.0, dtype), jnp.asarray(0.0, dtype))
     z = jnp.sqrt(jnp.asarray(2.0, dtype)) * jax.scipy.special.erfinv(jnp.maximum(2 * u[:, n:] - 1, lo))
     return u[:, :n], z
