@@ -517,10 +517,12 @@ def test_sweep_around_a_serial_arm_scenario():
 
 
 # -- implementation effects drawn (issue 12 item 6) ------------------------------------------------
-#: BASE as digital controllers: distinct distributions for each drawn key, so a swap shows.
+#: BASE as digital controllers on a switching sequence of three graphs: distinct
+#: distributions for each drawn key, so a swap shows.
 SAMPLED = dict(
     {k: v for k, v in BASE.items() if k not in ("integrator", "trajectories")},
     name="tiny_sampled", n_scenarios=2, chunk_size=2, seed=8,
+    graph=dict(BASE["graph"], sequence={"graphs": 3, "dwell": [0.02, 0.12]}),
     initial={"qd_max": 0.1, "vhat_spread": 0.1, "ahat_k_error": 0.05, "ahat_d_error": 0.1},
     implementation={"plant_step": 2.5e-4, "control_period": {"choice": [5e-4, 1e-3]}, "delay": [1, 3],
                     "loss": [0.05, 0.3], "noise_q": {"log_uniform": [1e-5, 1e-3]}, "noise_dX": 2e-3,
@@ -582,17 +584,29 @@ def test_implementation_draws_follow_their_distributions_and_keep_the_teams():
     assert np.all((log_q >= -5) & (log_q <= -3)) and np.sum(log_q < -4) >= 20 and np.sum(log_q > -4) >= 20
     assert np.all(v["impl_noise_dX"] == 2e-3) and set(np.unique(v["impl_quantization_q"])) == {1e-4, 2e-4}
     assert np.unique(v["impl_seed"]).size == 64
-    # The teams are those of the same file without [implementation] (their own stream of the key).
+    # The graph sequence: each graph connected with a leader, switch times on the save grid, dwells of 1-3 intervals.
+    seq = d.sequence
+    assert seq["adjacency"].shape == (64, 2, 3, 3) and seq["switch_times"].shape == (64, 2)
+    for a_s, b_s in zip(seq["adjacency"], seq["leader_access"]):
+        for a, b in zip(a_s, b_s):
+            mrmjax.validate(a, b)
+    dwell = np.diff(seq["switch_times"], axis=-1, prepend=0.0) / 0.05
+    assert np.allclose(dwell, np.round(dwell)) and set(np.round(dwell).astype(int).ravel()) == {1, 2, 3}
+    assert np.mean(np.any(seq["adjacency"] != d.adjacency[:, None], axis=(-1, -2))) > 0.5
+    # The teams (the first graph too) are those of the same file without [implementation] and graph.sequence.
     plain = sweep.draw_scenarios(parse_sweep(dict(BASE, seed=SAMPLED["seed"], initial=SAMPLED["initial"])), 3, np.arange(8))
-    for f in ("adjacency", "q", "ahat_d", "vhat"):
+    for f in ("adjacency", "leader_access", "family"):
         assert np.array_equal(getattr(plain, f), getattr(d, f)[:8]), f
+    for f in ("q", "ahat_d", "vhat"):  # to round-off: the draw program holds the extra draws too
+        np.testing.assert_allclose(getattr(d, f)[:8], getattr(plain, f), rtol=1e-13, atol=1e-15, err_msg=f)
 
 
 def test_a_sampled_sweep_scenario_equals_it_run_alone(tmp_path):
-    """Two scenarios of different drawn control periods, delays and losses in
-    one compiled program; each, run alone through ``mrmjax.simulate`` with
-    ``mrmjax.sampling`` of its stored values (the period's own sample loop,
-    ``substeps`` plant steps per sample), gives the same summaries."""
+    """Two scenarios of different drawn control periods, delays, losses and
+    graph sequences in one compiled program; each, run alone through
+    ``mrmjax.simulate`` with ``mrmjax.sampling`` of its stored values (the
+    period's own sample loop, ``substeps`` plant steps per sample) and the
+    ``SwitchingGraph`` of its stored graphs, gives the same summaries."""
     from mrmjax.sweep._implementation import alone
     from mrmjax.sweep._program import params_of
 
@@ -605,11 +619,16 @@ def test_a_sampled_sweep_scenario_equals_it_run_alone(tmp_path):
         assert np.array_equal(cols[k], v), k
     assert cols["impl_control_period"].tolist() == [5e-4, 1e-3] and cols["impl_delay"].tolist() == [3, 2]
     assert set(body["by_control_period"]) == {"0.0005", "0.001"} and body["implementation"]["delay"]["max"] == 3
+    (_, chunk), = _store.load_chunks(tmp_path / "run")
+    assert np.all(chunk["sequence_switch_times"][:, 0] < 0.2)  # each scenario switches within the horizon
     for i in range(2):
         di = jax.tree.map(lambda a: a[i], d)
         period, kw = alone(spec.implementation, di.implementation, 3, "c29")
+        graph = mrmjax.SwitchingGraph(np.concatenate([chunk["adjacency"][i][None], chunk["sequence_adjacency"][i]]),
+                                      np.concatenate([chunk["leader_access"][i][None], chunk["sequence_leader_access"][i]]),
+                                      chunk["sequence_switch_times"][i])
         p = params_of(spec, di)
-        p = p.replace(sampling=mrmjax.sampling(3, "c29", period, **kw))
+        p = p.replace(sampling=mrmjax.sampling(3, "c29", period, **kw), graph=graph)
         sol = mrmjax.simulate(p, mrmjax.initial_state(p, di.q, di.qd, di.vhat, di.ahat_k, di.ahat_d), 0.2,
                               save_every=0.05)
         worst = np.linalg.norm(np.asarray(sol.ys["X"]) - np.asarray(sol.ys["X0"])[:, None], axis=-1).max(-1)

@@ -29,7 +29,9 @@ SCHEMA: dict[str, Any] = {
     "settle_threshold": _NUM, "diverged_error": _NUM, "distributed": _BOOL,
     "integrator": {"dt": _NUM, "schedule": _LIST, "locate_switches": _BOOL},
     "graph": {"families": _LIST, "edge_probability": _NUM, "geometric_radius": _NUM, "leader_count": _INTS, "leader_probability": _NUM,
-              "leader_weight": _NUM, "max_tries": _INT},
+              "leader_weight": _NUM, "max_tries": _INT,
+              # a switching sequence of graphs per scenario (not in DEFAULTS: without it one graph)
+              "sequence": _ANY},
     # A serial arm's sweep takes any leader kind of mrmjax._leader.LEADER_KEYS; the planar arm's, the circle.
     "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _ANY, "phase": _ANY, "normal": _LIST,
                "axes": _LIST, "rise": _NUM, "amplitude": _LIST, "offset": _LIST, "points": _LIST, "times": _LIST,
@@ -225,6 +227,20 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
         _require(lo <= hi, f"graph.leader_count = {lc}: low must be ≤ high")
         _require(hi <= min(sizes), f"graph.leader_count = {lc} exceeds the smallest team ({min(sizes)} agents)")
         g["leader_count"] = [lo, hi]
+
+    if "sequence" in g:
+        seq = g["sequence"]
+        _require(isinstance(seq, dict) and set(seq) == {"graphs", "dwell"},
+                 f"graph.sequence = {seq!r} must be {{graphs = K, dwell = d or [low, high]}}: K ≥ 2 graphs drawn "
+                 "as the first, each in force for a dwell time (s) drawn uniformly and rounded up to the save grid")
+        _require(_is_int(seq["graphs"]) and seq["graphs"] >= 2,
+                 f"graph.sequence.graphs = {seq['graphs']!r} must be an integer ≥ 2 (the graphs of the sequence)")
+        dw = seq["dwell"]
+        lo, hi = (dw, dw) if _is_num(dw) else (tuple(dw) if isinstance(dw, list) and len(dw) == 2
+                                               and all(map(_is_num, dw)) else (None, None))
+        _require(lo is not None and 0 < lo <= hi and math.isfinite(hi),
+                 f"graph.sequence.dwell = {dw!r} must be a number of seconds > 0 or [low, high] with 0 < low ≤ high")
+        seq["dwell"] = [float(lo), float(hi)]
 
     robot = leader = None
     if serial is None:

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 
-from mrmjax._graph import Graph, lambda_min_h
+from mrmjax._graph import Graph, SwitchingGraph, lambda_min_h
 from mrmjax._integrate import RK4, segments
 from mrmjax._leader import Circle
 from mrmjax._rollout import default_save, rollout, rollout_batch
@@ -55,8 +55,9 @@ from mrmjax.sweep._sample import Draw
 #: ``damping_active``, ``nonfinite`` health flags; ``diverged`` finite but the
 #: final worst error above ``diverged_error``; ``observer_error`` max_i
 #: ‖v̂_i − Ẋ0‖ at the horizon; ``ahat_k_error``, ``ahat_d_error`` the largest
-#: final relative estimate error; ``lambda_min_h`` λmin(H); ``n_leader``
-#: leader-connected agents; ``n_edges`` follower edges.
+#: final relative estimate error; ``lambda_min_h`` λmin(H) (with
+#: ``graph.sequence``, the smallest over the sequence's graphs); ``n_leader``
+#: leader-connected agents, ``n_edges`` follower edges (the first graph's).
 SUMMARY_FIELDS = (
     "final_error", "mean_final_error", "peak_error", "settling_time", "ise", "effort", "peak_torque",
     "peak_torque_after_1s", "min_w", "damping_active", "nonfinite", "diverged", "observer_error",
@@ -103,8 +104,13 @@ def params_of(spec: SweepSpec, d: Draw) -> Params:
     robot = spec.robot if spec.serial else PlanarTwoLink(gravity=False)
     leader = spec.leader if spec.serial else Circle(f(lead["center"]), f(lead["radius"]), f(lead["omega"]), f(lead["phase"]))
     sampling = None if not spec.sampled else sampling_of(spec.implementation, d.implementation, n)
+    graph = Graph(d.adjacency, d.leader_access)
+    if d.sequence:  # graph.sequence: the first graph, then the drawn ones at their switch times
+        graph = SwitchingGraph(jnp.concatenate([d.adjacency[None], d.sequence["adjacency"]]),
+                               jnp.concatenate([d.leader_access[None], d.sequence["leader_access"]]),
+                               d.sequence["switch_times"])
     return Params(
-        graph=Graph(d.adjacency, d.leader_access), gains=gains, leader=leader,
+        graph=graph, gains=gains, leader=leader,
         a_k=d.a_k, a_d=d.a_d, base=jnp.zeros((n, robot.n_x)), w0=f(sing["w0"]), mu0=f(sing["mu0"]),
         robot=robot, controller=spec["controller"], sign_eps=float(spec["observer"]["sign_eps"]), sampling=sampling)
 
@@ -118,6 +124,13 @@ def summarize_batch(spec: SweepSpec, ds: Draw) -> dict:
     sols = rollout_batch(params, states, spec["horizon"], save_every=spec["save_every"], integrator=integrator(spec),
                          save=tracking_save, batch_params=True)
     return jax.vmap(lambda d, p, sol: _summary(spec, d, p, sol))(ds, params, sols)
+
+
+def _lambda_min_h(graph) -> jax.Array:
+    """λmin(H), the smallest over a sequence's graphs (those past the horizon too)."""
+    if isinstance(graph, SwitchingGraph):
+        return jnp.min(lambda_min_h(Graph(graph.adjacency, graph.leader_access)))
+    return lambda_min_h(graph)
 
 
 def _summary(spec: SweepSpec, d: Draw, params, sol) -> dict:
@@ -144,7 +157,7 @@ def _summary(spec: SweepSpec, d: Draw, params, sol) -> dict:
         diverged=~nonfinite & (worst[-1] > spec["diverged_error"]),
         observer_error=jnp.max(jnp.linalg.norm(final.vhat - xd_end, axis=-1)),
         ahat_k_error=rel(final.ahat_k, d.a_k), ahat_d_error=rel(final.ahat_d, d.a_d),
-        lambda_min_h=lambda_min_h(params.graph), n_leader=jnp.sum(d.leader_access > 0),
+        lambda_min_h=_lambda_min_h(params.graph), n_leader=jnp.sum(d.leader_access > 0),
         n_edges=jnp.sum(d.adjacency > 0) // 2)
     return out
 

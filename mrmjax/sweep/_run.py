@@ -42,6 +42,7 @@ def _columns(d: Draw, res: dict, n: int, indices: np.ndarray, keep: int) -> dict
         cols[f] = cut(getattr(d, f))
     cols.update({f"gain_{k}": cut(v) for k, v in d.gains.items()})
     cols.update({k: cut(v) for k, v in d.implementation.items()})  # impl_control_period, impl_delay, ...
+    cols.update({f"sequence_{k}": cut(v) for k, v in d.sequence.items()})  # graph.sequence: the graphs after the first
     return cols
 
 

@@ -44,7 +44,10 @@ class Draw:
     of scalars; ``ok_graph, ok_leader, ok_q`` whether rejection sampling found
     an acceptable candidate; ``implementation`` the drawn ``[implementation]``
     values, ``{impl_<key>: scalar}`` (:func:`mrmjax.sweep._implementation.draw`;
-    empty for the continuous model).
+    empty for the continuous model); ``sequence`` with ``graph.sequence``,
+    the graphs after the first, ``{"adjacency": (K−1, N, N), "leader_access":
+    (K−1, N), "family": (K−1,), "switch_times": (K−1,)}`` (graph ``k`` in
+    force from ``switch_times[k−1]``), else empty.
     """
 
     adjacency: jax.Array
@@ -63,6 +66,7 @@ class Draw:
     ok_leader: jax.Array
     ok_q: jax.Array
     implementation: dict = dataclasses.field(default_factory=dict)
+    sequence: dict = dataclasses.field(default_factory=dict)
 
     def __getattr__(self, name):  # the planar arm's d.l1, d.m2, ...
         body = self.__dict__.get("body", {})
@@ -240,7 +244,36 @@ def draw_one(spec: SweepSpec, n: int, key) -> Draw:
     if spec.sampled:
         from mrmjax.sweep._implementation import draw
         d = dataclasses.replace(d, implementation=draw(spec.implementation, key))
+    if "sequence" in spec["graph"]:
+        d = _sequence(spec, n, key, d)
     return d
+
+
+def _sequence(spec: SweepSpec, n: int, key, d: Draw) -> Draw:
+    """``graph.sequence``: the graphs after the first, each drawn as the first
+    (families, rejection sampling, its own leader set), from their own stream
+    of the scenario's key (``fold_in(key, 3)``: the first graph and the rest of
+    the team are those of the file without it); each graph's dwell uniform on
+    ``dwell``, rounded up to a whole number (≥ 1) of save intervals, the
+    switch times their running sums (those past the horizon never act)."""
+    k = spec["graph"]["sequence"]["graphs"]
+    lo, hi = spec["graph"]["sequence"]["dwell"]
+    every = spec["save_every"]
+
+    def draws(rand):
+        graphs = [_graph(spec, n, rand) for _ in range(k - 1)]
+        dwell = rand.uniform(lo, hi, (k - 1,))
+        return graphs, dwell
+
+    count = _Uniforms(None)
+    jax.eval_shape(lambda: draws(count))
+    graphs, dwell = draws(_Uniforms(jax.random.uniform(jax.random.fold_in(key, 3), (count.used,), jnp.float64)))
+    steps = jnp.maximum(jnp.ceil(dwell / every - 1e-9), 1.0)  # whole save intervals
+    times = jnp.cumsum(steps) * every
+    adj, access, family, ok_graph, ok_leader = (jnp.stack(x) for x in zip(*graphs))
+    return dataclasses.replace(d, sequence={"adjacency": adj, "leader_access": access, "family": family,
+                                            "switch_times": times},
+                               ok_graph=d.ok_graph & jnp.all(ok_graph), ok_leader=d.ok_leader & jnp.all(ok_leader))
 
 
 @functools.lru_cache(maxsize=None)
