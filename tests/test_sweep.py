@@ -124,6 +124,9 @@ def reference(tmp_path_factory):
     ("integrator.schedule", [[0.1, 1e-4], [0.1, 1e-5]], "strictly increasing t_end"),
     ("trajectories.indices", [3, 12], "trajectories.indices"),
     ("trajectories.every", 0.07, "trajectories.every"),
+    ("graph.sequence", {"graphs": 1, "dwell": 0.1}, "graph.sequence.graphs"),
+    ("graph.sequence", {"graphs": 3, "dwell": [0.2, 0.1]}, "graph.sequence.dwell"),
+    ("graph.sequence", {"graphs": 3}, "graph.sequence"),
 ])
 def test_bad_entry_is_rejected_naming_it_before_compiling(path, value, names):
     with _Compiles() as c:
