@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= out/reproduce
 
-.PHONY: reproduce test test-fast bench bench-quick bench-sweep clean
+.PHONY: reproduce test test-fast bench bench-quick bench-sweep bench-sweep-sampled clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,9 @@ bench: $(BIN)/.installed
 
 bench-sweep: $(BIN)/.installed
 	$(BIN)/python benchmarks/sweep_small.py
+
+bench-sweep-sampled: $(BIN)/.installed
+	$(BIN)/python benchmarks/sweep_sampled.py
 
 bench-quick: $(BIN)/.installed
 	$(BIN)/python benchmarks/quick.py

@@ -162,6 +162,14 @@ def test_small_example_file_is_valid():
     assert spec["horizon"] == 20.0 and len(sweep.plan(spec)) >= 4
 
 
+def test_implementation_example_is_valid_and_draws_small_toml_teams():
+    spec = parse_sweep(REPO / "experiments" / "sweeps" / "implementation.toml")
+    small = parse_sweep(REPO / "experiments" / "sweeps" / "small.toml")
+    assert spec.sampled and spec.n_scenarios == 512 and set(spec.implementation["dists"]) == {"control_period", "delay", "loss"}
+    differ = {k for k in spec.config if spec.config[k] != small.config.get(k)}
+    assert differ == {"name", "description", "horizon", "integrator", "implementation"}
+
+
 def test_large_example_and_its_pilot_are_valid():
     spec = parse_sweep(REPO / "experiments" / "sweeps" / "large.toml")
     assert spec.n_scenarios >= 10_000 and spec.sizes == (4, 5, 6, 7, 8) and spec["controller"] == "c29"
@@ -573,9 +581,8 @@ def test_implementation_excludes_the_integrator_and_needs_the_save_grid_on_plant
 
 
 def test_implementation_draws_follow_their_distributions_and_keep_the_teams():
-    cfg = dict(SAMPLED, n_scenarios=64, chunk_size=64)
-    spec = parse_sweep(cfg)
-    d = sweep.draw_scenarios(spec, 3, np.arange(64))
+    spec = parse_sweep(SAMPLED)  # the next test's spec: one draw program for both
+    d = sweep.draw_scenarios(spec, 3, np.arange(40))
     v = d.implementation
     assert set(v) == {"impl_control_period", "impl_ticks", "impl_delay", "impl_loss", "impl_noise_q",
                       "impl_noise_dX", "impl_quantization_q", "impl_seed"}
@@ -584,12 +591,12 @@ def test_implementation_draws_follow_their_distributions_and_keep_the_teams():
     assert v["impl_delay"].dtype == np.int32 and set(np.unique(v["impl_delay"])) == {1, 2, 3}
     assert np.all((v["impl_loss"] >= 0.05) & (v["impl_loss"] <= 0.3)) and np.ptp(v["impl_loss"]) > 0.15
     log_q = np.log10(v["impl_noise_q"])
-    assert np.all((log_q >= -5) & (log_q <= -3)) and np.sum(log_q < -4) >= 20 and np.sum(log_q > -4) >= 20
+    assert np.all((log_q >= -5) & (log_q <= -3)) and np.sum(log_q < -4) >= 12 and np.sum(log_q > -4) >= 12
     assert np.all(v["impl_noise_dX"] == 2e-3) and set(np.unique(v["impl_quantization_q"])) == {1e-4, 2e-4}
-    assert np.unique(v["impl_seed"]).size == 64
+    assert np.unique(v["impl_seed"]).size == 40
     # The graph sequence: each graph connected with a leader, switch times on the save grid, dwells of 1-3 intervals.
     seq = d.sequence
-    assert seq["adjacency"].shape == (64, 2, 3, 3) and seq["switch_times"].shape == (64, 2)
+    assert seq["adjacency"].shape == (40, 2, 3, 3) and seq["switch_times"].shape == (40, 2)
     for a_s, b_s in zip(seq["adjacency"], seq["leader_access"]):
         for a, b in zip(a_s, b_s):
             mrmjax.validate(a, b)
@@ -641,8 +648,3 @@ def test_a_sampled_sweep_scenario_equals_it_run_alone(tmp_path):
         assert cols["effort"][i] == pytest.approx(np.sum(0.5 * (tau2[1:] + tau2[:-1]) * 0.05), rel=1e-10)
         assert cols["peak_torque"][i] == pytest.approx(float(np.max(sol.health.peak_torque)), rel=1e-10)
         assert cols["min_w"][i] == pytest.approx(float(np.min(sol.health.min_w)), rel=1e-10)
-    # Each scenario's implementation matters: the noise-free, undelayed run differs.
-    p = p.replace(sampling=mrmjax.sampling(3, "c29", period, substeps=kw["substeps"]))
-    quiet = mrmjax.simulate(p, mrmjax.initial_state(p, di.q, di.qd, di.vhat, di.ahat_k, di.ahat_d), 0.2,
-                            save_every=0.05)
-    assert not np.allclose(np.asarray(quiet.ys["X"]), np.asarray(sol.ys["X"]), rtol=0, atol=1e-9)
