@@ -68,7 +68,8 @@ class Sampling:
         the sample ticks only; delays and the draws count samples. None: every
         tick is a sample.
     Static:
-      period: ``T_s`` (s); substeps: plant RK4 sub-steps per sample;
+      period: ``T_s`` (s), or the tick with ``ticks_per_sample``; substeps: plant
+      RK4 sub-steps per sample (per tick);
       filter_update: ``"euler"`` or ``"exact"`` (the filters ``z, W`` of (43)
       advanced by their exact step with the input held); buffer: the ring's
       length, above every delay.
@@ -95,7 +96,7 @@ class Sampling:
     def sample_period(self, dtype) -> jax.Array:
         """``T_s``: ``period``, or ``ticks_per_sample · period``."""
         period = jnp.asarray(self.period, dtype)
-        return period if self.ticks_per_sample is None else self.ticks_per_sample.astype(dtype) * period
+        return period if self.ticks_per_sample is None else jnp.asarray(self.ticks_per_sample).astype(dtype) * period
 
 
 def _per_edge(value, n: int, name: str, *, integer: bool, seed: int = 0) -> np.ndarray:
