@@ -3,7 +3,9 @@
 Every key is checked against :data:`SCHEMA` before anything is traced or
 compiled; a bad entry raises :class:`SweepError` naming it and saying how to
 mend it. A gain (and every other drawn quantity) is either a number (fixed) or
-a two-element ``[low, high]`` (uniform per scenario).
+a two-element ``[low, high]`` (uniform per scenario); an ``[implementation]``
+entry may also be ``{choice = [...]}`` or ``{log_uniform = [low, high]}``
+(:mod:`mrmjax.sweep._implementation`).
 """
 
 from __future__ import annotations
