@@ -60,8 +60,16 @@ class Sampling:
       loss: (N, N), the probability that a message from ``j`` never reaches ``i``.
       leader_delay: (N,) int32, samples from the leader to each agent: agent
         ``i`` uses ``X0, Ẋ0`` of ``t_{k − d_i}`` (of t = 0 before that).
+      ticks_per_sample: () int32 ``m ≥ 1``, or None: the controller samples
+        every ``m`` ticks of ``period``, ``T_s = m · period`` (a value per
+        scenario under ``vmap``, so one compiled program serves many control
+        periods; a sweep's drawn periods); the plant takes ``substeps`` per
+        tick, the controller is evaluated at every tick and its update kept at
+        the sample ticks only; delays and the draws count samples. None: every
+        tick is a sample.
     Static:
-      period: ``T_s`` (s); substeps: plant RK4 sub-steps per sample;
+      period: ``T_s`` (s), or the tick with ``ticks_per_sample``; substeps: plant
+      RK4 sub-steps per sample (per tick);
       filter_update: ``"euler"`` or ``"exact"`` (the filters ``z, W`` of (43)
       advanced by their exact step with the input held); buffer: the ring's
       length, above every delay.
@@ -76,6 +84,7 @@ class Sampling:
     delay: Any = None
     loss: Any = None
     leader_delay: Any = None
+    ticks_per_sample: Any = None
     period: float = dataclasses.field(default=1e-3, metadata=dict(static=True))
     substeps: int = dataclasses.field(default=4, metadata=dict(static=True))
     filter_update: str = dataclasses.field(default="euler", metadata=dict(static=True))
@@ -83,6 +92,11 @@ class Sampling:
 
     def replace(self, **kw) -> "Sampling":
         return dataclasses.replace(self, **kw)
+
+    def sample_period(self, dtype) -> jax.Array:
+        """``T_s``: ``period``, or ``ticks_per_sample · period``."""
+        period = jnp.asarray(self.period, dtype)
+        return period if self.ticks_per_sample is None else jnp.asarray(self.ticks_per_sample).astype(dtype) * period
 
 
 def _per_edge(value, n: int, name: str, *, integer: bool, seed: int = 0) -> np.ndarray:
@@ -190,15 +204,23 @@ def random_draws(smp: Sampling, k, n: int, sizes, dtype) -> tuple[jax.Array, jax
     """Every random number of sample ``k``, or None where nothing is random:
     ``(u, z)``, ``u`` (N, N) uniform on [0, 1) (row ``i``: agent ``i``'s
     incoming messages), ``z`` (N, Σ sizes) standard normal (the sensed
-    signals of :data:`NOISES`, ``sizes`` per agent, in that order). Agent
-    ``i`` draws one uniform vector from ``fold_in(fold_in(key, k), i)``: the
-    losses first, then the sensors, whatever is set (one signal's draws do
-    not depend on another's settings); normals by ``√2 erfinv(2u − 1)``."""
-    if smp.loss is None and all(getattr(smp, name) is None for name in NOISES):
+    signals of :data:`NOISES`, ``sizes`` per agent, in that order; cut after
+    the last signal that is set). Agent ``i`` draws one uniform vector from
+    ``fold_in(fold_in(key, k), i)``: the losses first, then the sensors,
+    whatever is set (one signal's draws do not depend on another's
+    settings); normals by ``√2 erfinv(2u − 1)``. Only the vector's prefix up
+    to the last signal set is drawn: with JAX's partitionable threefry (its
+    default) each number comes from its own counter, so the prefix holds the
+    numbers of the whole vector (a loss alone draws N numbers, not N + Σ sizes)."""
+    set_ = [getattr(smp, name) is not None for name in NOISES]
+    if smp.loss is None and not any(set_):
         return None
+    last = max((j + 1 for j, on in enumerate(set_) if on), default=0)
+    if not getattr(jax.config, "jax_threefry_partitionable", False):  # then a prefix is not the vector's start
+        last = len(NOISES)
     ks = jax.random.fold_in(smp.key, k)
     keys = jax.vmap(lambda i: jax.random.fold_in(ks, i))(jnp.arange(n))
-    u = jax.vmap(lambda kk: jax.random.uniform(kk, (n + sum(sizes),), dtype))(keys)
+    u = jax.vmap(lambda kk: jax.random.uniform(kk, (n + sum(sizes[:last]),), dtype))(keys)
     lo = jnp.nextafter(jnp.asarray(-1.0, dtype), jnp.asarray(0.0, dtype))
     z = jnp.sqrt(jnp.asarray(2.0, dtype)) * jax.scipy.special.erfinv(jnp.maximum(2 * u[:, n:] - 1, lo))
     return u[:, :n], z
@@ -291,7 +313,8 @@ def communicate(smp: Sampling, graph, comms: Comms, msgs: dict, k, u=None) -> tu
 def controller_update(params: Params, state: State, comms: Comms, k, t):
     """One sample of every agent's controller: ``(state, comms, aux)`` with
     the controller states advanced to ``t_{k+1}`` and ``aux.tau`` the
-    commanded torque to hold. ``params`` carries the graph in force."""
+    commanded torque to hold. ``k`` counts samples, ``t`` is ``t_k``;
+    ``params`` carries the graph in force."""
     smp = params.sampling
     x_dim = params.base.shape[-1]
     n, n_q = state.q.shape
@@ -301,11 +324,11 @@ def controller_update(params: Params, state: State, comms: Comms, k, t):
                                None if draws is None else draws[0])
     leader = None
     if smp.leader_delay is not None:  # each agent's X0, Ẋ0 as sent at t_{k − d_i}
-        sent_at = jnp.maximum(k - smp.leader_delay, 0).astype(state.q.dtype) * jnp.asarray(smp.period, state.q.dtype)
+        sent_at = jnp.maximum(k - smp.leader_delay, 0).astype(state.q.dtype) * smp.sample_period(state.q.dtype)
         lead = jax.vmap(lambda t_: params.leader.derivatives(t_, 1))(sent_at)
         leader = (lead[:, 0], lead[:, 1])
     rates, aux = system_for(params).state.rates(sensed, t, None, Readings(x, xdot, heard, leader))
-    h = jnp.asarray(smp.period, state.q.dtype)
+    h = smp.sample_period(state.q.dtype)
     steps = dict.fromkeys(CONTROLLER_STATES, h)
     if smp.filter_update == "exact":  # z, W: dz/dt = λ1 (X − z) with X held, exactly: z + (1 − e^{−λ1 h})/λ1 ż
         lam = params.gains.lambda1
@@ -388,18 +411,30 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
     stats0 = (jnp.full(w_shape, jnp.inf, dtype), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
     keep = lambda live, new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)
 
+    ticks = smp.ticks_per_sample
+
     def sample(carry, k, emit: bool):
-        """Sample ``k``: its records (``emit``: at ``t_k`` and inside the
-        period) or None, the carry after it; past the horizon, the carry kept."""
-        state, comms, tau_block, (mw, pt, sat) = carry
+        """Sample (or tick) ``k``: its records (``emit``: at ``t_k`` and
+        inside the period) or None, the carry after it; past the horizon, the
+        carry kept. With ``ticks_per_sample``, the controller's update is kept
+        at the sample ticks only, ``τ`` held in between."""
+        state, comms, tau_block, (mw, pt, sat), held = carry
         live = k < n_samples
         t = k.astype(dtype) * period
         p = in_force(params, t)
-        new, comms1, aux = controller_update(p, state, comms, k, t)
-        tau, lim = aux.tau, p.tau_max
-        stats = (jnp.where(live, jnp.fmin(mw, aux.w), mw), jnp.where(live, jnp.fmax(pt, max_last(jnp.abs(tau))), pt),
+        if ticks is None:
+            new, comms1, aux = controller_update(p, state, comms, k, t)
+            tau, counted = aux.tau, live
+        else:
+            at = k % ticks == 0
+            new, comms1, aux = controller_update(p, state, comms, k // ticks, t)
+            new, comms1 = keep(at, new, state), keep(at, comms1, comms)
+            tau, counted = jnp.where(at, aux.tau, held), live & at
+        lim = p.tau_max
+        stats = (jnp.where(counted, jnp.fmin(mw, aux.w), mw),
+                 jnp.where(counted, jnp.fmax(pt, max_last(jnp.abs(tau))), pt),
                  sat + (jnp.zeros(w_shape, dtype) if lim is None else
-                        (live & jnp.any(jnp.abs(tau) > lim, -1)).astype(dtype)))
+                        (counted & jnp.any(jnp.abs(tau) > lim, -1)).astype(dtype)))
         tau_block = jnp.where(k % per_save == 0, tau, tau_block)
         tau_a = saturate(tau, lim)
 
@@ -420,10 +455,10 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
             first = record(p, state, (k * per_sample).astype(dtype) * every, tau)
             recs = jax.tree.map(lambda a: a[None], first) if recs is None else jax.tree.map(
                 lambda a, b: jnp.concatenate([a[None], b[:-1]]), first, recs)
-        carry = (keep(live, new, state), keep(live, comms1, comms), tau_block, stats)
+        carry = (keep(live, new, state), keep(live, comms1, comms), tau_block, stats, tau)
         return carry, recs
 
-    carry0 = (state0, comms0, jnp.zeros_like(state0.q), stats0)
+    carry0 = (state0, comms0, jnp.zeros_like(state0.q), stats0, jnp.zeros_like(state0.q))
     if per_save == 1:
         carry, recs = jax.lax.scan(lambda c, k: sample(c, k, True), carry0, jnp.arange(n_samples + 1, dtype=jnp.int32))
         saved = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_samples * per_sample + 1], recs)
@@ -436,6 +471,6 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
 
         ks = jnp.arange(n_samples + per_save, dtype=jnp.int32).reshape(-1, per_save)
         carry, saved = jax.lax.scan(block, carry0, ks)
-    final, _, _, (mw, pt, sat) = carry
+    final, _, _, (mw, pt, sat), _ = carry
     counts = (jnp.asarray(n_samples * smp.substeps), jnp.asarray(0), h, jnp.asarray(False))
-    return final, saved, (mw, pt, sat * period), counts
+    return final, saved, (mw, pt, sat * smp.sample_period(dtype)), counts

@@ -3,7 +3,9 @@
 Every key is checked against :data:`SCHEMA` before anything is traced or
 compiled; a bad entry raises :class:`SweepError` naming it and saying how to
 mend it. A gain (and every other drawn quantity) is either a number (fixed) or
-a two-element ``[low, high]`` (uniform per scenario).
+a two-element ``[low, high]`` (uniform per scenario); an ``[implementation]``
+entry may also be ``{choice = [...]}`` or ``{log_uniform = [low, high]}``
+(:mod:`mrmjax.sweep._implementation`).
 """
 
 from __future__ import annotations
@@ -29,7 +31,9 @@ SCHEMA: dict[str, Any] = {
     "settle_threshold": _NUM, "diverged_error": _NUM, "distributed": _BOOL,
     "integrator": {"dt": _NUM, "schedule": _LIST, "locate_switches": _BOOL},
     "graph": {"families": _LIST, "edge_probability": _NUM, "geometric_radius": _NUM, "leader_count": _INTS, "leader_probability": _NUM,
-              "leader_weight": _NUM, "max_tries": _INT},
+              "leader_weight": _NUM, "max_tries": _INT,
+              # a switching sequence of graphs per scenario (not in DEFAULTS: without it one graph)
+              "sequence": _ANY},
     # A serial arm's sweep takes any leader kind of mrmjax._leader.LEADER_KEYS; the planar arm's, the circle.
     "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _ANY, "phase": _ANY, "normal": _LIST,
                "axes": _LIST, "rise": _NUM, "amplitude": _LIST, "offset": _LIST, "points": _LIST, "times": _LIST,
@@ -47,6 +51,9 @@ SCHEMA: dict[str, Any] = {
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
     "trajectories": {"indices": _LIST, "every": _NUM},
+    # A digital controller on a network, drawn per scenario (mrmjax.sweep._implementation; not in DEFAULTS:
+    # without it the continuous model).
+    "implementation": _ANY,
 }
 
 #: What a sweep file may omit: the paper's arm, leader and gains (spec section 8).
@@ -92,6 +99,12 @@ class SweepSpec:
     digest: str
     robot: Any = None
     leader: Any = None
+    implementation: Any = None
+
+    @property
+    def sampled(self) -> bool:
+        """Whether the scenarios run as a digital controller (``[implementation]``)."""
+        return self.implementation is not None
 
     @property
     def serial(self) -> bool:
@@ -217,6 +230,20 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
         _require(hi <= min(sizes), f"graph.leader_count = {lc} exceeds the smallest team ({min(sizes)} agents)")
         g["leader_count"] = [lo, hi]
 
+    if "sequence" in g:
+        seq = g["sequence"]
+        _require(isinstance(seq, dict) and set(seq) == {"graphs", "dwell"},
+                 f"graph.sequence = {seq!r} must be {{graphs = K, dwell = d or [low, high]}}: K ≥ 2 graphs drawn "
+                 "as the first, each in force for a dwell time (s) drawn uniformly and rounded up to the save grid")
+        _require(_is_int(seq["graphs"]) and seq["graphs"] >= 2,
+                 f"graph.sequence.graphs = {seq['graphs']!r} must be an integer ≥ 2 (the graphs of the sequence)")
+        dw = seq["dwell"]
+        lo, hi = (dw, dw) if _is_num(dw) else (tuple(dw) if isinstance(dw, list) and len(dw) == 2
+                                               and all(map(_is_num, dw)) else (None, None))
+        _require(lo is not None and 0 < lo <= hi and math.isfinite(hi),
+                 f"graph.sequence.dwell = {dw!r} must be a number of seconds > 0 or [low, high] with 0 < low ≤ high")
+        seq["dwell"] = [float(lo), float(hi)]
+
     robot = leader = None
     if serial is None:
         _check_planar(cfg)
@@ -251,6 +278,10 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     _require(k >= 1 and abs(k * cfg["save_every"] - tr["every"]) <= 1e-9 * tr["every"],
              f"trajectories.every = {tr['every']} must be a whole multiple of save_every = {cfg['save_every']}")
     tr["indices"] = sorted(set(tr["indices"]))
+    impl = None
+    if "implementation" in cfg:
+        from mrmjax.sweep._implementation import parse as _parse_implementation
+        impl = _parse_implementation(cfg, raw)
 
     # A key added after sweeps were run counts in the digest only when set
     # off its default, so those sweeps still resume.
@@ -260,7 +291,8 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
         del hashed["integrator"]["locate_switches"]
     canon = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     return SweepSpec(config=cfg, sizes=tuple(sizes), per_size=cfg["n_scenarios"] // len(sizes), gains=gains,
-                     digest=hashlib.sha256(canon.encode()).hexdigest(), robot=robot, leader=leader)
+                     digest=hashlib.sha256(canon.encode()).hexdigest(), robot=robot, leader=leader,
+                     implementation=impl)
 
 
 def _check_planar(cfg: dict) -> None:
