@@ -34,11 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-#: ``S(e_a)_xy`` (skew matrices of the unit vectors) and the symmetric unit
-#: matrices of ``I_xx, I_xy, I_xz, I_yy, I_yz, I_zz``: the inertia's basis.
-_LEVI = np.stack([np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]]) for e in np.eye(3)])
-_SYM = np.stack([np.outer(np.eye(3)[i], np.eye(3)[j]) + (np.outer(np.eye(3)[j], np.eye(3)[i]) if i != j else 0)
-                 for i, j in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]])
+from mrmjax.robots import _scalar as S
 
 #: Per-link inertial parameter names, in the order of spec section 9.
 INERTIAL_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
@@ -65,14 +61,6 @@ def _tup(a) -> tuple:
 
 def _skew(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _rot(axis, angle):
-    """Rodrigues: ``I + sin θ K + (1 − cos θ) K²``, ``K = S(axis)`` (a constant)."""
-    k = _skew(np.asarray(axis))
-    dtype = jnp.result_type(angle)
-    return (jnp.eye(3, dtype=dtype) + jnp.sin(angle) * jnp.asarray(k, dtype)
-            + (1.0 - jnp.cos(angle)) * jnp.asarray(k @ k, dtype))
 
 
 def inertial_params(mass: float, com, inertia_com) -> np.ndarray:
@@ -169,149 +157,258 @@ class SerialArm:
         return jnp.asarray(np.asarray(self.param_map), jnp.result_type(a_d)) @ a_d
 
     # -- kinematics, Eqs. (4)-(6) ------------------------------------------------------
-    def _walk(self, q, translation):
-        """``(p, bodies, joints)``: the task point, each link's ``(R, o)`` and each
-        joint's world ``(axis, position)``, all in the base frame."""
-        const = lambda a: jnp.asarray(np.asarray(a), q.dtype)  # float32 stays float32
-        rot, p = jnp.eye(3, dtype=q.dtype), jnp.zeros(3, dtype=q.dtype)
+    def _chain(self, qs, translation):
+        """``(p, bodies, joints)`` as values (:mod:`mrmjax.robots._scalar`): the task
+        point, each link's ``(R, o)`` and each joint's world ``(axis, position)``, all
+        in the base frame, for joint angles ``qs`` (a list) and ``translation(op)``
+        (three values per fixed op)."""
+        rot = [[1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+        p = [0.0, 0.0, 0.0]
         bodies, joints = [], []
         for op in self.ops:
             if op[0] == "fixed":
-                p = p + rot @ jnp.asarray(translation(op), q.dtype)
-                rot = rot @ const(op[1])
+                p = S.vadd(p, S.matvec(rot, translation(op)))
+                rot = S.matmul(rot, [[S.const(x) for x in row] for row in op[1]])
             elif op[0] == "joint":
-                joints.append((rot @ const(op[1]), p))
-                rot = rot @ _rot(op[1], q[op[3]] + op[2])
+                axis = [S.const(x) for x in op[1]]
+                joints.append((S.matvec(rot, axis), p))
+                angle = qs[op[3]] + op[2] if op[2] != 0.0 else qs[op[3]]
+                rot = S.matmul(rot, S.rotation(axis, angle))
             else:
                 bodies.append((rot, p))
         return p, bodies, joints
 
     def _t_param(self, a_k):
-        def t(op):
-            slots, nominal = op[2], op[3]
-            return jnp.stack([a_k[s] if s >= 0 else jnp.asarray(nominal[c], a_k.dtype) for c, s in enumerate(slots)])
-        return t
+        ak = [a_k[s] for s in range(self.n_k)]
+        return lambda op: [ak[s] if s >= 0 else S.const(op[3][c]) for c, s in enumerate(op[2])]
 
-    @staticmethod
-    def _t_nominal(op):
-        return np.asarray(op[3])
+    def _project(self, v):
+        """``v`` (values) as the task's: itself (spatial) or ``E v`` (planar)."""
+        return v if self.plane is None else [S.dot([S.const(x) for x in row], v) for row in self.plane]
 
     def tool_position(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """The tool point ``p(q; a_k)`` in the base frame (3-D, planar or not)."""
-        return self._walk(q, self._t_param(a_k))[0]
+        return S.array(self._chain(self._qs(q), self._t_param(a_k))[0], q.dtype)
 
     def forward_kinematics(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """Eq. (4): ``X = p`` (spatial) or ``X = E p`` (planar)."""
-        p = self.tool_position(q, a_k)
-        return p if self.plane is None else jnp.asarray(np.asarray(self.plane), p.dtype) @ p
+        return S.array(self._project(self._chain(self._qs(q), self._t_param(a_k))[0]), q.dtype)
 
     def joint_positions(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """The drawing points (P, n_x): the base origin (only when the first joint
         is away from it), every joint's origin, the tool point; projected when planar."""
-        p, _, joints = self._walk(q, self._t_param(a_k))
+        p, _, joints = self._chain(self._qs(q), self._t_param(a_k))
         first = next(i for i, op in enumerate(self.ops) if op[0] == "joint")
         offset = any(op[0] == "fixed" and any(op[3]) for op in self.ops[:first])
-        pts = jnp.stack([jnp.zeros(3, q.dtype)] * offset + [pk for _, pk in joints] + [p])
-        return pts if self.plane is None else pts @ jnp.asarray(np.asarray(self.plane)).T
+        pts = [[0.0, 0.0, 0.0]] * offset + [pk for _, pk in joints] + [p]
+        return S.array([self._project(x) for x in pts], q.dtype)
 
     def jacobian(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """Eq. (5): ``J = ∂X/∂q``, geometrically: column k is ``z_k × (p − p_k)``
         (joint k's base-frame axis ``z_k`` through ``p_k``), projected when planar."""
-        p, _, joints = self._walk(q, self._t_param(a_k))
-        j = jnp.stack([jnp.cross(jnp.asarray(z, q.dtype), p - pk) for z, pk in joints], 1)
-        return j if self.plane is None else jnp.asarray(np.asarray(self.plane), j.dtype) @ j
+        p, _, joints = self._chain(self._qs(q), self._t_param(a_k))
+        cols = [self._project(S.cross(z, S.vsub(p, pk))) for z, pk in joints]
+        return S.array([list(r) for r in zip(*cols)], q.dtype)
 
     def kinematic_regressor(self, q: jax.Array, qd: jax.Array) -> jax.Array:
-        """Eq. (6): ``Y_k = ∂(J q̇)/∂a_k``, exact (``J q̇`` is linear in ``a_k``)."""
-        jqd = lambda a_k: jax.jvp(lambda q_: self.forward_kinematics(q_, a_k), (q,), (qd,))[1]
-        return jax.jacfwd(jqd)(jnp.zeros(self.n_k, q.dtype))
+        """Eq. (6): ``Y_k = ∂(J q̇)/∂a_k``, exact (``J q̇`` is linear in ``a_k``): the
+        translation ``a_s`` (component c of a fixed op with base-frame rotation ``R``
+        before it) moves the tool relative to every joint before it, so its column is
+        ``ω × R e_c``, ``ω = Σ q̇_k z_k`` over those joints (projected when planar)."""
+        qs, qds = self._qs(q), self._qs(qd)
+        rot = [[1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+        omega = [0.0, 0.0, 0.0]
+        cols = [None] * self.n_k
+        for op in self.ops:
+            if op[0] == "fixed":
+                for c, s in enumerate(op[2]):
+                    if s >= 0:
+                        cols[s] = self._project(S.cross(omega, [row[c] for row in rot]))
+                rot = S.matmul(rot, [[S.const(x) for x in row] for row in op[1]])
+            elif op[0] == "joint":
+                axis = [S.const(x) for x in op[1]]
+                omega = S.vadd(omega, S.scale(qds[op[3]], S.matvec(rot, axis)))
+                angle = qs[op[3]] + op[2] if op[2] != 0.0 else qs[op[3]]
+                rot = S.matmul(rot, S.rotation(axis, angle))
+        return S.array([list(r) for r in zip(*cols)], q.dtype)
 
     # -- dynamics, Eqs. (1) and (3) --------------------------------------------------
-    # Everything is linear in π, so the model computes the basis once per q:
-    # M(q; π) = Σ_p π_p M_p(q) and G(q; π) = Σ_p π_p G_p(q); ∂M_p/∂q by one
-    # jacfwd; M, C, G and Y_d are contractions of those (no nested AD).
-    def _link_jacobians(self, q):
-        """Per link b: rotation ``R_b``, origin ``o_b``, and the geometric
-        Jacobian of its frame's origin (columns ``z_k × (o_b − p_k)``, ``z_k``, k ≤ b),
-        in the base frame: (B, 3, 3), (B, 3), (B, n, 3), (B, n, 3)."""
-        _, bodies, joints = self._walk(q, self._t_nominal)
+    # Everything is linear in π. Link b's kinetic energy is ½ Vᵀ Λ_b(π_b) V, V = (v, ω)
+    # of its frame's origin in link coordinates, V = Σ_k q̇_k C_bk with the link-frame
+    # Jacobian columns C_bk (k ≤ b); so uᵀ M w = Σ_b φ(V_b(u), V_b(w))·π_b with the
+    # symmetric bilinear φ of :func:`_bilinear`. M, C (Christoffel), G and Y_π are
+    # contractions of the columns, their derivative along q̇ (and q̇_r) and their
+    # partials ∂/∂q_i (forward-mode AD of the scalar chain, _scalar.jvp): no
+    # (n, n, n_π) basis and no nested AD. All of it is scalar code (mrmjax.robots._scalar).
+    def _nominal(self, op):
+        return [S.const(x) for x in op[3]]
+
+    def _columns(self, qs, first: int = 0):
+        """Per link ``b ≥ first``: ``(g_b, [C_bk for k ≤ b])``, ``g_b = R_bᵀ g`` and
+        ``C_bk = (R_bᵀ (z_k × (o_b − p_k)), R_bᵀ z_k)`` (link-frame columns of the
+        geometric Jacobian of the frame's origin)."""
+        _, bodies, joints = self._chain(qs, self._nominal)
+        g = [S.const(x) for x in self.gravity]
+        out = []
+        for b in range(first, self.n_q):
+            rot, o = bodies[b]
+            cols = [(S.tmatvec(rot, S.cross(z, S.vsub(o, pk))), S.tmatvec(rot, z)) for z, pk in joints[:b + 1]]
+            out.append((S.tmatvec(rot, g), cols))
+        return out
+
+    def _kinematics(self, q, directions=()):
+        """``(cols, tangents, partials)``: :meth:`_columns` at ``q``, their derivatives
+        along each of ``directions`` (joint-space vectors), and ``partials[i]`` their
+        ``∂/∂q_i`` (``0.0`` for links before ``i``, which ``q_i`` does not move)."""
+        qs = self._qs(q)
+        cols = self._columns(qs)
+        tangents = [S.jvp(self._columns, (qs,), (self._qs(d),))[1] for d in directions]
+        partials = []
+        for i in range(self.n_q):
+            f = lambda qi, i=i: self._columns(qs[:i] + [qi] + qs[i + 1:], first=i)
+            _, d = S.jvp(f, (qs[i],), (jnp.ones_like(qs[i]),))
+            zero = jax.tree.map(lambda _: 0.0, cols[:i])
+            partials.append(zero + d)
+        return cols, tangents, partials
+
+    @staticmethod
+    def _velocity(cols_b, u):
+        """``V_b(u) = Σ_k u_k C_bk``: ``(v, ω)`` of link b for joint rates ``u``."""
+        return (S.lin(u, [c[0] for c in cols_b]), S.lin(u, [c[1] for c in cols_b]))
+
+    def _pi(self, a_d):
+        """``π = P a_d`` as values (entries that P fixes to zero are constants)."""
+        ad = [a_d[d] for d in range(a_d.shape[0])]
+        return [S.add(*(S.mul(S.const(c), x) for c, x in zip(row, ad))) for row in self.param_map]
+
+    def _qs(self, x):
+        return [x[i] for i in range(self.n_q)]
+
+    def _rows_dot(self, rows, pi):
+        return [S.dot(r, pi) for r in rows]
+
+    def _link_rows(self, per_link):
+        """Rows of ``n_π`` values from per-row, per-link 10-vectors (``None``: zero)."""
+        extra = (self.armature + self.friction) * self.n_q
+        return [sum((list(v) if v is not None else [0.0] * 10 for v in row), []) + [0.0] * extra
+                for row in per_link]
+
+    def _gravity_rows(self, cols):
+        """``G_p`` as rows: ``∂U/∂q_i = −Σ_{b ≥ i} [m_b g_b·v_bi + h_b·(g_b × ω_bi)]``
+        (``U = −Σ_b gᵀ(m o_b + R_b h_b)``, link frames)."""
         n = self.n_q
-        rot = jnp.stack([jnp.asarray(r, q.dtype) for r, _ in bodies])
-        org = jnp.stack([o for _, o in bodies])
-        axis = jnp.stack([jnp.asarray(z, q.dtype) for z, _ in joints])
-        pos = jnp.stack([p for _, p in joints])
-        moves = jnp.asarray(np.tril(np.ones((n, n)))[:, :, None], q.dtype)  # body b moves with joints k ≤ b
-        jw = moves * axis[None]
-        jv = moves * jnp.cross(axis[None], org[:, None] - pos[None])
-        return rot, org, jv, jw
+        rows = []
+        for i in range(n):
+            row = []
+            for b in range(n):
+                if b < i:
+                    row.append(None)
+                    continue
+                g_b, cb = cols[b]
+                v, w = cb[i]
+                row.append([S.neg(S.dot(g_b, v)), *(S.neg(x) for x in S.cross(g_b, w))] + [0.0] * 6)
+            rows.append(row)
+        return self._link_rows(rows)
 
-    def _gravity_basis(self, q):
-        """``G_p(q)`` (n, n_π): ``G = ∂U/∂q``, ``U = −Σ_b gᵀ(m o_b + R_b h_b)``, so
-        ``∂U/∂q_k = −gᵀ[m J_v,k + z_k × R_b h]``: per link, ``−J_vᵀ g`` for ``m`` and
-        ``−(z_k × R_b e_a)ᵀ g`` for ``h_a``."""
-        n, g = self.n_q, jnp.asarray(np.asarray(self.gravity), q.dtype)
-        rot, _, jv, jw = self._link_jacobians(q)
-        g_m = -jnp.einsum("bkx,x->bk", jv, g)[..., None]  # (B, n, 1)
-        cols_r = jnp.swapaxes(rot, 1, 2)[:, None]  # (B, 1, 3, 3): [b, ., a, x] = (R_b e_a)_x
-        g_h = -jnp.einsum("bkax,x->bka", jnp.cross(jw[:, :, None, :], cols_r), g)  # (B, n, 3)
-        cols = jnp.concatenate([g_m, g_h, jnp.zeros((n, n, 6), q.dtype)], -1)  # (B, n, 10)
-        out = jnp.moveaxis(cols, 0, 1).reshape(n, 10 * n)
-        extra = (self.armature + self.friction) * n
-        return jnp.concatenate([out, jnp.zeros((n, extra), q.dtype)], 1) if extra else out
-
-    def _energy_basis(self, q):
-        """``M_p(q)`` (n, n, n_π). Link b's kinetic energy
-        ``½ m |v|² − vᵀ S(h) ω + ½ ωᵀ I ω`` (``v, ω`` of its frame's origin, link
-        coordinates, ``= J_v q̇, J_ω q̇``, the geometric Jacobian rotated into the
-        link frame) gives ``M = Σ_b m J_vᵀJ_v + J_ωᵀ S(h) J_v − J_vᵀ S(h) J_ω + J_ωᵀ I J_ω``
-        (+ ``diag(I_a)``)."""
+    def _regressor_rows(self, q, qd, qd_r, qdd_r):
+        """``Y_π`` (n lists of ``n_π`` values): row i is
+        ``φ(e_i, q̈_r) + ½[∂_q̇ φ(e_i, q̇_r) + ∂_q̇r φ(e_i, q̇) − ∂_i φ(q̇, q̇_r)] + G_p,i (+ F_v, I_a)``,
+        the Christoffel ``C(q, q̇) q̇_r`` of spec section 9 written with the bilinear φ."""
         n = self.n_q
-        rot, _, jv, jw = self._link_jacobians(q)
-        jw, jv = jnp.einsum("bxy,bkx->bky", rot, jw), jnp.einsum("bxy,bkx->bky", rot, jv)  # link frames
-        m_mass = jnp.einsum("bix,bjx->bij", jv, jv)[..., None]
-        m_first = jnp.einsum("bix,axy,bjy->bija", jw, jnp.asarray(_LEVI, q.dtype), jv)
-        m_first = m_first + jnp.swapaxes(m_first, 1, 2)  # J_ωᵀ S(e_a) J_v − J_vᵀ S(e_a) J_ω
-        m_second = jnp.einsum("bix,pxy,bjy->bijp", jw, jnp.asarray(_SYM, q.dtype), jw)
-        cols = jnp.concatenate([m_mass, m_first, m_second], -1)  # (B, n, n, 10)
-        m_cols = jnp.moveaxis(cols, 0, 2).reshape(n, n, 10 * n)
-        extra = (self.armature + self.friction) * n
-        if extra:
-            eye = np.eye(n)
-            m_x = [np.einsum("ij,jk->ijk", eye, eye)] if self.armature else []
-            m_x += [np.zeros((n, n, n))] if self.friction else []
-            m_cols = jnp.concatenate([m_cols, jnp.asarray(np.concatenate(m_x, -1), q.dtype)], -1)
-        return m_cols
+        cols, (t_qd, t_qdr), parts = self._kinematics(q, (qd, qd_r))
+        qd_, qdr_, qddr_ = self._qs(qd), self._qs(qd_r), self._qs(qdd_r)
+        rows = []
+        for i in range(n):
+            row = []
+            for b in range(n):
+                if b < i:
+                    row.append(None)
+                    continue
+                vel = lambda c, u: self._velocity(c[b][1], u)
+                w1 = _vpair_add(vel(cols, qddr_), _vpair_half(vel(t_qd, qdr_)), _vpair_half(vel(t_qdr, qd_)))
+                a2 = _vpair_sub(t_qd[b][1][i], vel(parts[i], qd_))
+                a3 = _vpair_sub(t_qdr[b][1][i], vel(parts[i], qdr_))
+                terms = [_bilinear(cols[b][1][i], w1), _bilinear(a2, vel(cols, qdr_)), _bilinear(a3, vel(cols, qd_))]
+                row.append([S.add(x, S.mul(0.5, S.add(y, z))) for x, y, z in zip(*terms)])
+            rows.append(row)
+        y = [[S.add(a, g) for a, g in zip(r, gr)] for r, gr in zip(self._link_rows(rows), self._gravity_rows(cols))]
+        off = 10 * n
+        if self.armature:
+            for i in range(n):
+                y[i][off + i] = qddr_[i]
+            off += n
+        if self.friction:
+            for i in range(n):
+                y[i][off + i] = qdr_[i]
+        return y
 
-    def _basis(self, q):
-        """``(M_p, ∂M_p/∂q, G_p)``: (n, n, n_π), (n, n, n_π, n), (n, n_π)."""
-        return self._energy_basis(q), jax.jacfwd(self._energy_basis)(q), self._gravity_basis(q)
+    def _mass_rows(self, cols, pi):
+        """``M(q; π)`` as rows: ``M_ij = Σ_{b ≥ i, j} C_biᵀ Λ_b C_bj (+ δ_ij I_a,j)``."""
+        n = self.n_q
+        lam = [_momentum(pi[10 * b: 10 * b + 10]) for b in range(n)]
+        m = [[0.0] * n for _ in range(n)]
+        for i in range(n):
+            for j in range(i, n):
+                m[i][j] = S.add(*(_pair_dot(cols[b][1][i], lam[b](cols[b][1][j])) for b in range(j, n)))
+                m[j][i] = m[i][j]
+            if self.armature:
+                m[i][i] = S.add(m[i][i], pi[10 * n + i])
+        return m
 
-    def _friction_basis(self, x):
-        """(n, n_π): ``F_v x`` as a map of ``π`` (zero without friction)."""
-        y = jnp.zeros((self.n_q, self.n_pi), x.dtype)
-        return y.at[:, self.n_pi - self.n_q:].set(jnp.diag(x)) if self.friction else y
-
-    def _regressor_basis(self, q, qd, qd_r, qdd_r):
-        """``Y_π`` (n, n_π): ``M q̈_r + C(q, q̇) q̇_r (+ F_v q̇_r) + G`` per parameter,
-        ``C(q, q̇) x = ½[(∂M/∂q·q̇) x + (∂M/∂q·x) q̇ − ∇_q(q̇ᵀ M x)]`` (Christoffel)."""
-        mb, dmb, gb = self._basis(q)
-        c = 0.5 * (jnp.einsum("ijpk,k,j->ip", dmb, qd, qd_r) + jnp.einsum("ijpk,k,j->ip", dmb, qd_r, qd)
-                   - jnp.einsum("jkpi,j,k->ip", dmb, qd, qd_r))
-        return jnp.einsum("ijp,j->ip", mb, qdd_r) + c + self._friction_basis(qd_r) + gb
-
-    def _mass_matrix(self, q, pi):
-        return self._energy_basis(q) @ pi
+    def _bias(self, q, qd, pi, cols=None, t_qd=None, parts=None):
+        """``C(q, q̇) q̇ + G(q) (+ F_v q̇)``: ``(C q̇)_i = Σ_b [(∂_q̇ C_bi − ∂_i V_b(q̇))ᵀ Λ_b V_b(q̇)
+        + C_biᵀ Λ_b ∂_q̇ V_b(q̇)]``, ``G = G_p π``."""
+        n = self.n_q
+        qd_ = self._qs(qd)
+        lam = [_momentum(pi[10 * b: 10 * b + 10]) for b in range(n)]
+        out = []
+        for i in range(n):
+            terms = []
+            for b in range(i, n):
+                v = self._velocity(cols[b][1], qd_)
+                dv = self._velocity(t_qd[b][1], qd_)
+                a = _vpair_sub(t_qd[b][1][i], self._velocity(parts[i][b][1], qd_))
+                terms += [_pair_dot(a, lam[b](v)), _pair_dot(cols[b][1][i], lam[b](dv))]
+            out.append(S.add(*terms))
+        grav = self._rows_dot(self._gravity_rows(cols), pi)
+        out = [S.add(c, g) for c, g in zip(out, grav)]
+        if self.friction:
+            fv = pi[self.n_pi - n:]
+            out = [S.add(c, S.mul(f, x)) for c, f, x in zip(out, fv, qd_)]
+        return out
 
     def inertia(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         """``M(q)`` of Eq. (1) at ``π = P a_d``."""
-        return self._mass_matrix(q, self.full_params(a_d))
+        cols, _, _ = self._kinematics_cols_only(q)
+        return S.array(self._mass_rows(cols, self._pi(a_d)), q.dtype)
+
+    def _kinematics_cols_only(self, q):
+        return self._columns(self._qs(q)), None, None
 
     def christoffel(self, q: jax.Array, qd: jax.Array, a_d: jax.Array) -> jax.Array:
         """``C(q, q̇)``, ``C_ij = Σ_k Γ_ijk q̇_k``, ``Γ_ijk = ½(∂_k M_ij + ∂_j M_ik − ∂_i M_jk)``:
-        ``Ṁ − 2C`` is skew (Property 1)."""
-        dm = jax.jacfwd(self._mass_matrix)(q, self.full_params(a_d))  # [i, j, k] = ∂M_ij/∂q_k
-        return 0.5 * (jnp.einsum("ijk,k->ij", dm, qd) + jnp.einsum("ikj,k->ij", dm, qd)
-                      - jnp.einsum("jki,k->ij", dm, qd))
+        ``Ṁ − 2C`` is skew (Property 1). Column j is ``C e_j = ½[Ṁ e_j + (∂_j M) q̇ − ∇_q(q̇ᵀ M e_j)]``."""
+        n = self.n_q
+        cols, (t_qd,), parts = self._kinematics(q, (qd,))
+        pi = self._pi(a_d)
+        lam = [_momentum(pi[10 * b: 10 * b + 10]) for b in range(n)]
+        qd_ = self._qs(qd)
+        zero = ([0.0] * 3, [0.0] * 3)
+        col = lambda c, b, k: c[b][1][k] if k <= b else zero
+        e = lambda x, y, b: _pair_dot(x, lam[b](y))
+        c = [[0.0] * n for _ in range(n)]
+        for i in range(n):
+            for j in range(n):
+                terms = []
+                for b in range(max(i, j), n):
+                    v = self._velocity(cols[b][1], qd_)
+                    # Ṁ_ij, e_iᵀ(∂_j M) q̇, ∂_i(q̇ᵀ M e_j)
+                    terms += [e(col(t_qd, b, i), col(cols, b, j), b), e(col(cols, b, i), col(t_qd, b, j), b),
+                              e(col(parts[j], b, i), v, b), e(col(cols, b, i), self._velocity(parts[j][b][1], qd_), b),
+                              S.neg(e(self._velocity(parts[i][b][1], qd_), col(cols, b, j), b)),
+                              S.neg(e(v, col(parts[i], b, j), b))]
+                c[i][j] = S.mul(0.5, S.add(*terms))
+        return S.array(c, q.dtype)
 
     def coriolis(self, q: jax.Array, qd: jax.Array, a_d: jax.Array) -> jax.Array:
         """The velocity term of Eq. (1): :meth:`christoffel`, plus ``diag(F_v)``
@@ -322,20 +419,89 @@ class SerialArm:
 
     def gravity_torque(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         """``G(q) = ∂U/∂q``, ``U = −Σ_b m_b gᵀ p_cb(q)``."""
-        return self._gravity_basis(q) @ self.full_params(a_d)
+        cols = self._columns(self._qs(q))
+        return S.array(self._rows_dot(self._gravity_rows(cols), self._pi(a_d)), q.dtype)
+
+    def forward_dynamics(self, q: jax.Array, qd: jax.Array, tau: jax.Array, a_d: jax.Array) -> jax.Array:
+        """The plant, Eq. (1): ``q̈ = M⁻¹ (τ − C q̇ − G (− F_v q̇))``, ``M`` by ``L D Lᵀ``
+        (symmetric positive definite), all in scalar code."""
+        cols, (t_qd,), parts = self._kinematics(q, (qd,))
+        pi = self._pi(a_d)
+        rhs = [S.sub(t, b) for t, b in zip(self._qs(tau), self._bias(q, qd, pi, cols, t_qd, parts))]
+        return S.array(_solve_spd(self._mass_rows(cols, pi), rhs), q.dtype)
 
     def inverse_dynamics(self, q, qd, qd_r, qdd_r, pi):
         """``M q̈_r + C(q, q̇) q̇_r (+ F_v q̇_r) + G`` at full parameters ``π``."""
-        return self._regressor_basis(q, qd, qd_r, qdd_r) @ pi
+        return self.full_regressor(q, qd, qd_r, qdd_r) @ pi
 
     def full_regressor(self, q, qd, qd_r, qdd_r) -> jax.Array:
         """``Y_π`` with ``Y_π π`` = :meth:`inverse_dynamics` (n_q × n_π)."""
-        return self._regressor_basis(q, qd, qd_r, qdd_r)
+        return S.array(self._regressor_rows(q, qd, qd_r, qdd_r), q.dtype)
 
     def dynamic_regressor(self, q: jax.Array, qd: jax.Array, qd_r: jax.Array, qdd_r: jax.Array) -> jax.Array:
         """Eq. (3): ``Y_d = ∂/∂a_d [M q̈_r + C(q, q̇) q̇_r + G] = Y_π P`` (exact: the
         bracket is linear in ``π = P a_d``; Property 2)."""
-        return self._regressor_basis(q, qd, qd_r, qdd_r) @ jnp.asarray(np.asarray(self.param_map), q.dtype)
+        y = self._regressor_rows(q, qd, qd_r, qdd_r)
+        p_cols = list(zip(*self.param_map))
+        return S.array([[S.dot(row, [S.const(c) for c in pc]) for pc in p_cols] for row in y], q.dtype)
+
+
+# -- the bilinear form of the kinetic energy (values: mrmjax.robots._scalar) ----------------
+def _bilinear(x, y):
+    """``φ(X, Y)`` (10 values) with ``Xᵀ Λ(π_b) Y = φ·π_b`` for link velocities
+    ``X = (v_x, ω_x)``, ``Y``: ``[v_x·v_y, v_y × ω_x + v_x × ω_y, sym(ω_x ω_yᵀ)]``
+    in the order of :data:`INERTIAL_NAMES` (symmetric in X, Y)."""
+    (vx, wx), (vy, wy) = x, y
+    h = S.vadd(S.cross(vy, wx), S.cross(vx, wy))
+    sym = lambda i, j: S.mul(wx[i], wy[i]) if i == j else S.add(S.mul(wx[i], wy[j]), S.mul(wx[j], wy[i]))
+    return [S.dot(vx, vy), *h, sym(0, 0), sym(0, 1), sym(0, 2), sym(1, 1), sym(1, 2), sym(2, 2)]
+
+
+def _momentum(pi_b):
+    """``Y ↦ Λ(π_b) Y = (m v + ω × h, I ω + h × v)`` for one link's 10 parameters."""
+    m, h, (ixx, ixy, ixz, iyy, iyz, izz) = pi_b[0], pi_b[1:4], pi_b[4:10]
+    inertia = [[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]
+
+    def apply(y):
+        v, w = y
+        return (S.vadd(S.scale(m, v), S.cross(w, h)), S.vadd(S.matvec(inertia, w), S.cross(h, v)))
+    return apply
+
+
+def _pair_dot(x, f):
+    return S.add(S.dot(x[0], f[0]), S.dot(x[1], f[1]))
+
+
+def _vpair_add(*xs):
+    return (S.vadd(*(x[0] for x in xs)), S.vadd(*(x[1] for x in xs)))
+
+
+def _vpair_sub(x, y):
+    return (S.vsub(x[0], y[0]), S.vsub(x[1], y[1]))
+
+
+def _vpair_half(x):
+    return (S.scale(0.5, x[0]), S.scale(0.5, x[1]))
+
+
+def _solve_spd(m, b):
+    """``m⁻¹ b`` for a small symmetric positive definite ``m`` (lists of values):
+    ``m = L D Lᵀ`` without pivoting, then the two triangular solves."""
+    n = len(b)
+    low, d, inv_d = [[0.0] * n for _ in range(n)], [0.0] * n, [0.0] * n
+    for j in range(n):
+        d[j] = S.sub(m[j][j], S.add(*(S.mul(S.mul(low[j][k], low[j][k]), d[k]) for k in range(j))))
+        inv_d[j] = 1.0 / d[j]
+        for i in range(j + 1, n):
+            s = S.sub(m[i][j], S.add(*(S.mul(S.mul(low[i][k], low[j][k]), d[k]) for k in range(j))))
+            low[i][j] = S.mul(s, inv_d[j])
+    y = []
+    for i in range(n):
+        y.append(S.sub(b[i], S.add(*(S.mul(low[i][k], y[k]) for k in range(i)))))
+    x = [0.0] * n
+    for i in reversed(range(n)):
+        x[i] = S.sub(S.mul(y[i], inv_d[i]), S.add(*(S.mul(low[k][i], x[k]) for k in range(i + 1, n))))
+    return x
 
 
 # -- building --------------------------------------------------------------------------
