@@ -4,16 +4,21 @@ and RK4 throughput of a batch of teams, per embedded scenario (issue 11 item 7).
 For each scenario and dtype: one RK4 rollout of ``--steps`` steps of 25 µs from t = 0 over
 a batch of ``--batch`` perturbed teams (``mrmjax.rollout_batch``: the closed
 form's batch-minor path for sim2, ``vmap`` of the generic field otherwise),
-compiled apart from the run; agent-steps/s from the median of repeats, XLA's
-flops per agent-step. ``python benchmarks/generic_path.py [--batch 4096]``
-writes ``benchmarks/generic_path.json``.
+compiled apart from the run; agent-steps/s from the median wall time of
+repeats and from the least CPU time (``time.process_time``: what a shared,
+loaded machine inflates least; run it pinned to one core, ``taskset -c 0``,
+so CPU time is one core's), XLA's flops per agent-step, and the load average
+at the row. ``python benchmarks/generic_path.py [--batch 4096]`` writes
+``benchmarks/generic_path.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -36,10 +41,16 @@ def measure(name: str, dtype, batch: int, steps: int, repeats: int) -> dict:
                                            save=C.x_save).final.q
     compiled, compile_s = C.compile_fn(fn, sc.params, states)
     tm = C.time_call(compiled, sc.params, states, repeats=repeats)
+    cpu = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        C.block(compiled(sc.params, states))
+        cpu.append(time.process_time() - t0)
     agent_steps = batch * sc.params.n_agents * steps
     flops = C.flops_of(compiled)
     return dict(scenario=name, dtype=jnp.dtype(dtype).name, batch=batch, n_agents=sc.params.n_agents, steps=steps,
                 compile_s=round(compile_s, 2), seconds=tm, agent_steps_per_s=agent_steps / tm["median"],
+                cpu_s=min(cpu), agent_steps_per_cpu_s=agent_steps / min(cpu), load=os.getloadavg()[0],
                 flops_per_agent_step=None if flops is None else flops / agent_steps,
                 path="closed form" if mrmjax.system_for(sc.params).batched else "generic")
 
@@ -59,7 +70,8 @@ def main(argv=None) -> dict:
             r = measure(name, getattr(jnp, dname), args.batch, args.steps, args.repeats)
             rows.append(r)
             print(f"{name:>16} {dname}: compile {r['compile_s']:.1f} s, {r['agent_steps_per_s']:.3g} agent-steps/s "
-                  f"({r['path']}), {r['flops_per_agent_step'] or float('nan'):.3g} flops/agent-step", flush=True)
+                  f"(wall), {r['agent_steps_per_cpu_s']:.3g} per CPU s ({r['path']}), "
+                  f"{r['flops_per_agent_step'] or float('nan'):.3g} flops/agent-step, load {r['load']:.1f}", flush=True)
     res = dict(machine=C.machine(), rows=rows)
     C.write_json(pathlib.Path(args.out), res)
     return res

@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mrmjax._linalg import solve, sr_inverse
+from mrmjax._linalg import solve, sr_solve
 
 
 def reference_velocity(robot, q, ahat_k, vhat, e, k4, w0, mu0):
@@ -19,8 +19,7 @@ def reference_velocity(robot, q, ahat_k, vhat, e, k4, w0, mu0):
     Returns:
       ``(q̇_r, w)`` with ``w = |det Ĵ|``.
     """
-    jinv, w = sr_inverse(robot.jacobian(q, ahat_k), w0, mu0)
-    return jinv @ (vhat - k4 * e), w
+    return sr_solve(robot.jacobian(q, ahat_k), vhat - k4 * e, w0, mu0)
 
 
 def kinematic_update_measured(robot, q, qd, ahat_k, xdot, gamma2):
@@ -62,10 +61,10 @@ def modified_reference_acceleration(robot, gains, w0, mu0, q, qd, vhat, dvhat, a
       ``(q̈_mr, w)``.
     """
     jhat, djhat = jax.jvp(robot.jacobian, (q, ahat_k), (qd, dak))
-    jinv, w = sr_inverse(jhat, w0, mu0)
     k5, k6 = gains.k5, gains.k6
     rhs = dvhat + k6 * vhat - k5 * e_hat_dot - djhat @ qd_mr - k5 * k6 * e
-    return jinv @ rhs - k6 * qd_mr, w
+    qdd, w = sr_solve(jhat, rhs, w0, mu0)
+    return qdd - k6 * qd_mr, w
 
 
 def filtered_velocity_law(robot, gains, w0, mu0, q, qd, x, vhat, dvhat, ahat_k, ahat_d, z, wk, qd_mr, e, e_hat_dot):
@@ -91,7 +90,11 @@ def filtered_velocity_law(robot, gains, w0, mu0, q, qd, x, vhat, dvhat, ahat_k, 
 
 
 def forward_dynamics(robot, q, qd, tau, a_d):
-    """The plant, Eq. (1) with the TRUE parameters: ``q̈ = M⁻¹ (τ − C q̇ − G)``."""
+    """The plant, Eq. (1) with the TRUE parameters: ``q̈ = M⁻¹ (τ − C q̇ − G)``
+    (the model's own ``forward_dynamics`` where it has one, e.g.
+    :meth:`~mrmjax.robots.SerialArm.forward_dynamics`, the same to round-off)."""
+    if hasattr(robot, "forward_dynamics"):
+        return robot.forward_dynamics(q, qd, tau, a_d)
     rhs = tau - robot.coriolis(q, qd, a_d) @ qd - robot.gravity_torque(q, a_d)
     return solve(robot.inertia(q, a_d), rhs)
 

@@ -42,6 +42,67 @@ def sr_inverse(j: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple[jax.Array, 
     return inv, jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
 
 
+def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(Ĵᵀ (Ĵ Ĵᵀ + μ² I)⁻¹ x, w)``: :func:`sr_inverse` applied to ``x``, the same
+    to round-off, in scalar code (every entry its own array, so a batch is
+    element-wise instead of batched small ``dot_general`` and LU): ``Ĵ Ĵᵀ + μ² I``
+    is symmetric positive definite (``μ > 0`` where ``Ĵ Ĵᵀ`` is singular), so
+    :func:`solve_spd_entries`."""
+    n_x, n_q = j.shape
+    if n_x > 3:
+        inv, w = sr_inverse(j, w0, mu0)
+        return inv @ x, w
+    rows = [[j[a, k] for k in range(n_q)] for a in range(n_x)]
+    jjt = [[_sum([rows[a][k] * rows[b][k] for k in range(n_q)]) for b in range(n_x)] for a in range(n_x)]
+    dj = _det_entries(rows) if n_x == n_q else None
+    w2 = dj * dj if n_x == n_q else _det_entries(jjt)  # square: det(Ĵ)², no cancellation near a singularity
+    mu2 = mu0**2 * jnp.maximum(0.0, 1.0 - w2 / w0**2)
+    a = [[jjt[r][c] + mu2 if r == c else jjt[r][c] for c in range(n_x)] for r in range(n_x)]
+    y = solve_spd_entries(a, [x[i] for i in range(n_x)])
+    out = jnp.stack([_sum([rows[c][i] * y[c] for c in range(n_x)]) for i in range(n_q)])
+    return out, jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
+
+
+def _det_entries(m: list):
+    """The determinant of a 1×1, 2×2 or 3×3 matrix of scalars (cofactors)."""
+    if len(m) == 1:
+        return m[0][0]
+    if len(m) == 2:
+        return m[0][0] * m[1][1] - m[0][1] * m[1][0]
+    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+
+def _sum(xs: list):
+    out = xs[0]
+    for v in xs[1:]:
+        out = out + v
+    return out
+
+
+def solve_spd_entries(m: list, b: list) -> list:
+    """``m⁻¹ b`` for a small symmetric positive definite ``m`` given as lists of
+    entries (``b`` a list): ``m = L D Lᵀ`` without pivoting, then the two
+    triangular solves; entries may be Python floats (:mod:`mrmjax.robots._scalar`)."""
+    from mrmjax.robots import _scalar as S
+
+    n = len(b)
+    low, d, inv_d = [[0.0] * n for _ in range(n)], [0.0] * n, [0.0] * n
+    for j in range(n):
+        d[j] = S.sub(m[j][j], S.add(*(S.mul(S.mul(low[j][k], low[j][k]), d[k]) for k in range(j))))
+        inv_d[j] = 1.0 / d[j]
+        for i in range(j + 1, n):
+            s = S.sub(m[i][j], S.add(*(S.mul(S.mul(low[i][k], low[j][k]), d[k]) for k in range(j))))
+            low[i][j] = S.mul(s, inv_d[j])
+    y = []
+    for i in range(n):
+        y.append(S.sub(b[i], S.add(*(S.mul(low[i][k], y[k]) for k in range(i)))))
+    x = [0.0] * n
+    for i in reversed(range(n)):
+        x[i] = S.sub(S.mul(y[i], inv_d[i]), S.add(*(S.mul(low[k][i], x[k]) for k in range(i + 1, n))))
+    return x
+
+
 @jax.custom_jvp
 def max_last(a):
     """``jnp.max`` over the last axis, its derivative at the argmax entry."""

@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mrmjax._linalg import solve_spd_entries
 from mrmjax.robots import _scalar as S
 
 #: Per-link inertial parameter names, in the order of spec section 9.
@@ -428,7 +429,7 @@ class SerialArm:
         cols, (t_qd,), parts = self._kinematics(q, (qd,))
         pi = self._pi(a_d)
         rhs = [S.sub(t, b) for t, b in zip(self._qs(tau), self._bias(q, qd, pi, cols, t_qd, parts))]
-        return S.array(_solve_spd(self._mass_rows(cols, pi), rhs), q.dtype)
+        return S.array(solve_spd_entries(self._mass_rows(cols, pi), rhs), q.dtype)
 
     def inverse_dynamics(self, q, qd, qd_r, qdd_r, pi):
         """``M q̈_r + C(q, q̇) q̇_r (+ F_v q̇_r) + G`` at full parameters ``π``."""
@@ -482,26 +483,6 @@ def _vpair_sub(x, y):
 
 def _vpair_half(x):
     return (S.scale(0.5, x[0]), S.scale(0.5, x[1]))
-
-
-def _solve_spd(m, b):
-    """``m⁻¹ b`` for a small symmetric positive definite ``m`` (lists of values):
-    ``m = L D Lᵀ`` without pivoting, then the two triangular solves."""
-    n = len(b)
-    low, d, inv_d = [[0.0] * n for _ in range(n)], [0.0] * n, [0.0] * n
-    for j in range(n):
-        d[j] = S.sub(m[j][j], S.add(*(S.mul(S.mul(low[j][k], low[j][k]), d[k]) for k in range(j))))
-        inv_d[j] = 1.0 / d[j]
-        for i in range(j + 1, n):
-            s = S.sub(m[i][j], S.add(*(S.mul(S.mul(low[i][k], low[j][k]), d[k]) for k in range(j))))
-            low[i][j] = S.mul(s, inv_d[j])
-    y = []
-    for i in range(n):
-        y.append(S.sub(b[i], S.add(*(S.mul(low[i][k], y[k]) for k in range(i)))))
-    x = [0.0] * n
-    for i in reversed(range(n)):
-        x[i] = S.sub(S.mul(y[i], inv_d[i]), S.add(*(S.mul(low[k][i], x[k]) for k in range(i + 1, n))))
-    return x
 
 
 # -- building --------------------------------------------------------------------------

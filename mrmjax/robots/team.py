@@ -73,6 +73,11 @@ class Padded:
     def dynamic_regressor(self, q, qd, qd_r, qdd_r):
         return self._pad(self.robot.dynamic_regressor(q, qd, qd_r, qdd_r), self.n_d)
 
+    def forward_dynamics(self, q, qd, tau, a_d):
+        from mrmjax._controller import forward_dynamics
+
+        return forward_dynamics(self.robot, q, qd, tau, self._d(a_d))
+
 
 @dataclasses.dataclass(frozen=True)
 class MixedTeam:
