@@ -318,18 +318,18 @@ class SerialArm:
         n = self.n_q
         cols, (t_qd, t_qdr), parts = self._kinematics(q, (qd, qd_r))
         qd_, qdr_, qddr_ = self._qs(qd), self._qs(qd_r), self._qs(qdd_r)
+        vel = lambda c, b, u: self._velocity(c[b][1], u)
+        # What does not depend on the row, once per link (a smaller program to compile).
+        v_qd, v_qdr = [vel(cols, b, qd_) for b in range(n)], [vel(cols, b, qdr_) for b in range(n)]
+        w1 = [_vpair_add(vel(cols, b, qddr_), _vpair_half(vel(t_qd, b, qdr_)), _vpair_half(vel(t_qdr, b, qd_)))
+              for b in range(n)]
         rows = []
         for i in range(n):
-            row = []
-            for b in range(n):
-                if b < i:
-                    row.append(None)
-                    continue
-                vel = lambda c, u: self._velocity(c[b][1], u)
-                w1 = _vpair_add(vel(cols, qddr_), _vpair_half(vel(t_qd, qdr_)), _vpair_half(vel(t_qdr, qd_)))
-                a2 = _vpair_sub(t_qd[b][1][i], vel(parts[i], qd_))
-                a3 = _vpair_sub(t_qdr[b][1][i], vel(parts[i], qdr_))
-                terms = [_bilinear(cols[b][1][i], w1), _bilinear(a2, vel(cols, qdr_)), _bilinear(a3, vel(cols, qd_))]
+            row = [None] * i
+            for b in range(i, n):
+                a2 = _vpair_sub(t_qd[b][1][i], vel(parts[i], b, qd_))
+                a3 = _vpair_sub(t_qdr[b][1][i], vel(parts[i], b, qdr_))
+                terms = [_bilinear(cols[b][1][i], w1[b]), _bilinear(a2, v_qdr[b]), _bilinear(a3, v_qd[b])]
                 row.append([S.add(x, S.mul(0.5, S.add(y, z))) for x, y, z in zip(*terms)])
             rows.append(row)
         y = [[S.add(a, g) for a, g in zip(r, gr)] for r, gr in zip(self._link_rows(rows), self._gravity_rows(cols))]
@@ -362,14 +362,14 @@ class SerialArm:
         n = self.n_q
         qd_ = self._qs(qd)
         lam = [_momentum(pi[10 * b: 10 * b + 10]) for b in range(n)]
+        f_v = [lam[b](self._velocity(cols[b][1], qd_)) for b in range(n)]  # Λ_b V_b(q̇)
+        f_dv = [lam[b](self._velocity(t_qd[b][1], qd_)) for b in range(n)]  # Λ_b ∂_q̇ V_b(q̇)
         out = []
         for i in range(n):
             terms = []
             for b in range(i, n):
-                v = self._velocity(cols[b][1], qd_)
-                dv = self._velocity(t_qd[b][1], qd_)
                 a = _vpair_sub(t_qd[b][1][i], self._velocity(parts[i][b][1], qd_))
-                terms += [_pair_dot(a, lam[b](v)), _pair_dot(cols[b][1][i], lam[b](dv))]
+                terms += [_pair_dot(a, f_v[b]), _pair_dot(cols[b][1][i], f_dv[b])]
             out.append(S.add(*terms))
         grav = self._rows_dot(self._gravity_rows(cols), pi)
         out = [S.add(c, g) for c, g in zip(out, grav)]
@@ -396,18 +396,19 @@ class SerialArm:
         qd_ = self._qs(qd)
         zero = ([0.0] * 3, [0.0] * 3)
         col = lambda c, b, k: c[b][1][k] if k <= b else zero
-        e = lambda x, y, b: _pair_dot(x, lam[b](y))
+        v = [self._velocity(cols[b][1], qd_) for b in range(n)]
+        dv = [[self._velocity(parts[k][b][1], qd_) for b in range(n)] for k in range(n)]  # ∂_k V_b(q̇)
+        lam_c = [[lam[b](col(cols, b, k)) for k in range(n)] for b in range(n)]  # Λ_b C_bk
+        lam_v = [lam[b](v[b]) for b in range(n)]
         c = [[0.0] * n for _ in range(n)]
         for i in range(n):
             for j in range(n):
                 terms = []
                 for b in range(max(i, j), n):
-                    v = self._velocity(cols[b][1], qd_)
-                    # Ṁ_ij, e_iᵀ(∂_j M) q̇, ∂_i(q̇ᵀ M e_j)
-                    terms += [e(col(t_qd, b, i), col(cols, b, j), b), e(col(cols, b, i), col(t_qd, b, j), b),
-                              e(col(parts[j], b, i), v, b), e(col(cols, b, i), self._velocity(parts[j][b][1], qd_), b),
-                              S.neg(e(self._velocity(parts[i][b][1], qd_), col(cols, b, j), b)),
-                              S.neg(e(v, col(parts[i], b, j), b))]
+                    # Ṁ_ij, e_iᵀ(∂_j M) q̇, −∂_i(q̇ᵀ M e_j) (Λ_b symmetric)
+                    terms += [_pair_dot(col(t_qd, b, i), lam_c[b][j]), _pair_dot(col(t_qd, b, j), lam_c[b][i]),
+                              _pair_dot(col(parts[j], b, i), lam_v[b]), _pair_dot(dv[j][b], lam_c[b][i]),
+                              S.neg(_pair_dot(dv[i][b], lam_c[b][j])), S.neg(_pair_dot(col(parts[i], b, j), lam_v[b]))]
                 c[i][j] = S.mul(0.5, S.add(*terms))
         return S.array(c, q.dtype)
 
