@@ -16,9 +16,14 @@ one set of functions serves every arm:
   then optional rotor inertias ``I_a`` and viscous frictions ``F_v`` per joint):
   ``M(q) = Σ_b J_bᵀ Λ_b J_b``, ``G = ∂U/∂q``, ``C`` in the Christoffel form
   built from ``∂M/∂q`` (Property 1), and ``Y_d = ∂/∂a_d [M q̈_r + C q̇_r + G]``
-  (Eq. (3)). All are linear in ``π``, so the model computes their parameter
-  basis once (``M_p(q)``, ``∂M_p/∂q`` by one ``jacfwd``, ``G_p(q)``) and every
-  term is a contraction of it: ``Y_d`` is exact (Property 2), with no nested AD.
+  (Eq. (3)). All are linear in ``π``: with link b's velocity ``V_b = Σ_k q̇_k C_bk``
+  (link-frame Jacobian columns), ``uᵀ M w = Σ_b φ(V_b(u), V_b(w))·π_b`` for one
+  bilinear ``φ``, and every term is a contraction of the columns, their
+  derivative along q̇ (and q̇_r) and their partials ``∂/∂q_i`` (forward-mode AD of
+  the chain): ``Y_d`` is exact (Property 2), with no nested AD.
+- the model is scalar code (:mod:`mrmjax.robots._scalar`): lists of per-agent
+  scalars, the description's numbers as Python constants, so structural zeros
+  fold at trace time and a ``vmap``ped batch is element-wise throughout.
 - the controller's ``a_d`` are base (minimal) parameters ``β = K π`` by default
   (:func:`base_parameters`), or any user map ``K`` whose rows span the
   identifiable space; the dynamics are evaluated at ``π = P β`` with ``K P = I``,
@@ -380,11 +385,7 @@ class SerialArm:
 
     def inertia(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         """``M(q)`` of Eq. (1) at ``π = P a_d``."""
-        cols, _, _ = self._kinematics_cols_only(q)
-        return S.array(self._mass_rows(cols, self._pi(a_d)), q.dtype)
-
-    def _kinematics_cols_only(self, q):
-        return self._columns(self._qs(q)), None, None
+        return S.array(self._mass_rows(self._columns(self._qs(q)), self._pi(a_d)), q.dtype)
 
     def christoffel(self, q: jax.Array, qd: jax.Array, a_d: jax.Array) -> jax.Array:
         """``C(q, q̇)``, ``C_ij = Σ_k Γ_ijk q̇_k``, ``Γ_ijk = ½(∂_k M_ij + ∂_j M_ik − ∂_i M_jk)``:
