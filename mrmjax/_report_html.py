@@ -189,10 +189,18 @@ def tune_page(out: pathlib.Path, cfg: dict, report: dict, history: list) -> path
     rows = [[k, report["paper"][k], report["tuned"][k]] for k in keys]
     if "ise_mean_ratio" in report:
         rows.append(["ise_mean ratio (tuned / paper)", None, report["ise_mean_ratio"]])
+    if "peak_torque_ratio" in report:
+        rows.append(["peak_torque_max ratio (tuned / paper)", None, report["peak_torque_ratio"]])
     sections = [("health", flags(health)),
                 ("gains", table(["gain", "paper", "tuned"], gains)),
                 (f"held-out metrics ({report['paper']['n']} scenarios, {report['evaluation_horizon']:g} s)",
                  table(["metric", "paper gains", "tuned gains"], rows)),
                 ("figures", figures([pathlib.Path(out) / f for f in report["figures"]])),
                 ("configuration", config(cfg))]
+    val = report.get("validation")
+    if val and val["history"]:
+        vrows = [[e["after_steps"], e["ise_mean"], e["peak_torque_max"], e["nonfinite_fraction"]] for e in val["history"]]
+        sections.insert(3, (f"validation ({val['n']} scenarios, seed {val['seed']}, {val['horizon']:g} s): "
+                            f"kept the gains after {val['kept_after_steps']} steps",
+                            table(["after steps", "ise_mean", "peak_torque_max", "nonfinite_fraction"], vrows)))
     return write(out, f"mrmjax tune: {cfg.get('scenario', '')}", sections)

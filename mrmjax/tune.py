@@ -1,12 +1,18 @@
-"""Differentiable gain tuning with optax (issue 4).
+"""Differentiable gain tuning with optax (issues 4 and 14).
 
 The rollout is differentiated in reverse mode (fixed-step RK4, checkpointed
 within ``[integrator] memory_budget`` MiB, smoothed ``sgn``) with respect to
 the log of every tuned gain, so gains stay positive. Each optimiser step draws a fresh mini-batch of
-scenarios around a base scenario; a non-finite loss or gradient backs off the
-learning rate and skips the update; the tuner state is checkpointed to disk
-after every step so a run resumes. Evaluation uses the exact ``sgn`` and the
-adaptive integrator on a held-out set drawn from another seed.
+scenarios around a base scenario, at a learning rate from ``[optimizer]
+schedule``; a non-finite loss or gradient backs off the learning rate and
+skips the update; the tuner state is checkpointed to disk after every step so
+a run resumes. Every ``[validation] every`` steps the gains are run on a fixed
+validation set (its own seed; by the training objective's forward rollout, or
+by the evaluation's), and the tuner returns the best gains seen there (the
+lowest ISE at a peak torque no higher than the starting gains'), not the last
+step's.
+Evaluation uses the exact ``sgn`` and the adaptive integrator on a held-out
+set drawn from a third seed.
 
     mrmjax tune TUNE.toml --out DIR [--resume]
 """
@@ -18,6 +24,7 @@ import copy
 import dataclasses
 import functools
 import json
+import math
 import os
 import pathlib
 import sys
@@ -44,7 +51,9 @@ SCHEMA = {
     "objective": {"ise": _N, "effort": _N, "terminal": _N, "itse": _N, "peak_torque": _N, "torque_excess": _N,
                   "torque_limit": _N, "lemma3": _N},
     "distribution": {"q": _N, "qd": _N, "vhat": _N, "ahat_k": _N, "ahat_d": _N},
-    "optimizer": {"steps": INT, "batch": INT, "learning_rate": _N, "clip": _N, "seed": INT},
+    "optimizer": {"steps": INT, "batch": INT, "learning_rate": _N, "clip": _N, "seed": INT,
+                  "schedule": STR, "warmup": INT, "final_fraction": _N},
+    "validation": {"n": INT, "seed": INT, "every": INT, "program": STR, "horizon": _N},
     "evaluation": {"n": INT, "seed": INT, "horizon": _N},
 }
 DEFAULTS = {
@@ -53,9 +62,19 @@ DEFAULTS = {
     "objective": {"ise": 1.0, "effort": 0.0, "terminal": 0.0, "itse": 0.0, "peak_torque": 0.0, "torque_excess": 0.0,
                   "torque_limit": 0.0, "lemma3": 0.0},
     "distribution": {"q": 0.1, "qd": 0.2, "vhat": 0.5, "ahat_k": 0.1, "ahat_d": 0.3},
-    "optimizer": {"steps": 20, "batch": 4, "learning_rate": 0.05, "clip": 1.0, "seed": 0},
+    "optimizer": {"steps": 20, "batch": 4, "learning_rate": 0.05, "clip": 1.0, "seed": 0,
+                  "schedule": "constant", "warmup": 0, "final_fraction": 0.1},
+    # every = 0: no validation (the last step's gains); horizon: with program = "evaluation" only
+    # (default: the training horizon)
+    "validation": {"n": 8, "seed": 2016, "every": 1, "program": "training"},
     "evaluation": {"n": 16, "seed": 12345, "horizon": 20.0},
 }
+#: ``[optimizer] schedule``: the learning rate's shape over the steps (:func:`learning_rate_at`).
+SCHEDULES = ("constant", "cosine", "exponential")
+#: ``[validation] program``: the training objective's forward rollout (smoothed ``sgn``,
+#: fixed-step RK4, the training horizon), or the held-out evaluation's (exact ``sgn``,
+#: adaptive integrator, ``[validation] horizon``: costlier, about 2× a gradient step here).
+VALIDATION_PROGRAMS = ("training", "evaluation")
 
 
 class TuneError(ValueError):
@@ -74,6 +93,7 @@ class TuneConfig:
     objective: dict
     distribution: dict
     optimizer: dict
+    validation: dict
     evaluation: dict
 
 
@@ -140,13 +160,43 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
         raise TuneError("objective.torque_excess needs objective.torque_limit > 0 (N·m): the peak |τ| it penalises above")
     if cfg["evaluation"]["n"] < 1:
         raise TuneError("evaluation.n must be ≥ 1")
+    _check_schedule(cfg["optimizer"])
+    val = cfg["validation"]
+    if val["program"] not in VALIDATION_PROGRAMS:
+        raise TuneError(f"validation.program = {val['program']!r}: choose from {', '.join(VALIDATION_PROGRAMS)}")
+    if val["program"] == "training" and "horizon" in val:
+        raise TuneError("validation.horizon is for program = \"evaluation\" only: the \"training\" program "
+                        "validates over the training horizon")
+    if val["program"] == "evaluation":
+        val.setdefault("horizon", cfg["horizon"])
+    if val["n"] < 1:
+        raise TuneError("validation.n must be ≥ 1 (validation.every = 0 turns validation off)")
+    if val.get("horizon", 1) <= 0:
+        raise TuneError(f"validation.horizon = {val['horizon']} must be > 0 s (default: the training horizon)")
+    if val["seed"] == cfg["evaluation"]["seed"]:
+        raise TuneError(f"validation.seed = evaluation.seed = {val['seed']}: the validation set, which picks the "
+                        "gains, must not be the held-out set that judges them; give another seed")
     sched = tuple((float(t), float(h)) for t, h in cfg["integrator"]["schedule"])
     integ = RK4(dt=float(cfg["integrator"]["dt"]), schedule=sched, checkpoint=True,
                 memory_budget=float(cfg["integrator"]["memory_budget"]))
     return TuneConfig(base=base, source=str(scen), tune=tuple(raw["tune"]), horizon=float(cfg["horizon"]),
                       save_every=float(cfg["save_every"]),
                       sign_eps=float(cfg["sign_eps"]), integrator=integ, objective=cfg["objective"],
-                      distribution=cfg["distribution"], optimizer=cfg["optimizer"], evaluation=cfg["evaluation"])
+                      distribution=cfg["distribution"], optimizer=cfg["optimizer"], validation=val,
+                      evaluation=cfg["evaluation"])
+
+
+def _check_schedule(o: dict) -> None:
+    if o["schedule"] not in SCHEDULES:
+        raise TuneError(f"optimizer.schedule = {o['schedule']!r} is not a schedule; choose from {', '.join(SCHEDULES)}")
+    if o["warmup"] >= o["steps"]:
+        raise TuneError(f"optimizer.warmup = {o['warmup']} must be < optimizer.steps = {o['steps']}: the steps over "
+                        "which the rate ramps up to learning_rate")
+    if o["learning_rate"] <= 0:
+        raise TuneError("optimizer.learning_rate must be > 0")
+    if not 0 < o["final_fraction"] <= 1:
+        raise TuneError(f"optimizer.final_fraction = {o['final_fraction']} must be in (0, 1]: the last step's rate "
+                        "as a fraction of learning_rate (cosine and exponential schedules)")
 
 
 def config_dict(cfg: TuneConfig) -> dict:
@@ -155,7 +205,7 @@ def config_dict(cfg: TuneConfig) -> dict:
             "sign_eps": cfg.sign_eps, "integrator": {"dt": cfg.integrator.dt, "schedule": cfg.integrator.schedule,
                                                      "memory_budget": cfg.integrator.memory_budget},
             "objective": cfg.objective, "distribution": cfg.distribution, "optimizer": cfg.optimizer,
-            "evaluation": cfg.evaluation}
+            "validation": cfg.validation, "evaluation": cfg.evaluation}
 
 
 # -- scenarios around the base ---------------------------------------------------------
@@ -231,12 +281,40 @@ def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0
         terms = {k: jnp.mean(v) for k, v in terms.items()}
         terms["lemma3"] = lemma3_violation(gains, lam, observer_bound_sum(params.leader, gains.k1, horizon))
         total = sum(w[k] * terms[k] for k in terms if w[k] > 0)
-        return total, terms
+        return total, {**terms, "peak_torque_max": jnp.max(peak)}  # the batch's largest peak: reported, not weighted
 
     return loss
 
 
 # -- the tuner -----------------------------------------------------------------------------
+def learning_rate_at(optimizer: dict, step: int) -> float:
+    """The learning rate of step ``step`` (0-based) of ``[optimizer]``, before
+    any back-off: a linear ramp ``lr (step + 1) / (warmup + 1)`` over the
+    first ``warmup`` steps, then ``lr`` (``constant``), a half cosine from
+    ``lr`` to ``final_fraction lr`` at the last step (``cosine``), or a
+    geometric decay between the same two rates (``exponential``)."""
+    lr, warmup, n = float(optimizer["learning_rate"]), int(optimizer["warmup"]), int(optimizer["steps"])
+    if step < warmup:
+        return lr * (step + 1) / (warmup + 1)
+    if optimizer["schedule"] == "constant" or n - 1 == warmup:
+        return lr
+    u, f = (step - warmup) / (n - 1 - warmup), float(optimizer["final_fraction"])
+    if optimizer["schedule"] == "cosine":
+        return lr * (f + (1 - f) * 0.5 * (1 + math.cos(math.pi * u)))
+    return lr * f**u
+
+
+def best_validation(entries: list[dict]) -> dict:
+    """The validation entry whose gains the tuner returns: among those with
+    every validation run finite and a peak torque no higher than the first
+    entry's (the starting gains'), the lowest ISE mean, the earliest on a tie;
+    the first entry when none qualifies."""
+    limit = entries[0]["peak_torque_max"]
+    ok = [e for e in entries if e["nonfinite_fraction"] == 0 and e["ise_mean"] is not None
+          and limit is not None and e["peak_torque_max"] <= limit]
+    return min(ok, key=lambda e: e["ise_mean"]) if ok else entries[0]
+
+
 def _optimizer(cfg: TuneConfig):
     o = cfg.optimizer
     return optax.chain(optax.clip_by_global_norm(o["clip"]),
@@ -258,15 +336,61 @@ def make_grad(cfg: TuneConfig):
     return jax.jit(jax.value_and_grad(make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every), has_aux=True))
 
 
-def tune(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False, log=print, grad_fn=None) -> dict:
-    """Run the optimiser; returns ``{"theta", "history"}``. Checkpoints to
-    ``out/tuner_state.npz`` after every step; ``resume`` continues from it."""
+def make_forward(cfg: TuneConfig):
+    """The jitted training loss, ``(theta, states) -> (loss, terms)``, forward only."""
+    return jax.jit(make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every))
+
+
+def make_validate(cfg: TuneConfig):
+    """``validate(theta) -> dict`` (``ise_mean``, ``peak_torque_max``,
+    ``nonfinite_fraction``, and more) of the gains ``theta`` on the fixed
+    validation set, ``[validation] n`` scenarios drawn from its own seed.
+    ``program = "training"``: the training objective's forward
+    (:func:`make_forward`: its ``ise`` term, the batch's largest peak torque,
+    the loss; a non-finite loss counts as all runs non-finite);
+    ``"evaluation"``: :func:`evaluate_gains` (exact ``sgn``, adaptive
+    integrator) over ``[validation] horizon``, with the evaluation's ``n`` and
+    horizon the held-out evaluation's compiled program."""
+    v = cfg.validation
+    states = draw_states(cfg, cfg.base.params, jax.random.PRNGKey(v["seed"]), v["n"])
+    if v["program"] == "evaluation":
+        keep = ("ise_mean", "ise_max", "peak_torque_max", "nonfinite_fraction", "settled_fraction")
+
+        def validate(theta):
+            r = evaluate_gains(cfg, gains_from(theta, cfg.base.params.gains), states, float(v["horizon"]))
+            return {k: r[k] for k in keep}
+
+        return validate
+    forward = make_forward(cfg)
+
+    def validate(theta):
+        loss, terms = forward(theta, states)
+        ok = bool(np.isfinite(float(loss)))
+        return {"ise_mean": float(terms["ise"]) if ok else None, "peak_torque_max": float(terms["peak_torque_max"]),
+                "nonfinite_fraction": 0.0 if ok else 1.0, "loss": float(loss)}
+
+    return validate
+
+
+def tune(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False, log=print, grad_fn=None,
+         validate_fn=None) -> dict:
+    """Run the optimiser; returns ``{"theta", "history", "validation", "best",
+    "last_theta"}``: ``theta`` is the best on validation (:func:`best_validation`;
+    the last step's when ``[validation] every = 0``), ``validation`` one entry
+    per validation (after 0 steps, every ``every`` steps, and after the last).
+    Checkpoints to ``out/tuner_state.npz`` after every step; ``resume``
+    continues from it. ``grad_fn`` and ``validate_fn`` (``theta -> dict`` with
+    ``ise_mean``, ``peak_torque_max``, ``nonfinite_fraction``) default to
+    :func:`make_grad` and :func:`make_validate` of ``cfg``."""
     out.mkdir(parents=True, exist_ok=True)
     grad_fn = make_grad(cfg) if grad_fn is None else grad_fn
+    every = int(cfg.validation["every"])
+    if every and validate_fn is None:
+        validate_fn = make_validate(cfg)
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
     opt = _optimizer(cfg)
     opt_state = opt.init(theta)
-    history, start = [], 0
+    history, validation, start = [], [], 0
     ckpt = out / "tuner_state.npz"
     leaves, tdef = jax.tree.flatten(opt_state)
     if resume and ckpt.exists():
@@ -274,37 +398,57 @@ def tune(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False, log=print,
         theta = {k: jnp.asarray(z[f"theta_{k}"]) for k in cfg.tune}
         opt_state = jax.tree.unflatten(tdef, [jnp.asarray(z[f"opt_{i}"]) for i in range(len(leaves))])
         history = json.loads(str(z["history"]))
+        validation = json.loads(str(z["validation"])) if "validation" in z else []
         start = int(z["step"])
         log(f"resumed at step {start}")
+
+    def validate(after: int) -> None:
+        t = time.perf_counter()
+        r = validate_fn(theta)
+        validation.append({"after_steps": after, **r, "gains": {k: float(jnp.exp(v)) for k, v in theta.items()},
+                           "theta": {k: float(v) for k, v in theta.items()}})
+        best = best_validation(validation)["after_steps"]
+        log(f"validation after {after} steps: ISE {r['ise_mean']}, peak torque {r['peak_torque_max']}"
+            f" (best: after {best} steps; {time.perf_counter() - t:.0f}s)")
+
+    if every and not validation:
+        validate(0)  # the starting gains: the baseline every later entry must beat
     key = jax.random.PRNGKey(cfg.optimizer["seed"])
     n_steps, batch = cfg.optimizer["steps"], cfg.optimizer["batch"]
+    n_bad = sum(not h["finite"] for h in history)
     t0 = time.perf_counter()
     for step in range(start, n_steps):
         states = draw_states(cfg, cfg.base.params, jax.random.fold_in(key, step), batch)
         (value, terms), grads = grad_fn(theta, states)
         finite = bool(np.isfinite(float(value))) and all(bool(np.isfinite(float(g))) for g in grads.values())
+        n_bad += not finite  # back off: halve the rate for this and every later step, keep the gains
+        lr = learning_rate_at(cfg.optimizer, step) * 0.5**n_bad
+        hp = opt_state[1].hyperparams
+        hp["learning_rate"] = jnp.asarray(lr, dtype=jnp.asarray(hp["learning_rate"]).dtype)
         if finite:
             updates, opt_state = opt.update(grads, opt_state, theta)
             theta = optax.apply_updates(theta, updates)
-        else:  # back off: halve the learning rate, keep the gains
-            hp = opt_state[1].hyperparams
-            hp["learning_rate"] = hp["learning_rate"] * 0.5
         rec = {"step": step, "loss": float(value), "finite": finite,
                "gains": {k: float(jnp.exp(v)) for k, v in theta.items()},
-               "terms": {k: float(v) for k, v in terms.items()},
-               "learning_rate": float(opt_state[1].hyperparams["learning_rate"])}
+               "terms": {k: float(v) for k, v in terms.items()}, "learning_rate": lr}
         history.append(rec)
+        if every and ((step + 1) % every == 0 or step + 1 == n_steps):
+            validate(step + 1)
         leaves = jax.tree.leaves(opt_state)
         _save_ckpt(ckpt, {**{f"theta_{k}": np.asarray(v) for k, v in theta.items()},
                           **{f"opt_{i}": np.asarray(l) for i, l in enumerate(leaves)},
-                          "history": json.dumps(history), "step": step + 1})
+                          "history": json.dumps(history), "validation": json.dumps(validation), "step": step + 1})
         el = time.perf_counter() - t0
         done = step + 1 - start
         eta = el / done * (n_steps - step - 1)
         gains_s = " ".join(f"{k}={v:.4g}" for k, v in rec["gains"].items())
         log(f"[{step + 1}/{n_steps}] loss {value:.5g} {'' if finite else '(non-finite: backed off) '}"
-            f"{gains_s}  {el:.0f}s elapsed, ~{eta:.0f}s left")
-    return {"theta": theta, "history": history}
+            f"lr {lr:.3g} {gains_s}  {el:.0f}s elapsed, ~{eta:.0f}s left")
+    if not validation:
+        return {"theta": theta, "last_theta": theta, "history": history, "validation": [], "best": None}
+    best = best_validation(validation)
+    best_theta = {k: jnp.asarray(v) for k, v in best["theta"].items()}
+    return {"theta": best_theta, "last_theta": theta, "history": history, "validation": validation, "best": best}
 
 
 # -- evaluation ------------------------------------------------------------------------------
@@ -364,15 +508,21 @@ def _fragment(cfg: TuneConfig, gains: dict, out: pathlib.Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plots(out: pathlib.Path, history: list, paper: dict, tuned: dict) -> list[str]:
+def _plots(out: pathlib.Path, history: list, paper: dict, tuned: dict, validation: list = ()) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.semilogy([h["step"] for h in history], [h["loss"] for h in history], "o-")
-    ax.set(xlabel="step", ylabel="loss", title="tuning loss (training mini-batches)")
+    ax.semilogy([h["step"] + 1 for h in history], [h["loss"] for h in history], "o-", label="training loss (mini-batch)")
+    val = [v for v in validation if v["ise_mean"] is not None]
+    if val:
+        best = best_validation(list(validation))
+        ax.semilogy([v["after_steps"] for v in val], [v["ise_mean"] for v in val], "s-", label="validation ISE")
+        ax.semilogy([best["after_steps"]], [best["ise_mean"]], "k*", ms=12, label="kept (best on validation)")
+    ax.legend(fontsize=8)
+    ax.set(xlabel="steps taken", ylabel="loss / ISE", title="tuning: training loss, validation ISE")
     fig.tight_layout()
     fig.savefig(out / "loss.png", dpi=110)
     plt.close(fig)
@@ -410,6 +560,7 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     held-out set, write ``evaluation.json``, ``tuned.toml``, the figures and
     ``index.html`` into ``out``; returns the ``evaluation.json`` body."""
     out = pathlib.Path(out)
+    t0, c0 = time.perf_counter(), time.process_time()
     res = tune(cfg, out, resume=resume, log=lambda s: print(s, file=sys.stderr, flush=True))
     tuned_gains = {k: float(jnp.exp(v)) for k, v in res["theta"].items()}
     ev = cfg.evaluation
@@ -417,7 +568,7 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     print(f"evaluating on {ev['n']} held-out scenarios over {ev['horizon']:g} s ...", file=sys.stderr, flush=True)
     paper = evaluate_gains(cfg, cfg.base.params.gains.replace(), held, float(ev["horizon"]))
     tuned = evaluate_gains(cfg, gains_from(res["theta"], cfg.base.params.gains), held, float(ev["horizon"]))
-    figs = _plots(out, res["history"], paper, tuned)
+    figs = _plots(out, res["history"], paper, tuned, res["validation"])
     strip = lambda r: {k: v for k, v in r.items() if not k.startswith("_")}
     report = {"paper": strip(paper), "tuned": strip(tuned),
               "paper_gains": {k: float(getattr(cfg.base.params.gains, k)) for k in cfg.tune},
@@ -425,6 +576,17 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
               "training_horizon": cfg.horizon, "figures": figs}
     if paper["ise_mean"] and tuned["ise_mean"]:
         report["ise_mean_ratio"] = tuned["ise_mean"] / paper["ise_mean"]
+    if paper["peak_torque_max"] and tuned["peak_torque_max"]:
+        report["peak_torque_ratio"] = tuned["peak_torque_max"] / paper["peak_torque_max"]
+    v = cfg.validation
+    report["validation"] = {
+        "n": v["n"], "seed": v["seed"], "program": v["program"], "horizon": float(v.get("horizon", cfg.horizon)), "every": v["every"],
+        "kept_after_steps": res["best"]["after_steps"] if res["best"] else len(res["history"]),
+        "rule": "lowest ISE mean among entries with no non-finite run and a peak torque ≤ the starting gains'"
+        if res["best"] else "validation off (every = 0): the last step's gains",
+        "history": [{k: x for k, x in e.items() if k != "theta"} for e in res["validation"]]}
+    # this process's wall and CPU seconds (tuning, validation, evaluation; compilation included)
+    report["timing"] = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
     (out / "evaluation.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "tuned.toml").write_text(_fragment(cfg, tuned_gains, out))
     from mrmjax._report_html import tune_page
@@ -433,5 +595,7 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     print(json.dumps({k: report[k] for k in ("paper_gains", "tuned_gains")}, indent=1))
     for k in ("ise_mean", "ise_max", "settle_time_median", "peak_torque_max", "nonfinite_fraction"):
         print(f"{k:>20}: paper {paper[k]}  tuned {tuned[k]}")
+    print(f"tuned gains: the best on validation, after {report['validation']['kept_after_steps']} of "
+          f"{len(res['history'])} steps; {report['timing']['wall_s']:.0f} s wall, {report['timing']['cpu_s']:.0f} s CPU")
     print(f"wrote {out}/evaluation.json, tuned.toml, index.html, {', '.join(figs)}")
     return report

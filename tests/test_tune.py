@@ -54,8 +54,8 @@ def test_gradient_matches_finite_differences_per_gain(scenario):
     gain by gain, over 0.3 s from a gentle start; the smallest gradient, k2's,
     is 1e-4 of the largest, and each must match to 1e-6."""
     cfg = gentle_cfg(scenario)
-    loss = tune.make_loss(cfg, cfg.horizon, cfg.integrator, save_every=cfg.save_every)
-    f = jax.jit(lambda th, s: loss(th, s)[0])
+    forward = tune.make_forward(cfg)  # the validation's program (tests/test_tune.py's end-to-end run's)
+    f = lambda th, s: forward(th, s)[0]
     states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 2)
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
     (value, _), grad = tune.make_grad(cfg)(theta, states)
@@ -77,15 +77,23 @@ def test_tune_end_to_end_and_its_tuned_toml_from_another_directory(tmp_path, mon
     # The configuration of test_gradient_matches_finite_differences_per_gain[sim2]
     # (its gradient program, loaded from the compilation cache), a short held-out evaluation.
     monkeypatch.chdir(tmp_path)
+    # Validation on 2 scenarios by the training objective: the finite-difference test's forward program.
     monkeypatch.setattr(sys, "argv", ["tune.py", "--steps", "2", "--batch", "2", "--horizon", "0.3", "--eval-n", "2",
-                                      "--eval-horizon", "0.1", "--out", "runs/t"])
+                                      "--eval-horizon", "0.1", "--val-n", "2", "--out", "runs/t"])
     runpy.run_path(str(REPO / "examples" / "tune.py"), run_name="__main__")
     out = tmp_path / "runs" / "t"
     ev = json.loads((out / "evaluation.json").read_text())
     for who in ("paper", "tuned"):
         assert ev[who]["n"] == 2 and ev[who]["nonfinite_fraction"] == 0.0 and ev[who]["ise_mean"] > 0
     assert ev["paper_gains"] == {"k1": 2.0, "k2": 8.0, "k3": 5.0, "k4": 5.0, "alpha": 20.0, "gamma1": 3.0, "gamma2": 0.05}
-    assert ev["tuned_gains"] != ev["paper_gains"]
+    assert ev["tuned_gains"] != ev["paper_gains"] or ev["validation"]["kept_after_steps"] == 0
+    val = ev["validation"]  # after 0 (the paper's gains), 1 and 2 steps; the tuned gains are the kept entry's
+    assert [e["after_steps"] for e in val["history"]] == [0, 1, 2] and val["n"] == 2 and val["seed"] != 12345
+    assert val["history"][0]["gains"] == pytest.approx(ev["paper_gains"], rel=1e-14)
+    assert val["kept_after_steps"] == tune.best_validation(val["history"])["after_steps"]
+    assert ev["tuned_gains"] == pytest.approx(val["history"][val["kept_after_steps"]]["gains"], rel=1e-14)
+    assert val["program"] == "training" and val["history"][0]["loss"] > val["history"][0]["ise_mean"] > 0
+    assert ev["timing"]["cpu_s"] > 0 and ev["peak_torque_ratio"] == ev["tuned"]["peak_torque_max"] / ev["paper"]["peak_torque_max"]
     assert all((out / f).stat().st_size > 0 for f in ev["figures"])
     (tmp_path / "elsewhere").mkdir()
     monkeypatch.chdir(tmp_path / "elsewhere")
@@ -101,6 +109,7 @@ def test_tune_end_to_end_and_its_tuned_toml_from_another_directory(tmp_path, mon
     page = (out / "index.html").read_text()  # the folder's page: gains, held-out metrics, figures, configuration
     assert f"<td>k4</td><td class=\"num\">5</td><td class=\"num\">{ev['tuned_gains']['k4']:.4g}</td>" in page
     assert page.count("data:image/png;base64,") == 2 and "0 of 2 training steps non-finite" in page
+    assert f"kept the gains after {val['kept_after_steps']} steps" in page
     assert f'scenario = "{REPO / "examples" / "gentle_sim2.toml"}"' in page and "<script" not in page
     _browser.check_page(out / "index.html", 2)  # last: skips without a browser
 
@@ -124,17 +133,36 @@ def tiny_grad():
     return tune.make_grad(gentle_cfg(optimizer={"steps": 3, "batch": 2}))
 
 
+def _fake_validate(scores, peaks=None):
+    """A validation in pure Python: the n-th call's ISE is ``scores[n]``, its
+    peak torque ``peaks[n]`` (1 without ``peaks``)."""
+    calls = []
+
+    def validate(theta):
+        calls.append(theta)
+        n = len(calls) - 1
+        return {"ise_mean": scores[n], "ise_max": 1.0, "peak_torque_max": 1.0 if peaks is None else peaks[n],
+                "nonfinite_fraction": 0.0, "settled_fraction": 0.0}
+
+    return validate
+
+
 def test_resume_matches_uninterrupted(tmp_path, tiny_grad):
     """A run stopped after 2 of 3 steps and resumed from its checkpoint ends
-    bit-identical to the uninterrupted one."""
+    bit-identical to the uninterrupted one: the last and the best gains,
+    and the validation entries (validation here is pure Python)."""
     cfg3 = gentle_cfg(optimizer={"steps": 3, "batch": 2})
-    full = tune.tune(cfg3, tmp_path / "full", log=lambda s: None, grad_fn=tiny_grad)
+    full = tune.tune(cfg3, tmp_path / "full", log=lambda s: None, grad_fn=tiny_grad,
+                     validate_fn=_fake_validate([4.0, 3.0, 5.0, 6.0]))
     cfg2 = gentle_cfg(optimizer={"steps": 2, "batch": 2})
-    tune.tune(cfg2, tmp_path / "part", log=lambda s: None, grad_fn=tiny_grad)
-    resumed = tune.tune(cfg3, tmp_path / "part", resume=True, log=lambda s: None, grad_fn=tiny_grad)
+    tune.tune(cfg2, tmp_path / "part", log=lambda s: None, grad_fn=tiny_grad, validate_fn=_fake_validate([4.0, 3.0, 5.0]))
+    resumed = tune.tune(cfg3, tmp_path / "part", resume=True, log=lambda s: None, grad_fn=tiny_grad,
+                        validate_fn=_fake_validate([6.0]))
     assert len(resumed["history"]) == 3 and all(h["finite"] for h in resumed["history"])
+    assert resumed["validation"] == full["validation"] and [e["after_steps"] for e in full["validation"]] == [0, 1, 2, 3]
     for k in cfg3.tune:
         assert float(resumed["theta"][k]) == float(full["theta"][k])
+        assert float(resumed["last_theta"][k]) == float(full["last_theta"][k])
     base = {k: float(getattr(cfg3.base.params.gains, k)) for k in cfg3.tune}
     assert any(resumed["history"][-1]["gains"][k] != base[k] for k in cfg3.tune)
 
@@ -143,7 +171,7 @@ def test_back_off_on_non_finite(tmp_path, tiny_grad):
     """A non-finite loss (here every mini-batch's state is NaN, through the
     real rollout) at every step: the tuner halves its learning rate each time,
     starting from the configured one, and never moves a gain."""
-    cfg = gentle_cfg(optimizer={"steps": 3, "batch": 2, "learning_rate": 0.07})
+    cfg = gentle_cfg(optimizer={"steps": 3, "batch": 2, "learning_rate": 0.07}, validation={"every": 0})
     poisoned = lambda theta, states: tiny_grad(theta, states.replace(qd=states.qd * jnp.nan))
     res = tune.tune(cfg, tmp_path, log=lambda s: None, grad_fn=poisoned)
     h = res["history"]
@@ -155,6 +183,53 @@ def test_back_off_on_non_finite(tmp_path, tiny_grad):
         assert x["gains"] == pytest.approx(base)
     for k in cfg.tune:
         assert float(jnp.exp(res["theta"][k])) == pytest.approx(base[k], rel=1e-14)
+
+
+def test_tuner_keeps_the_best_on_validation_and_follows_its_schedule(tmp_path, tiny_grad):
+    """Validation every 2 of 5 steps (after 0, 2, 4 and the last, 5): the
+    lowest ISE is after 2 steps, not the last; the entry after 4 has a lower
+    ISE still but a peak torque above the starting gains', so it is passed
+    over. The gains returned are those validated after 2 steps. The learning
+    rate of each step is the cosine schedule's with a warmup."""
+    opt = {"steps": 5, "batch": 2, "learning_rate": 0.05, "schedule": "cosine", "warmup": 1, "final_fraction": 0.2}
+    cfg = gentle_cfg(optimizer=opt, validation={"every": 2})
+    res = tune.tune(cfg, tmp_path, log=lambda s: None, grad_fn=tiny_grad,
+                    validate_fn=_fake_validate([4.0, 3.0, 1.0, 5.0], peaks=[10.0, 10.0, 11.0, 9.0]))
+    val = res["validation"]
+    assert [e["after_steps"] for e in val] == [0, 2, 4, 5]
+    assert res["best"] is val[1]
+    for k in cfg.tune:
+        assert float(res["theta"][k]) == val[1]["theta"][k] == pytest.approx(np.log(res["history"][1]["gains"][k]), rel=1e-12)
+        assert float(res["last_theta"][k]) == val[3]["theta"][k]
+    assert res["theta"]["k4"] != res["last_theta"]["k4"]
+    assert [h["learning_rate"] for h in res["history"]] == pytest.approx([tune.learning_rate_at(opt, s) for s in range(5)])
+    assert [h["learning_rate"] for h in res["history"]][:2] == pytest.approx([0.025, 0.05])
+
+
+def test_best_validation_rule():
+    """Lowest ISE mean among entries with every run finite and a peak torque
+    no higher than the first (starting) entry's; the first when none is."""
+    e = lambda n, ise, peak, bad=0.0: {"after_steps": n, "ise_mean": ise, "peak_torque_max": peak, "nonfinite_fraction": bad}
+    start = e(0, 1.0, 10.0)
+    assert tune.best_validation([start, e(1, 0.5, 10.0), e(2, 0.7, 9.0)])["after_steps"] == 1  # not the last
+    assert tune.best_validation([start, e(1, 0.5, 10.5), e(2, 0.7, 9.0)])["after_steps"] == 2  # over the peak
+    assert tune.best_validation([start, e(1, 0.1, 5.0, bad=0.125), e(2, 0.9, 9.0)])["after_steps"] == 2  # a run non-finite
+    assert tune.best_validation([start, e(1, 2.0, 9.0), e(2, 0.9, 11.0)])["after_steps"] == 0  # none better
+    assert tune.best_validation([start, e(1, 0.5, 9.0), e(2, 0.5, 8.0)])["after_steps"] == 1  # tie: the earliest
+
+
+def test_learning_rate_schedules():
+    """``learning_rate_at`` against optax's warmup-cosine schedule, and the
+    geometric decay between the same end points."""
+    import optax
+
+    o = {"learning_rate": 0.2, "steps": 10, "warmup": 2, "final_fraction": 0.1, "schedule": "cosine"}
+    ref = optax.warmup_cosine_decay_schedule(0.2 / 3, 0.2, 2, 9, 0.02)
+    assert [tune.learning_rate_at(o, s) for s in range(10)] == pytest.approx([float(ref(s)) for s in range(10)], rel=1e-6)
+    o["schedule"] = "exponential"
+    assert [tune.learning_rate_at(o, s) for s in range(2, 10)] == pytest.approx(0.2 * 0.1 ** (np.arange(8) / 7), rel=1e-12)
+    o["schedule"] = "constant"
+    assert [tune.learning_rate_at(o, s) for s in range(10)] == pytest.approx([0.2 / 3, 0.4 / 3] + [0.2] * 8)
 
 
 def test_two_checkpoint_schedules_plan_and_run_alike():
@@ -174,7 +249,7 @@ def test_two_checkpoint_schedules_plan_and_run_alike():
                                                                      integrator=c.integrator)["segments"]] for c in (cfg, tight)]
     assert plans == [["remat each step"], ["remat blocks of 5 intervals, each interval, each step"]]
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
-    value = lambda c: float(jax.jit(lambda th, s, loss=tune.make_loss(c, c.horizon, c.integrator, c.save_every): loss(th, s)[0])(theta, states))
+    value = lambda c: float(tune.make_forward(c)(theta, states)[0])
     v1, v2 = value(cfg), value(tight)  # v1: the finite-difference test's program
     assert np.isfinite(v1) and v2 == pytest.approx(v1, rel=1e-12)
 
@@ -214,6 +289,19 @@ def test_torque_excess_is_the_hinge_on_peak_torque():
     ({"scenario": "sim2", "tune": ["k4"], "integrator": {"memory_budget": -64.0}}, "memory_budget = -64.0 must be > 0"),
     ({"scenario": "sim2", "tune": ["k4"], "integrator": {"memory_budget": 0}}, "memory_budget = 0 must be > 0"),
     ({"scenario": "sim2", "tune": ["k4"], "integrator": {"memory_budget": "lots"}}, "memory_budget' must be a number"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"schedule": "step"}}, "'step' is not a schedule; choose from constant"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"schedule": 1}}, "'optimizer.schedule' must be a string"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"warmup": 20}}, r"warmup = 20 must be < optimizer.steps = 20"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"final_fraction": 0.0}}, r"final_fraction = 0.0 must be in \(0, 1\]"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"final_fraction": 1.5}}, r"final_fraction = 1.5 must be in \(0, 1\]"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"learning_rate": 0}}, "learning_rate must be > 0"),
+    ({"scenario": "sim2", "tune": ["k4"], "validation": {"decay": 1}}, "unknown key 'validation.decay'"),
+    ({"scenario": "sim2", "tune": ["k4"], "validation": {"n": 0}}, "validation.n must be ≥ 1"),
+    ({"scenario": "sim2", "tune": ["k4"], "validation": {"every": 1.5}}, "'validation.every' must be an integer"),
+    ({"scenario": "sim2", "tune": ["k4"], "validation": {"program": "evaluation", "horizon": 0}}, "validation.horizon = 0 must be > 0"),
+    ({"scenario": "sim2", "tune": ["k4"], "validation": {"horizon": 5.0}}, "validation.horizon is for program = \"evaluation\" only"),
+    ({"scenario": "sim2", "tune": ["k4"], "validation": {"program": "exact"}}, "validation.program = 'exact': choose from training"),
+    ({"scenario": "sim2", "tune": ["k4"], "validation": {"seed": 7}, "evaluation": {"seed": 7}}, "must not be the held-out set"),
 ])
 def test_bad_tune_files(raw, match):
     with pytest.raises(tune.TuneError, match=match):
