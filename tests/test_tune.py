@@ -322,4 +322,7 @@ def test_lemma3_penalty_refused_on_a_directed_graph(tmp_path):
 
 def test_example_file_loads():
     cfg = tune.load_config("experiments/tune/small.toml")
-    assert cfg.tune == ("k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2") and cfg.integrator.checkpoint
+    assert cfg.tune == ("k1", "k2", "k3", "alpha", "gamma1") and cfg.integrator.checkpoint
+    assert cfg.optimizer["schedule"] == "cosine" and cfg.validation["program"] == "training"
+    c43 = tune.load_config("experiments/tune/small_c43.toml")
+    assert c43.base.params.controller == "c43" and c43.tune == ("k1", "k2", "k3", "alpha")
