@@ -494,11 +494,14 @@ def test_scenario_keys(tmp_path):
             mrmjax.load_scenario(over | {"extends": "sim2"})
 
 
-def test_spatial_team_generic_field_is_finite(arm3):
-    """A 3-arm team of the 3-D arm with a 3-D leader through evaluate_generic:
-    nothing in the pipeline assumes a 2-D task."""
+def test_spatial_team_generic_field_is_finite():
+    """A 3-arm team of a 3-D arm with a 3-D leader through evaluate_generic:
+    nothing in the pipeline assumes a 2-D task. A DH arm of point masses, whose
+    program compiles in 6 s of CPU here against arm3.urdf's 15 s (the suite's
+    budget); arm3 itself is checked against Pinocchio and MuJoCo above."""
     from mrmjax._system import Gains, Params, evaluate_generic, initial_state
     n = 3
+    arm3 = from_dh([dict(alpha=np.pi / 2, d=0.4, mass=1.0), dict(a=0.5, mass=1.2), dict(a=0.35, mass=0.7)])
     ak, ad = arm3.nominal_params()
     lead = mrmjax.LeaderFunction(lambda t: jnp.array([0.5 + 0.1 * jnp.cos(t), 0.1 * jnp.sin(t), 0.6 + 0.05 * t]))
     gains = Gains(**{k: jnp.asarray(v) for k, v in mrmjax.load_scenario("sim2").config["gains"].items()
