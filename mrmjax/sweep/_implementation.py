@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mrmjax._config import is_int as _is_int, is_number as _is_num
-from mrmjax._sampled import FILTER_UPDATES, SIGNALS, Sampling
+from mrmjax._sampled import FILTER_UPDATES, NOISES, SIGNALS, Sampling
 from mrmjax.sweep._config import SweepError
 
 #: The drawn keys, in the order they take their uniforms; ``True``: whole numbers of samples.
@@ -193,7 +193,7 @@ def sampling_of(impl: dict, values: dict, n: int, dtype=jnp.float64) -> Sampling
     return Sampling(
         key=jax.random.PRNGKey(values[COLUMN.format("seed")]),
         **{k: None if get(k) is None else jnp.asarray(get(k), dtype)
-           for k in ("noise_q", "noise_dq", "noise_X", "noise_dX", "quantization_q")},
+           for k in (*NOISES, "quantization_q")},
         delay=None if delay is None else jnp.full((n, n), delay, jnp.int32),
         loss=None if loss is None else jnp.full((n, n), loss, dtype),
         leader_delay=None if lead is None else jnp.full((n,), lead, jnp.int32),
