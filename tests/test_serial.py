@@ -34,23 +34,31 @@ def rand(n, k=1, batch=4):
     return [jnp.asarray(rng.normal(size=(batch, n))) for _ in range(k)]
 
 
-_EVALS = {}
+#: Every model quantity a test compares, from the arm's own methods (``Mdot`` by jax.jacfwd).
+QUANTITIES = {
+    "M": lambda arm, q, qd, qdr, qddr, ak, ad: arm.inertia(q, ad),
+    "C": lambda arm, q, qd, qdr, qddr, ak, ad: arm.coriolis(q, qd, ad),
+    "Cs": lambda arm, q, qd, qdr, qddr, ak, ad: arm.christoffel(q, qd, ad),
+    "G": lambda arm, q, qd, qdr, qddr, ak, ad: arm.gravity_torque(q, ad),
+    "Mdot": lambda arm, q, qd, qdr, qddr, ak, ad: jax.jacfwd(arm.inertia)(q, ad) @ qd,
+    "Y": lambda arm, q, qd, qdr, qddr, ak, ad: arm.dynamic_regressor(q, qd, qdr, qddr),
+    "Ypi": lambda arm, q, qd, qdr, qddr, ak, ad: arm.full_regressor(q, qd, qdr, qddr),
+    "X": lambda arm, q, qd, qdr, qddr, ak, ad: arm.forward_kinematics(q, ak),
+    "J": lambda arm, q, qd, qdr, qddr, ak, ad: arm.jacobian(q, ak),
+    "Yk": lambda arm, q, qd, qdr, qddr, ak, ad: arm.kinematic_regressor(q, qd),
+    "p": lambda arm, q, qd, qdr, qddr, ak, ad: arm.tool_position(q, ak),
+}
 
 
-def evaluate(arm, q, qd, qdr, qddr, a_k=None, a_d=None):
-    """Every model quantity at a batch of arguments, one compiled program per arm
-    (eager evaluation would compile each primitive apart)."""
-    if arm not in _EVALS:
-        def f(q, qd, qdr, qddr, ak, ad):
-            return dict(M=arm.inertia(q, ad), C=arm.coriolis(q, qd, ad), Cs=arm.christoffel(q, qd, ad),
-                        G=arm.gravity_torque(q, ad), Mdot=jax.jacfwd(arm.inertia)(q, ad) @ qd,
-                        Y=arm.dynamic_regressor(q, qd, qdr, qddr), Ypi=arm.full_regressor(q, qd, qdr, qddr),
-                        X=arm.forward_kinematics(q, ak), J=arm.jacobian(q, ak), Yk=arm.kinematic_regressor(q, qd),
-                        p=arm.tool_position(q, ak))
-        _EVALS[arm] = jax.jit(jax.vmap(f, in_axes=(0, 0, 0, 0, None, None)))
+def evaluate(arm, q, qd, qdr, qddr, a_k=None, a_d=None, keys=tuple(QUANTITIES)):
+    """The model quantities ``keys`` at a batch of arguments, evaluated eagerly
+    (op by op, under ``vmap``): a serial arm's model is thousands of scalar
+    operations, which XLA takes 20-35 s of CPU to compile for a 3-DOF arm and
+    eager dispatch runs in 1-7 s, each primitive's kernel compiled once for the
+    whole module (docs/testing.md)."""
     ak0, ad0 = arm.nominal_params()
-    out = _EVALS[arm](q, qd, qdr, qddr, ak0 if a_k is None else a_k, ad0 if a_d is None else a_d)
-    return {k: np.asarray(v) for k, v in out.items()}
+    ak, ad = ak0 if a_k is None else a_k, ad0 if a_d is None else a_d
+    return {k: np.asarray(jax.vmap(lambda *x: QUANTITIES[k](arm, *x, ak, ad))(q, qd, qdr, qddr)) for k in keys}
 
 
 def rel(a, b):
@@ -97,7 +105,7 @@ def test_paper_arm_matches_closed_form_and_lagrangian(convention, gravity):
                     tau=ref.dynamic_regressor(q, qd, qdr, qddr) @ ad0)
 
     args = rand(2, 4)
-    got = evaluate(arm, *args)
+    got = evaluate(arm, *args, keys=("M", "G", "Cs", "X", "J", "Yk", "Y"))
     want = {k: np.asarray(v) for k, v in jax.jit(jax.vmap(closed))(*args).items()}
     assert rel(got["M"], want["ML"]) < 1e-13
     assert np.max(np.abs(got["G"] - want["GL"])) < 1e-12 * (1 + np.max(np.abs(want["GL"])))
@@ -159,7 +167,7 @@ def test_properties_1_and_2(name, request):
     arm = request.getfixturevalue(name)
     q, qd, qdr, qddr, xi = rand(arm.n_q, 5)
     ak_r = jnp.asarray(rng.normal(size=arm.n_k))
-    out = evaluate(arm, q, qd, qdr, qddr, a_k=ak_r)
+    out = evaluate(arm, q, qd, qdr, qddr, a_k=ak_r, keys=("Mdot", "C", "Y", "M", "G", "J", "Yk", "Ypi"))
     _, ad = arm.nominal_params()
     skew = out["Mdot"] - 2 * out["C"]
     assert np.max(np.abs(np.einsum("bi,bij,bj->b", xi, skew, xi))) < 1e-12 * np.max(np.abs(out["Mdot"]))
@@ -214,8 +222,8 @@ def test_against_pinocchio(name, file, tip, tool, gravity, request):
     pin_pi = np.concatenate([model.inertias[i].toDynamicParameters() for i in range(1, model.njoints)])
     assert rel(pi, _pin_order(pin_pi)) < 1e-12
     q, v, a, qr, qrr = (rng.normal(size=(4, arm.n_q)) for _ in range(5))
-    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, qr, qrr)))
-    tau = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)))["Ypi"] @ pi
+    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, qr, qrr)), keys=("M", "C", "G", "Ypi", "p"))
+    tau = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)), keys=("Ypi",))["Ypi"] @ pi
     worst = 0.0
     for b in range(4):
         pq = _pin_q(model, q[b])
@@ -250,7 +258,7 @@ def test_against_mujoco(name, file, tip, tool, gravity, request):
     d = mujoco.MjData(mj)
     _, ad = arm.nominal_params()
     q, v, a = (rng.normal(size=(4, arm.n_q)) for _ in range(3))
-    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)))
+    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)), keys=("M", "C", "G", "Y"))
     worst = 0.0
     for b in range(4):
         d.qpos[:], d.qvel[:], d.qacc[:] = q[b], v[b], a[b]
@@ -341,7 +349,7 @@ def test_armature_and_friction():
     pi = np.asarray(arm.pi_nominal)
     rigid = jnp.asarray(np.concatenate([pi[:20], np.zeros(4)]))  # the same links without rotors and friction
     args = rand(2, 4)
-    got, base = evaluate(arm, *args), evaluate(arm, *args, a_d=rigid)
+    got, base = evaluate(arm, *args, keys=("Y", "M", "C", "Cs")), evaluate(arm, *args, a_d=rigid, keys=("Y", "M"))
     q, qd, qdr, qddr = (np.asarray(x) for x in args)
     want = base["Y"] @ np.asarray(rigid) + np.array([0.05, 0.03]) * qddr + np.array([0.4, 0.2]) * qdr
     assert rel(got["Y"] @ pi, want) < 1e-12
@@ -529,7 +537,7 @@ def test_mjcf_against_mujoco():
     mj = mujoco.MjModel.from_xml_path(str(DATA / "arm3.xml"))
     d = mujoco.MjData(mj)
     q, v, a = (rng.normal(size=(3, 3)) for _ in range(3))
-    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)))
+    out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, v, a)), keys=("M", "C", "G", "Y"))
     _, ad = arm.nominal_params()
     for b in range(3):
         d.qpos[:], d.qvel[:], d.qacc[:] = q[b], v[b], a[b]

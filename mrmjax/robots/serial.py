@@ -33,6 +33,7 @@ one set of functions serves every arm:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Sequence
 
 import jax
@@ -650,17 +651,21 @@ def _base_map_matrix(rows, pi_names, where) -> np.ndarray:
 # -- base parameters ------------------------------------------------------------------
 def stacked_regressor(arm: SerialArm, n_samples: int = 200, seed: int = 0) -> np.ndarray:
     """``Y_π`` at ``n_samples`` random ``(q, q̇, q̇_r, q̈_r)``, stacked ((n_samples·n_q) × n_π)."""
+    return _stacked(arm, n_samples, seed).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _stacked(arm, n_samples, seed):
+    # Eager (op by op under vmap), not jitted: the regressor of a 3-DOF arm is
+    # thousands of scalar operations, which XLA compiles in 6-8 s of CPU; eager
+    # dispatch evaluates the 200 samples in 1-2 s (measured for
+    # tests/data/arm3.urdf: from_urdf 8.4 s -> 1.9 s). Memoised per equal
+    # (hashable) description, as the jitted program was.
     rng = np.random.default_rng(seed)
     q = rng.uniform(-np.pi, np.pi, (n_samples, arm.n_q))
     rest = [rng.normal(size=(n_samples, arm.n_q)) for _ in range(3)]
-    y = _stacked(arm, jnp.asarray(q), *(jnp.asarray(r) for r in rest))
+    y = jax.vmap(arm.full_regressor)(jnp.asarray(q), *(jnp.asarray(r) for r in rest))
     return np.asarray(y).reshape(-1, arm.n_pi)
-
-
-@jax.jit(static_argnums=0)
-def _stacked(arm, q, qd, qd_r, qdd_r):
-    # Module level, so an equal description (a hashable arm) reuses the compiled program.
-    return jax.vmap(arm.full_regressor)(q, qd, qd_r, qdd_r)
 
 
 def pivoted_qr(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
