@@ -3,6 +3,13 @@
 #   make test        (same set-up, then the whole test suite)
 PYTHON ?= python3
 VENV := .venv
+# Python's bytecode cache, which a host may switch off (this one sets
+# PYTHONDONTWRITEBYTECODE=1): without it every process compiles the source of
+# everything it imports (jax, numpy, scipy, matplotlib: 6.4 s of CPU against
+# 2.8 s with the cache, measured), and the suite starts some 20 of them.
+# Written to .pycache/ in the checkout (ignored by git); delete it at will.
+export PYTHONDONTWRITEBYTECODE :=
+export PYTHONPYCACHEPREFIX := $(CURDIR)/.pycache
 BIN := $(VENV)/bin
 OUT ?= out/reproduce
 
@@ -37,4 +44,4 @@ bench-quick: $(BIN)/.installed
 	$(BIN)/python benchmarks/quick.py
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out .pycache .jax_cache
