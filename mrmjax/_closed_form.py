@@ -24,7 +24,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from mrmjax._controller import saturate
+from mrmjax import _c29_adjoint as adjoint
 from mrmjax._integrate import fusion_barrier  # noqa: F401  (re-exported: the barrier the hot path relies on)
 from mrmjax._observer import frozen_sign, switching_rates
 from mrmjax._system import Aux, Params, StateField, System
@@ -120,6 +120,7 @@ class ColumnField:
     params: Params
     batch_minor: bool = False
     batch_params: bool = False
+    hand_vjp: bool = False
 
     def to_y(self, state):
         y = unpack(state)
@@ -129,7 +130,7 @@ class ColumnField:
         return pack({k: jnp.moveaxis(v, -1, 0) for k, v in y.items()} if self.batch_minor else y, like)
 
     def rates(self, y, t, signs=None):
-        return c29_rates(self.params, y, t, self.batch_params, signs)
+        return c29_rates(self.params, y, t, self.batch_params, signs, hand_vjp=self.hand_vjp)
 
     def switching(self, y, dy, t):
         return c29_switching(self.params, y, dy, t, self.batch_params)
@@ -142,15 +143,23 @@ class ColumnField:
         return y["q", 0].shape
 
 
+#: Whether the batched fixed-step field (what :func:`mrmjax.rollout_batch` and
+#: the tuner's gradient integrate) takes :mod:`mrmjax._c29_adjoint`'s
+#: hand-written VJP; the one-team and adaptive fields keep JAX's (they are
+#: also differentiated in forward mode). ``benchmarks/hand_vjp_ab.py`` measures
+#: the choice.
+HAND_VJP = False
+
+
 def c29_system(params):
     """The :class:`~mrmjax._system.System` of controller (29) on planar arms:
     :func:`c29_field` on the State (adaptive steps), columns for fixed steps,
     batch-minor columns for a batch."""
     return System(state=StateField(params, c29_field), fixed=ColumnField(params),
-                  batched=lambda batch_params: ColumnField(params, True, batch_params))
+                  batched=lambda batch_params: ColumnField(params, True, batch_params, HAND_VJP))
 
 
-def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readings=None):
+def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readings=None, hand_vjp: bool = False):
     """``(dy/dt, aux)`` on columns ``y`` (:func:`unpack`).
 
     Each column is ``(N,)`` for one team, or ``(N, B)`` for a batch of ``B``
@@ -166,7 +175,10 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readin
     the observer's ``sgn`` held per task-space component where not NaN.
     ``readings`` (one team, no batch): a sampled controller's sensed ``X, Ẋ``
     and received neighbour sums (:class:`~mrmjax._system.Readings`) in place
-    of those computed from ``y``.
+    of those computed from ``y``. ``hand_vjp``: the element-wise controller
+    and plant under their hand-written reverse-mode derivative
+    (:func:`mrmjax._c29_adjoint.control_and_plant_hand_vjp`; no ``jax.jvp``
+    through it), else under JAX's.
     """
     g = params.gains
     gravity = params.robot.gravity
@@ -213,79 +225,15 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readin
     de1, de2 = hcons("Xd", 0, xdot, xd0), hcons("Xd", 1, ydot, yd0)
     e1, e2, de1, de2, xdot, ydot = bar(e1, e2, de1, de2, xdot, ydot)
 
-    # Kinematic adaptation (30): dâk/dt = -Γ2 Y_kᵀ (Y_k âk - Ẋ), Y_k of Eq. (6).
-    y11, y12, y21, y22 = -s1 * qd1, -s12 * w12, c1 * qd1, c12 * w12
-    r1 = y11 * ak1 + y12 * ak2 - xdot
-    r2 = y21 * ak1 + y22 * ak2 - ydot
-    dak1 = -g.gamma2 * (y11 * r1 + y21 * r2)
-    dak2 = -g.gamma2 * (y12 * r1 + y22 * r2)
-
-    # Estimated Jacobian Ĵ = J(q; âk) and its derivative along (q̇, dâk/dt).
-    j11, j12 = -ak1 * s1 - ak2 * s12, -ak2 * s12
-    j21, j22 = ak1 * c1 + ak2 * c12, ak2 * c12
-    dj12 = -dak2 * s12 - ak2 * c12 * w12
-    dj22 = dak2 * c12 - ak2 * s12 * w12
-    dj11 = -dak1 * s1 - ak1 * c1 * qd1 + dj12
-    dj21 = dak1 * c1 - ak1 * s1 * qd1 + dj22
-
-    # Singularity-robust inverse (spec section 6) Ĵᵀ S⁻¹, S = Ĵ Ĵᵀ + μ² I, and dS/dt.
-    sa, sb, sc = j11 * j11 + j12 * j12, j11 * j21 + j12 * j22, j21 * j21 + j22 * j22
-    dsa = 2 * (j11 * dj11 + j12 * dj12)
-    dsb = dj11 * j21 + j11 * dj21 + dj12 * j22 + j12 * dj22
-    dsc = 2 * (j21 * dj21 + j22 * dj22)
-    # det S0 = (det Ĵ)², from det Ĵ itself: exact 0 where the columns are
-    # parallel, where the Gram determinant leaves round-off of ‖Ĵ‖⁴.
-    dj = j11 * j22 - j12 * j21
-    w2 = dj * dj
-    dw2 = 2 * dj * (dj11 * j22 + j11 * dj22 - dj12 * j21 - j12 * dj21)
-    w0sq = params.w0 * params.w0
-    damped = w2 < w0sq
-    mu2 = jnp.where(damped, params.mu0**2 * (1.0 - w2 / w0sq), 0.0)
-    dmu2 = jnp.where(damped, -(params.mu0**2) / w0sq * dw2, 0.0)
-    ma, mc, dma, dmc = sa + mu2, sc + mu2, dsa + dmu2, dsc + dmu2
-    det = ma * mc - sb * sb
-    ddet = dma * mc + ma * dmc - 2 * sb * dsb
-    ia, ib, ic = mc / det, -sb / det, ma / det  # S⁻¹ = [[ia, ib], [ib, ic]]
-    dia, dib, dic = (dmc - ia * ddet) / det, (-dsb - ib * ddet) / det, (dma - ic * ddet) / det
-    ia, ib, ic, dia, dib, dic, w2 = bar(ia, ib, ic, dia, dib, dic, w2)
-
-    # q̇_r = Ĵᵀ S⁻¹ u, u = v̂ - k4 e (26); q̈_r its exact time derivative (27).
-    u1, u2 = v1 - g.k4 * e1, v2 - g.k4 * e2
-    du1, du2 = dv1 - g.k4 * de1, dv2 - g.k4 * de2
-    g1, g2 = ia * u1 + ib * u2, ib * u1 + ic * u2
-    dg1 = dia * u1 + dib * u2 + ia * du1 + ib * du2
-    dg2 = dib * u1 + dic * u2 + ib * du1 + ic * du2
-    qr1, qr2 = j11 * g1 + j21 * g2, j12 * g1 + j22 * g2
-    qrr1 = dj11 * g1 + dj21 * g2 + j11 * dg1 + j21 * dg2
-    qrr2 = dj12 * g1 + dj22 * g2 + j12 * dg1 + j22 * dg2
-    qr1, qr2, qrr1, qrr2 = bar(qr1, qr2, qrr1, qrr2)
-
-    # Torque (29) and dynamic adaptation (30), Y_d of Eq. (3).
-    rr1, rr2 = qd1 - qr1, qd2 - qr2  # (28)
-    yd = [[qrr1, c2 * (2 * qrr1 + qrr2) - s2 * (qd2 * qr1 + w12 * qr2), qrr2],
-          [None, c2 * qrr1 + s2 * qd1 * qr1, qrr1 + qrr2]]
-    if gravity:
-        yd[0] += [c1, c12]
-        yd[1] += [None, c12]
-    dot = lambda row: sum(yi * ai for yi, ai in zip(row, ad) if yi is not None)
-    tau1 = dot(yd[0]) - g.alpha * rr1
-    tau2 = dot(yd[1]) - g.alpha * rr2
-    dad = [-g.gamma1 * ((ya * rr1 if ya is not None else 0.0) + (yb * rr2 if yb is not None else 0.0))
-           for ya, yb in zip(yd[0], yd[1])]
-
-    # Plant (1) with the true parameters: q̈ = M⁻¹ (τ - C q̇ - G), Cramer's rule,
-    # τ clipped to the torque limits if any (spec section 10).
+    # Controller (29)/(30) and the plant (1), element-wise (:mod:`mrmjax._c29_adjoint`).
     lim = params.tau_max
-    tau1a, tau2a = (tau1, tau2) if lim is None else (saturate(tau1, col(lim, 0)), saturate(tau2, col(lim, 1)))
-    m11, m12, m22 = th[0] + 2 * th[1] * c2, th[2] + th[1] * c2, th[2]
-    h = th[1] * s2
-    f1 = tau1a + h * qd2 * qd1 + h * w12 * qd2
-    f2 = tau2a - h * qd1 * qd1
-    if gravity:
-        f1 = f1 - (th[3] * c1 + th[4] * c12)
-        f2 = f2 - th[4] * c12
-    dm = m11 * m22 - m12 * m12
-    qdd1, qdd2 = (m22 * f1 - m12 * f2) / dm, (m11 * f2 - m12 * f1) / dm
+    x = dict(s1=s1, c1=c1, s2=s2, c2=c2, s12=s12, c12=c12, qd1=qd1, qd2=qd2, v1=v1, v2=v2, dv1=dv1, dv2=dv2,
+             ak1=ak1, ak2=ak2, e1=e1, e2=e2, de1=de1, de2=de2, xdot=xdot, ydot=ydot, k4=g.k4, alpha=g.alpha,
+             gamma1=g.gamma1, gamma2=g.gamma2, w0=params.w0, mu0=params.mu0)
+    law = adjoint.control_and_plant_hand_vjp if hand_vjp else adjoint.control_and_plant
+    o, dad = law(x, tuple(ad[:5 if gravity else 3]), tuple(th[:5 if gravity else 3]), None if lim is None else (col(lim, 0), col(lim, 1)),
+                 t_bar)
+    qdd1, qdd2, dak1, dak2, tau1, tau2, w2 = (o[k] for k in ("qdd1", "qdd2", "dak1", "dak2", "tau1", "tau2", "w2"))
 
     dy = {("q", 0): qd1, ("q", 1): qd2, ("qd", 0): qdd1, ("qd", 1): qdd2, ("vhat", 0): dv1, ("vhat", 1): dv2,
           ("xi", 0): dxi1, ("xi", 1): dxi2, ("ahat_k", 0): dak1, ("ahat_k", 1): dak2}

@@ -58,7 +58,7 @@ def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple
     w2 = dj * dj if n_x == n_q else _det_entries(jjt)  # square: det(Ĵ)², no cancellation near a singularity
     mu2 = mu0**2 * jnp.maximum(0.0, 1.0 - w2 / w0**2)
     a = [[jjt[r][c] + mu2 if r == c else jjt[r][c] for c in range(n_x)] for r in range(n_x)]
-    y = solve_spd_entries(a, [x[i] for i in range(n_x)])
+    y = (solve_spd_reusing_factors if SOLVE_RULE else solve_spd_entries)(a, [x[i] for i in range(n_x)])
     out = jnp.stack([_sum([rows[c][i] * y[c] for c in range(n_x)]) for i in range(n_q)])
     return out, jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
 
@@ -83,10 +83,16 @@ def _sum(xs: list):
 def solve_spd_entries(m: list, b: list) -> list:
     """``m⁻¹ b`` for a small symmetric positive definite ``m`` given as lists of
     entries (``b`` a list): ``m = L D Lᵀ`` without pivoting, then the two
-    triangular solves; entries may be Python floats (:mod:`mrmjax.robots._scalar`)."""
+    triangular solves; entries may be Python floats (:mod:`mrmjax.robots._scalar`).
+    Only the lower triangle of ``m`` is read."""
+    return _substitute(*_ldl(m), b)
+
+
+def _ldl(m: list) -> tuple[list, list]:
+    """``(L, 1/D)`` of ``m = L D Lᵀ`` (lists of entries, the lower triangle read)."""
     from mrmjax.robots import _scalar as S
 
-    n = len(b)
+    n = len(m)
     low, d, inv_d = [[0.0] * n for _ in range(n)], [0.0] * n, [0.0] * n
     for j in range(n):
         d[j] = S.sub(m[j][j], S.add(*(S.mul(S.mul(low[j][k], low[j][k]), d[k]) for k in range(j))))
@@ -94,6 +100,14 @@ def solve_spd_entries(m: list, b: list) -> list:
         for i in range(j + 1, n):
             s = S.sub(m[i][j], S.add(*(S.mul(S.mul(low[i][k], low[j][k]), d[k]) for k in range(j))))
             low[i][j] = S.mul(s, inv_d[j])
+    return low, inv_d
+
+
+def _substitute(low: list, inv_d: list, b: list) -> list:
+    """``(L D Lᵀ)⁻¹ b`` from :func:`_ldl`'s factors: the two triangular solves."""
+    from mrmjax.robots import _scalar as S
+
+    n = len(b)
     y = []
     for i in range(n):
         y.append(S.sub(b[i], S.add(*(S.mul(low[i][k], y[k]) for k in range(i)))))
@@ -101,6 +115,34 @@ def solve_spd_entries(m: list, b: list) -> list:
     for i in reversed(range(n)):
         x[i] = S.sub(S.mul(y[i], inv_d[i]), S.add(*(S.mul(low[k][i], x[k]) for k in range(i + 1, n))))
     return x
+
+
+@jax.custom_jvp
+def solve_spd_reusing_factors(m: list, b: list) -> list:
+    """:func:`solve_spd_entries` on array entries, differentiated by the rule
+    ``d(m⁻¹ b) = m⁻¹ (db − dm · m⁻¹ b)`` with the forward's factors, instead of
+    through the factorisation (issue 14 item 3). A ``custom_jvp`` and not a
+    ``custom_vjp``: the generic controller (29) takes ``jax.jvp`` through
+    :func:`sr_solve` for ``q̈_r``; reverse mode transposes the rule (its
+    cotangents are ``b̄ = m⁻¹ x̄``, ``m̄ = −b̄ xᵀ``, through the same factors)."""
+    return solve_spd_entries(m, b)
+
+
+@solve_spd_reusing_factors.defjvp
+def _solve_spd_jvp(primals, tangents):
+    (m, b), (dm, db) = primals, tangents
+    low, inv_d = _ldl(m)
+    x = _substitute(low, inv_d, b)
+    n = len(b)
+    dm_sym = lambda i, j: dm[max(i, j)][min(i, j)]  # the value reads the lower triangle only
+    rhs = [_sum([db[i]] + [-(dm_sym(i, j) * x[j]) for j in range(n)]) for i in range(n)]
+    return x, _substitute(low, inv_d, rhs)
+
+
+#: Whether :func:`sr_solve` solves through :func:`solve_spd_reusing_factors`
+#: (its derivative by the solve's rule) or :func:`solve_spd_entries` (JAX's
+#: derivative of the factorisation); ``benchmarks/hand_vjp_ab.py`` measures it.
+SOLVE_RULE = False
 
 
 @jax.custom_jvp
