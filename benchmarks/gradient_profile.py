@@ -121,7 +121,11 @@ def rollout_section(batch: int, horizon: float, budgets: list[float], rounds: in
     plain = cost_for(mrmjax.RK4(dt=1e-3))
     sub = lambda th, params, states: plain(params.gains.replace(**th), params, states)
     theta = {k: getattr(params.gains, k) for k in tuned}
-    jf, c_jf = compiled(jax.jacfwd(sub), theta, params, states)
+    hand, cf.HAND_VJP = cf.HAND_VJP, False  # the hand-written VJP has no forward mode
+    try:
+        jf, c_jf = compiled(jax.jacfwd(sub), theta, params, states)
+    finally:
+        cf.HAND_VJP = hand
     gf, gr = jf(theta, params, states), first(*args)  # forward against reverse mode (three levels)
     name = f"forward mode (jacfwd, {len(tuned)} tangents)"
     calls[name] = lambda: jf(theta, params, states)

@@ -27,6 +27,11 @@ import jax.numpy as jnp
 
 from mrmjax._integrate import fusion_barrier
 
+#: Whether the backward pass materialises its cotangents of ``q̇_r, q̈_r``,
+#: of ``S⁻¹`` and its rate, and of ``Ĵ`` and its rate (fusion barriers, as the
+#: forward's); ``benchmarks/hand_vjp_ab.py`` measures it.
+BACKWARD_BARRIERS = True
+
 #: The inputs of :func:`control_and_plant` that are columns (the agents, and the batch if any).
 COLUMNS = ("s1", "c1", "s2", "c2", "s12", "c12", "qd1", "qd2", "v1", "v2", "dv1", "dv2", "ak1", "ak2",
            "e1", "e2", "de1", "de2", "xdot", "ydot")
@@ -150,6 +155,7 @@ def _sum_to(a, like):
 def _backward(x, ad, th, lim, t_bar, res, row0, row1, ct):
     (o, dad_bar) = ct
     r = res
+    bar = (lambda *xs: fusion_barrier(t_bar, xs)) if BACKWARD_BARRIERS else (lambda *xs: xs)
     gravity = len(th) == 5
     k4, alpha, gamma1, gamma2 = (x[k] for k in ("k4", "alpha", "gamma1", "gamma2"))
     qd1, qd2, s1, c1, s2, c2, s12, c12 = (x[k] for k in ("qd1", "qd2", "s1", "c1", "s2", "c2", "s12", "c12"))
@@ -207,6 +213,7 @@ def _backward(x, ad, th, lim, t_bar, res, row0, row1, ct):
     if gravity:
         c1b = c1b + R0[3]
         c12b = c12b + R0[4] + R1[4]
+    qr1b, qr2b, qrr1b, qrr2b = bar(qr1b, qr2b, qrr1b, qrr2b)
 
     # q̇_r, q̈_r.
     g1, g2, dg1, dg2 = r["g1"], r["g2"], r["dg1"], r["dg2"]
@@ -230,6 +237,7 @@ def _backward(x, ad, th, lim, t_bar, res, row0, row1, ct):
     u1b = ia * G1 + ib * G2 + dia * DG1 + dib * DG2
     u2b = ib * G1 + ic * G2 + dib * DG1 + dic * DG2
     du1b, du2b = ia * DG1 + ib * DG2, ib * DG1 + ic * DG2
+    IA, IB, IC, DIA, DIB, DIC = bar(IA, IB, IC, DIA, DIB, DIC)
     e1, e2, de1, de2 = x["e1"], x["e2"], x["de1"], x["de2"]
     k4b = -(e1 * u1b + e2 * u2b + de1 * du1b + de2 * du2b)
 
@@ -266,6 +274,7 @@ def _backward(x, ad, th, lim, t_bar, res, row0, row1, ct):
     DJ22 = DJ22 + j11 * KK + 2 * j22 * DSC + j12 * DSB
     DJ12 = DJ12 - j21 * KK + 2 * j12 * DSA + j22 * DSB
     DJ21 = DJ21 - j12 * KK + 2 * j21 * DSC + j11 * DSB
+    J11, J12, J21, J22, DJ11, DJ12, DJ21, DJ22 = bar(J11, J12, J21, J22, DJ11, DJ12, DJ21, DJ22)
 
     # dĴ/dt, then Ĵ.
     dak1, dak2 = r["dak1"], r["dak2"]

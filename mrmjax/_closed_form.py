@@ -145,10 +145,13 @@ class ColumnField:
 
 #: Whether the batched fixed-step field (what :func:`mrmjax.rollout_batch` and
 #: the tuner's gradient integrate) takes :mod:`mrmjax._c29_adjoint`'s
-#: hand-written VJP; the one-team and adaptive fields keep JAX's (they are
-#: also differentiated in forward mode). ``benchmarks/hand_vjp_ab.py`` measures
-#: the choice.
-HAND_VJP = False
+#: hand-written VJP: the whole gradient 3.6× the forward instead of 5.5× at
+#: batch 64, 9.9× instead of 11.3× at 16 (``benchmarks/hand_vjp_ab.py``,
+#: ``benchmarks/RESULTS.md``). It has no forward mode: ``jax.jvp`` or
+#: ``jax.jacfwd`` through such a rollout needs ``HAND_VJP = False``. The
+#: one-team and adaptive fields keep JAX's derivative (the adaptive step's
+#: stiffness estimate takes ``jax.jvp`` of the field).
+HAND_VJP = True
 
 
 def c29_system(params):

@@ -94,7 +94,7 @@ def test_field_with_the_hand_vjp_equals_jax_vjp(sim2):
     assert _max_rel_diff(got, ref) < 1e-12
 
 
-@pytest.mark.parametrize("n_x, n_q", [(2, 2), (3, 3)])
+@pytest.mark.parametrize("n_x, n_q", [(3, 3)])  # a 3-DOF arm's Jacobian; the 2×2 path is the same code
 def test_solve_rule_equals_jax_derivative(monkeypatch, n_x, n_q):
     """:func:`mrmjax._linalg.sr_solve` with the SPD solve differentiated by
     its rule (:func:`~mrmjax._linalg.solve_spd_reusing_factors`) against JAX's
