@@ -13,24 +13,18 @@ trigonometry stay with ``c29_rates`` and its automatic derivative.
 ``jax.custom_vjp``: its backward pass is the adjoint of the 2×2 algebra
 written out (``Ĵ``'s cotangent gathered from every product it enters; the
 solve's cotangents ``f̄ = M⁻¹ q̈̄``, ``M̄ = −f̄ q̈ᵀ``; each gain's cotangent
-summed over the agents and the batch once per call). It has no forward-mode
+summed over the agents and the batch once per call; fusion barriers where
+the backward pass shares a cotangent among many consumers). It has no forward-mode
 rule (``custom_vjp``), so it serves only the batched fixed-step field
 (:class:`mrmjax._closed_form.ColumnField` with ``hand_vjp``), never a ``jax.jvp``.
 """
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 
 from mrmjax._integrate import fusion_barrier
-
-#: Whether the backward pass materialises its cotangents of ``q̇_r, q̈_r``,
-#: of ``S⁻¹`` and its rate, and of ``Ĵ`` and its rate (fusion barriers, as the
-#: forward's); ``benchmarks/hand_vjp_ab.py`` measures it.
-BACKWARD_BARRIERS = True
 
 #: The inputs of :func:`control_and_plant` that are columns (the agents, and the batch if any).
 COLUMNS = ("s1", "c1", "s2", "c2", "s12", "c12", "qd1", "qd2", "v1", "v2", "dv1", "dv2", "ak1", "ak2",
@@ -155,7 +149,10 @@ def _sum_to(a, like):
 def _backward(x, ad, th, lim, t_bar, res, row0, row1, ct):
     (o, dad_bar) = ct
     r = res
-    bar = (lambda *xs: fusion_barrier(t_bar, xs)) if BACKWARD_BARRIERS else (lambda *xs: xs)
+    # Fusion barriers (as the forward's) at the cotangents of q̇_r and q̈_r, of S⁻¹ and
+    # its rate, and of Ĵ and its rate: without them XLA's CPU fusion recomputes
+    # them in every consumer (measured: the whole gradient 5.1x the forward, not 3.6x).
+    bar = lambda *xs: fusion_barrier(t_bar, xs)
     gravity = len(th) == 5
     k4, alpha, gamma1, gamma2 = (x[k] for k in ("k4", "alpha", "gamma1", "gamma2"))
     qd1, qd2, s1, c1, s2, c2, s12, c12 = (x[k] for k in ("qd1", "qd2", "s1", "c1", "s2", "c2", "s12", "c12"))

@@ -234,8 +234,8 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readin
              ak1=ak1, ak2=ak2, e1=e1, e2=e2, de1=de1, de2=de2, xdot=xdot, ydot=ydot, k4=g.k4, alpha=g.alpha,
              gamma1=g.gamma1, gamma2=g.gamma2, w0=params.w0, mu0=params.mu0)
     law = adjoint.control_and_plant_hand_vjp if hand_vjp else adjoint.control_and_plant
-    o, dad = law(x, tuple(ad[:5 if gravity else 3]), tuple(th[:5 if gravity else 3]), None if lim is None else (col(lim, 0), col(lim, 1)),
-                 t_bar)
+    n_d = 5 if gravity else 3
+    o, dad = law(x, tuple(ad[:n_d]), tuple(th[:n_d]), None if lim is None else (col(lim, 0), col(lim, 1)), t_bar)
     qdd1, qdd2, dak1, dak2, tau1, tau2, w2 = (o[k] for k in ("qdd1", "qdd2", "dak1", "dak2", "tau1", "tau2", "w2"))
 
     dy = {("q", 0): qd1, ("q", 1): qd2, ("qd", 0): qdd1, ("qd", 1): qdd2, ("vhat", 0): dv1, ("vhat", 1): dv2,
