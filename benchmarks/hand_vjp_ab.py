@@ -8,10 +8,7 @@ step and for the whole gradient, interleaved rounds, CPU seconds.
 a scan of ``K`` steps: the forward, and a rematerialised step's recompute +
 VJP (what each step costs in the backward pass) under each derivative, with
 XLA's kernel counts. ``rollout``: ``make bench-quick``'s gradient (1 s,
-``memory_budget = 256``) under each, over the forward rollout. ``generic``:
-the same gradient for controller (43) (the generic field), the SPD solve of
-the singularity-robust inverse differentiated by its rule against through
-its factorisation.
+``memory_budget = 256``) under each, over the forward rollout.
 """
 
 from __future__ import annotations
@@ -70,12 +67,10 @@ def step_section(batch: int, k_steps: int, rounds: int) -> dict:
                 kernels={k: kernel_counts(c) for k, (c, _) in progs.items()})
 
 
-def rollout_section(batch: int, horizon: float, rounds: int, budget: float = 256.0, controller: str = "c29") -> dict:
-    """The gradient under JAX's derivative against the hand-written one: for
-    ``c29`` the closed form's VJP (:data:`mrmjax._closed_form.HAND_VJP`), for
-    ``c43`` (the generic field) the SPD solve's rule (:data:`mrmjax._linalg.SOLVE_RULE`)."""
-    from mrmjax import _linalg
-
+def rollout_section(batch: int, horizon: float, rounds: int, budget: float = 256.0) -> dict:
+    """The gradient under JAX's derivative against the closed form's
+    hand-written VJP (:data:`mrmjax._closed_form.HAND_VJP`)."""
+    controller = "c29"
     params, s = warm_state(4, controller, jnp.float64)
     states = perturbed(s, batch)
     args = (params.gains, params, states)
@@ -87,7 +82,7 @@ def rollout_section(batch: int, horizon: float, rounds: int, budget: float = 256
             return jnp.mean(jnp.square(sol.ys))
         return cost
 
-    module, flag = (cf, "HAND_VJP") if controller == "c29" else (_linalg, "SOLVE_RULE")
+    module, flag = cf, "HAND_VJP"
     default = getattr(module, flag)
     progs, comp = {"forward": compiled(cost_for(mrmjax.RK4(dt=1e-3)), *args)[0]}, {}
     try:
@@ -111,7 +106,7 @@ def main(argv=None) -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--k-steps", type=int, default=200)
     ap.add_argument("--horizon", type=float, default=1.0)
-    ap.add_argument("--sections", default="step,rollout", help="step, rollout (c29), generic (c43, the SPD solve's rule)")
+    ap.add_argument("--sections", default="step,rollout", help="step, rollout")
     args = ap.parse_args(argv)
     print("load", os.getloadavg(), flush=True)
     for b in args.batch:
@@ -123,11 +118,6 @@ def main(argv=None) -> None:
         if "rollout" in args.sections:
             r = rollout_section(b, args.horizon, args.rounds)
             print(f"rollout, batch {b}, {args.horizon:g} s: " + ", ".join(f"{k} {v:.2f}x" for k, v in r["over_forward"].items())
-                  + f"; compile {r['compile_cpu_s']}; max rel diff of the gains' gradient {r['max_rel_diff_gains']:.1e}",
-                  flush=True)
-        if "generic" in args.sections:
-            r = rollout_section(b, args.horizon, args.rounds, controller="c43")
-            print(f"generic c43, batch {b}, {args.horizon:g} s: " + ", ".join(f"{k} {v:.2f}x" for k, v in r["over_forward"].items())
                   + f"; compile {r['compile_cpu_s']}; max rel diff of the gains' gradient {r['max_rel_diff_gains']:.1e}",
                   flush=True)
     print("load", os.getloadavg(), flush=True)

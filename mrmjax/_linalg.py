@@ -58,7 +58,7 @@ def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple
     w2 = dj * dj if n_x == n_q else _det_entries(jjt)  # square: det(Ĵ)², no cancellation near a singularity
     mu2 = mu0**2 * jnp.maximum(0.0, 1.0 - w2 / w0**2)
     a = [[jjt[r][c] + mu2 if r == c else jjt[r][c] for c in range(n_x)] for r in range(n_x)]
-    y = (solve_spd_reusing_factors if SOLVE_RULE else solve_spd_entries)(a, [x[i] for i in range(n_x)])
+    y = solve_spd_entries(a, [x[i] for i in range(n_x)])
     out = jnp.stack([_sum([rows[c][i] * y[c] for c in range(n_x)]) for i in range(n_q)])
     return out, jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
 
@@ -115,34 +115,6 @@ def _substitute(low: list, inv_d: list, b: list) -> list:
     for i in reversed(range(n)):
         x[i] = S.sub(S.mul(y[i], inv_d[i]), S.add(*(S.mul(low[k][i], x[k]) for k in range(i + 1, n))))
     return x
-
-
-@jax.custom_jvp
-def solve_spd_reusing_factors(m: list, b: list) -> list:
-    """:func:`solve_spd_entries` on array entries, differentiated by the rule
-    ``d(m⁻¹ b) = m⁻¹ (db − dm · m⁻¹ b)`` with the forward's factors, instead of
-    through the factorisation (issue 14 item 3). A ``custom_jvp`` and not a
-    ``custom_vjp``: the generic controller (29) takes ``jax.jvp`` through
-    :func:`sr_solve` for ``q̈_r``; reverse mode transposes the rule (its
-    cotangents are ``b̄ = m⁻¹ x̄``, ``m̄ = −b̄ xᵀ``, through the same factors)."""
-    return solve_spd_entries(m, b)
-
-
-@solve_spd_reusing_factors.defjvp
-def _solve_spd_jvp(primals, tangents):
-    (m, b), (dm, db) = primals, tangents
-    low, inv_d = _ldl(m)
-    x = _substitute(low, inv_d, b)
-    n = len(b)
-    dm_sym = lambda i, j: dm[max(i, j)][min(i, j)]  # the value reads the lower triangle only
-    rhs = [_sum([db[i]] + [-(dm_sym(i, j) * x[j]) for j in range(n)]) for i in range(n)]
-    return x, _substitute(low, inv_d, rhs)
-
-
-#: Whether :func:`sr_solve` solves through :func:`solve_spd_reusing_factors`
-#: (its derivative by the solve's rule) or :func:`solve_spd_entries` (JAX's
-#: derivative of the factorisation); ``benchmarks/hand_vjp_ab.py`` measures it.
-SOLVE_RULE = False
 
 
 @jax.custom_jvp
