@@ -56,8 +56,8 @@ _N = NUM
 SCHEMA = {
     "scenario": STR, "horizon": _N, "save_every": _N, "tune": LIST, "sign_eps": _N,
     "integrator": {"dt": _N, "schedule": LIST, "memory_budget": _N},
-    "objective": {"ise": _N, "effort": _N, "terminal": _N, "itse": _N, "peak_torque": _N, "torque_excess": _N,
-                  "torque_limit": _N, "lemma3": _N},
+    "objective": {"ise": _N, "effort": _N, "terminal": _N, "itse": _N, "late_ise": _N, "late_start": _N,
+                  "peak_torque": _N, "torque_excess": _N, "torque_limit": _N, "lemma3": _N},
     "distribution": {"q": _N, "qd": _N, "vhat": _N, "ahat_k": _N, "ahat_d": _N},
     "optimizer": {"steps": INT, "batch": INT, "learning_rate": _N, "clip": _N, "seed": INT,
                   "schedule": STR, "warmup": INT, "final_fraction": _N},
@@ -67,8 +67,9 @@ SCHEMA = {
 DEFAULTS = {
     "horizon": 3.0, "save_every": 0.01, "sign_eps": 0.05,
     "integrator": {"dt": 1e-3, "schedule": [[1.0, 2.5e-5]], "memory_budget": 256.0},
-    "objective": {"ise": 1.0, "effort": 0.0, "terminal": 0.0, "itse": 0.0, "peak_torque": 0.0, "torque_excess": 0.0,
-                  "torque_limit": 0.0, "lemma3": 0.0},
+    # late_ise: the ISE over [late_start, horizon] only (the steady state, after the transient)
+    "objective": {"ise": 1.0, "effort": 0.0, "terminal": 0.0, "itse": 0.0, "late_ise": 0.0, "late_start": 0.0,
+                  "peak_torque": 0.0, "torque_excess": 0.0, "torque_limit": 0.0, "lemma3": 0.0},
     "distribution": {"q": 0.1, "qd": 0.2, "vhat": 0.5, "ahat_k": 0.1, "ahat_d": 0.3},
     "optimizer": {"steps": 20, "batch": 4, "learning_rate": 0.05, "clip": 1.0, "seed": 0,
                   "schedule": "constant", "warmup": 0, "final_fraction": 0.1},
@@ -170,6 +171,7 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
             raise TuneError(f"optimizer.{k} must be ≥ 1")
     if cfg["objective"]["torque_excess"] > 0 and cfg["objective"]["torque_limit"] <= 0:
         raise TuneError("objective.torque_excess needs objective.torque_limit > 0 (N·m): the peak |τ| it penalises above")
+    _check_late_window(cfg)
     if cfg["evaluation"]["n"] < 1:
         raise TuneError("evaluation.n must be ≥ 1")
     _check_schedule(cfg["optimizer"])
@@ -196,6 +198,21 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
                       sign_eps=float(cfg["sign_eps"]), integrator=integ, objective=cfg["objective"],
                       distribution=cfg["distribution"], optimizer=cfg["optimizer"], validation=val,
                       evaluation=cfg["evaluation"])
+
+
+def _check_late_window(cfg: dict) -> None:
+    """``late_ise`` needs a window ``[late_start, horizon]`` of at least one save
+    interval that starts on the save grid (the term is the trapezoid over the saved
+    samples from ``late_start`` on, no interpolation)."""
+    w, horizon, save = cfg["objective"], float(cfg["horizon"]), float(cfg["save_every"])
+    if w["late_ise"] > 0 and not 0 < w["late_start"] <= horizon - save:
+        raise TuneError(f"objective.late_ise needs 0 < objective.late_start ≤ horizon − save_every = {horizon - save:g} s "
+                        f"(late_start = {w['late_start']:g}): the start of the late window, in which the ISE is taken")
+    if w["late_ise"] > 0 and abs(w["late_start"] / save - round(w["late_start"] / save)) > 1e-9:
+        raise TuneError(f"objective.late_start = {w['late_start']:g} s must be a multiple of save_every = {save:g} s: "
+                        "the late window starts on a saved sample")
+    if w["late_ise"] == 0 and w["late_start"] > 0:
+        raise TuneError("objective.late_start is set but objective.late_ise = 0: give the late window's weight too")
 
 
 def _check_schedule(o: dict) -> None:
@@ -291,6 +308,14 @@ def observer_bound_sum(leader, k1, horizon: float, n_grid: int = 2001) -> jax.Ar
     return c1 + c2
 
 
+def late_window_ise(e2, save_every: float, late_start: float) -> jax.Array:
+    """The ``late_ise`` term per scenario: the trapezoid of the squared error
+    ``e2`` (``(batch, samples)``, saved every ``save_every`` s from 0) over
+    ``[late_start, end]``; ``late_start`` lies on the save grid (:func:`load_config`)."""
+    first = int(round(late_start / save_every))
+    return jnp.sum((e2[:, first + 1:] + e2[:, first:-1]) * 0.5, -1) * save_every
+
+
 def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0.01):
     """``loss(theta, states, keys=None) -> (loss, terms)`` over a batch of
     initial states (``keys``: :func:`draw_keys`, for a sampled controller)."""
@@ -309,6 +334,7 @@ def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0
             "effort": trap(sols.ys["tau2"]),
             "terminal": sols.ys["e2"][:, -1],
             "itse": trap(sols.ys["e2"] * ts),
+            "late_ise": late_window_ise(sols.ys["e2"], save_every, w["late_start"]),
             "peak_torque": peak,
         }
         if w["torque_limit"] > 0:

@@ -275,6 +275,22 @@ def test_torque_excess_is_the_hinge_on_peak_torque():
         assert peak > 1.0
         assert float(total) == pytest.approx(max(peak / limit - 1.0, 0.0) ** 2, rel=1e-12)
         assert float(total) == float(terms["torque_excess"])
+        assert float(terms["late_ise"]) == float(terms["ise"]) > 0  # late_start = 0: the window is the whole horizon
+
+
+def test_late_ise_is_the_ise_of_the_late_window():
+    """``late_ise`` (:func:`tune.late_window_ise`): the trapezoid of the squared
+    error over ``[late_start, end]`` only, against numpy's over the samples
+    picked by their times; ``late_start`` = 0 is the whole ISE. (Its wiring into
+    the loss: :func:`test_torque_excess_is_the_hinge_on_peak_torque`.)"""
+    rng = np.random.default_rng(3)
+    e2 = rng.uniform(0.1, 1.0, (2, 41))
+    ts = np.arange(41) * 0.05
+    for start in (0.0, 0.05, 1.2, 1.95):
+        late = ts >= start - 1e-12
+        want = np.trapezoid(e2[:, late], ts[late], axis=-1)
+        np.testing.assert_allclose(np.asarray(tune.late_window_ise(jnp.asarray(e2), 0.05, start)), want, rtol=1e-13)
+    assert float(tune.late_window_ise(jnp.asarray(e2), 0.05, 1.95)[0]) == pytest.approx(0.025 * (e2[0, -2] + e2[0, -1]))
 
 
 @pytest.mark.parametrize("raw, match", [
@@ -295,6 +311,12 @@ def test_torque_excess_is_the_hinge_on_peak_torque():
     ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"final_fraction": 0.0}}, r"final_fraction = 0.0 must be in \(0, 1\]"),
     ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"final_fraction": 1.5}}, r"final_fraction = 1.5 must be in \(0, 1\]"),
     ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"learning_rate": 0}}, "learning_rate must be > 0"),
+    ({"scenario": "sim2", "tune": ["k4"], "objective": {"late_ise": 1.0}}, r"late_ise needs 0 < objective.late_start"),
+    ({"scenario": "sim2", "tune": ["k4"], "objective": {"late_ise": 1.0, "late_start": 3.0}},
+     r"late_start ≤ horizon − save_every = 2.99 s \(late_start = 3\)"),
+    ({"scenario": "sim2", "tune": ["k4"], "objective": {"late_ise": 1.0, "late_start": 0.015}},
+     "late_start = 0.015 s must be a multiple of save_every = 0.01 s"),
+    ({"scenario": "sim2", "tune": ["k4"], "objective": {"late_start": 1.0}}, "late_start is set but objective.late_ise = 0"),
     ({"scenario": "sim2", "tune": ["k4"], "validation": {"decay": 1}}, "unknown key 'validation.decay'"),
     ({"scenario": "sim2", "tune": ["k4"], "validation": {"n": 0}}, "validation.n must be ≥ 1"),
     ({"scenario": "sim2", "tune": ["k4"], "validation": {"every": 1.5}}, "'validation.every' must be an integer"),
