@@ -349,7 +349,7 @@ def test_example_file_loads():
     c43 = tune.load_config("experiments/tune/small_c43.toml")
     assert c43.base.params.controller == "c43" and c43.tune == ("k1", "k2", "k3", "alpha")
     settle = tune.load_config("experiments/tune/settle_c29.toml")  # warm-started from small.toml's tuned gains
-    assert settle.tune == ("gamma2",) and float(settle.base.params.gains.alpha) == pytest.approx(164.561, rel=1e-5)
+    assert settle.tune == ("gamma2", "alpha") and float(settle.base.params.gains.alpha) == pytest.approx(164.561, rel=1e-5)
     assert settle.objective["late_ise"] > 0 and settle.objective["late_start"] == 5.0
 
 
