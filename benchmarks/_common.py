@@ -146,6 +146,17 @@ def error_save(params, state, t):
     return jnp.linalg.norm(x - x0, axis=-1)
 
 
+def tracking_cost(horizon: float, integrator):
+    """``cost(gains, params, states)``: the mean squared tracking error of a
+    batch rollout over ``horizon`` (samples every 50 ms), what the gradient
+    benchmarks differentiate."""
+    def cost(gains, params, states):
+        sol = mrmjax.rollout_batch(params.replace(gains=gains), states, horizon, save_every=0.05,
+                                   integrator=integrator, save=error_save)
+        return jnp.mean(jnp.square(sol.ys))
+    return cost
+
+
 def x_save(params, state, t):
     """Task-space positions (for accuracy checks)."""
     return mrmjax.measure(params, state)[0]

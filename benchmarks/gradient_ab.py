@@ -16,7 +16,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import mrmjax  # noqa: E402
-from _common import error_save, perturbed, warm_state  # noqa: E402
+from _common import perturbed, tracking_cost, warm_state  # noqa: E402
 from gradient_profile import compiled  # noqa: E402
 
 
@@ -25,12 +25,7 @@ def main(batch: int, horizon: float, rounds: int, budget: float = 256.0) -> None
     states = perturbed(s, batch)
     args = (params.gains, params, states)
 
-    def cost_for(integ):
-        def cost(gains, params, states):
-            sol = mrmjax.rollout_batch(params.replace(gains=gains), states, horizon, save_every=0.05, integrator=integ,
-                                       save=error_save)
-            return jnp.mean(jnp.square(sol.ys))
-        return cost
+    cost_for = lambda integ: tracking_cost(horizon, integ)
 
     progs = {"forward": compiled(cost_for(mrmjax.RK4(dt=1e-3)), *args)[0]}
     for name, kw in (("three levels", dict(checkpoint=True)),

@@ -41,7 +41,7 @@ import mrmjax  # noqa: E402
 from mrmjax import _closed_form as cf  # noqa: E402
 from mrmjax._integrate import fusion_barrier, rk4_step  # noqa: E402
 from mrmjax._rollout import checkpoint_schedule  # noqa: E402
-from _common import HERE, error_save, machine, perturbed, warm_state, write_json  # noqa: E402
+from _common import HERE, machine, perturbed, tracking_cost, warm_state, write_json  # noqa: E402
 
 #: The schedules compared: (name, RK4 keyword arguments). The budgets force
 #: the plan named (horizon 1 s, batch 64; ``plan`` in the output says which).
@@ -97,12 +97,7 @@ def rollout_section(batch: int, horizon: float, budgets: list[float], rounds: in
     schedules = list(SCHEDULES if plain else SCHEDULES[:1]) + [
         (f"memory_budget = {b:g} MiB", dict(checkpoint=True, memory_budget=b)) for b in budgets]
 
-    def cost_for(integ):
-        def cost(gains, params, states):
-            p = params.replace(gains=gains)
-            sol = mrmjax.rollout_batch(p, states, horizon, save_every=0.05, integrator=integ, save=error_save)
-            return jnp.mean(jnp.square(sol.ys))
-        return cost
+    cost_for = lambda integ: tracking_cost(horizon, integ)
 
     fwd, c_fwd = compiled(cost_for(mrmjax.RK4(dt=1e-3)), *args)
     calls, rows = {"forward": lambda: fwd(*args)}, {}

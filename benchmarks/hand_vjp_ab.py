@@ -26,7 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 import mrmjax  # noqa: E402
 from mrmjax import _closed_form as cf  # noqa: E402
 from mrmjax._integrate import fusion_barrier, rk4_step  # noqa: E402
-from _common import error_save, perturbed, warm_state  # noqa: E402
+from _common import perturbed, tracking_cost, warm_state  # noqa: E402
 from gradient_profile import compiled, cpu_times, kernel_counts  # noqa: E402
 
 
@@ -75,12 +75,7 @@ def rollout_section(batch: int, horizon: float, rounds: int, budget: float = 256
     states = perturbed(s, batch)
     args = (params.gains, params, states)
 
-    def cost_for(integ):
-        def cost(gains, params, states):
-            sol = mrmjax.rollout_batch(params.replace(gains=gains), states, horizon, save_every=0.05, integrator=integ,
-                                       save=error_save)
-            return jnp.mean(jnp.square(sol.ys))
-        return cost
+    cost_for = lambda integ: tracking_cost(horizon, integ)
 
     module, flag = cf, "HAND_VJP"
     default = getattr(module, flag)
