@@ -575,7 +575,17 @@ def _fragment(cfg: TuneConfig, gains: dict, out: pathlib.Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plots(out: pathlib.Path, history: list, paper: dict, tuned: dict, validation: list = ()) -> list[str]:
+def _base_label(cfg: TuneConfig) -> str:
+    """What the evaluation's ``paper`` entry holds: the gains of the base
+    scenario, which are the paper's for its own scenarios only (a tuning run
+    may start from another file, e.g. an earlier run's ``tuned.toml``)."""
+    if cfg.source in mrmjax.BUILTIN:  # the paper's four
+        return "paper gains"
+    return f"gains of {pathlib.Path(str(cfg.source)).stem}"
+
+
+def _plots(out: pathlib.Path, history: list, paper: dict, tuned: dict, validation: list = (),
+           base_label: str = "paper gains") -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -594,7 +604,7 @@ def _plots(out: pathlib.Path, history: list, paper: dict, tuned: dict, validatio
     fig.savefig(out / "loss.png", dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    for label, r in (("paper gains", paper), ("tuned gains", tuned)):
+    for label, r in ((base_label, paper), ("tuned gains", tuned)):
         ts, e = r["_trace"]
         ax.semilogy(ts, np.nanmedian(e, 0), label=f"{label} (median)")
         ax.fill_between(ts, np.nanmin(e, 0), np.nanmax(e, 0), alpha=0.2)
@@ -636,7 +646,7 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     print(f"evaluating on {ev['n']} held-out scenarios over {ev['horizon']:g} s ...", file=sys.stderr, flush=True)
     paper = evaluate_gains(cfg, cfg.base.params.gains.replace(), held, float(ev["horizon"]), keys)
     tuned = evaluate_gains(cfg, gains_from(res["theta"], cfg.base.params.gains), held, float(ev["horizon"]), keys)
-    figs = _plots(out, res["history"], paper, tuned, res["validation"])
+    figs = _plots(out, res["history"], paper, tuned, res["validation"], _base_label(cfg))
     strip = lambda r: {k: v for k, v in r.items() if not k.startswith("_")}
     report = {"paper": strip(paper), "tuned": strip(tuned),
               "paper_gains": {k: float(getattr(cfg.base.params.gains, k)) for k in cfg.tune},
@@ -663,7 +673,8 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     print(json.dumps({k: report[k] for k in ("paper_gains", "tuned_gains")}, indent=1))
     for k in ("ise_mean", "ise_max", "settle_time_median", "peak_torque_max", "nonfinite_fraction"):
         print(f"{k:>20}: paper {paper[k]}  tuned {tuned[k]}")
-    print(f"tuned gains: the best on validation, after {report['validation']['kept_after_steps']} of "
+    kept = "the best on validation" if res["best"] else "the last step's (validation off)"
+    print(f"tuned gains: {kept}, after {report['validation']['kept_after_steps']} of "
           f"{len(res['history'])} steps; {report['timing']['wall_s']:.0f} s wall, {report['timing']['cpu_s']:.0f} s CPU")
     print(f"wrote {out}/evaluation.json, tuned.toml, index.html, {', '.join(figs)}")
     return report
