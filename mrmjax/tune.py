@@ -581,7 +581,7 @@ def _base_label(cfg: TuneConfig) -> str:
     may start from another file, e.g. an earlier run's ``tuned.toml``)."""
     if cfg.source in mrmjax.BUILTIN:  # the paper's four
         return "paper gains"
-    return f"gains of {pathlib.Path(str(cfg.source)).stem}"
+    return f"base gains ({cfg.source})"
 
 
 def _plots(out: pathlib.Path, history: list, paper: dict, tuned: dict, validation: list = (),
