@@ -3,13 +3,13 @@
 #   make test        (same set-up, then the whole test suite)
 PYTHON ?= python3
 VENV := .venv
-# Python's bytecode cache, which a host may switch off (this one sets
-# PYTHONDONTWRITEBYTECODE=1): without it every process compiles the source of
-# everything it imports (jax, numpy, scipy, matplotlib: 6.4 s of CPU against
-# 2.8 s with the cache, measured), and the suite starts some 20 of them.
-# Written to .pycache/ in the checkout (ignored by git); delete it at will.
+# Python's bytecode cache, which a host may switch off (PYTHONDONTWRITEBYTECODE=1;
+# the machine this was measured on does): without it every process compiles the
+# source of everything it imports (jax, numpy, scipy, matplotlib: 6.4 s of CPU
+# against 2.8 s with the cache), and the suite starts some 20 of them. Written
+# to .pycache/ in the checkout (ignored by git) unless PYTHONPYCACHEPREFIX is set.
 export PYTHONDONTWRITEBYTECODE :=
-export PYTHONPYCACHEPREFIX := $(CURDIR)/.pycache
+export PYTHONPYCACHEPREFIX ?= $(CURDIR)/.pycache
 BIN := $(VENV)/bin
 OUT ?= out/reproduce
 

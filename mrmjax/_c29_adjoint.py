@@ -138,12 +138,12 @@ def _sum(xs):
 
 def _sum_to(a, like):
     """``a`` summed over the axes that broadcasting added to ``like``'s shape."""
-    shape = jnp.shape(like)
+    shape, dtype = jnp.shape(like), jnp.result_type(like)  # a cotangent takes its primal's dtype, as JAX's do
     if a.shape == shape:
-        return a
+        return a.astype(dtype)
     lead = a.ndim - len(shape)
     axes = tuple(range(lead)) + tuple(lead + i for i, n in enumerate(shape) if n == 1 and a.shape[lead + i] != 1)
-    return jnp.sum(a, axis=axes).reshape(shape)
+    return jnp.sum(a, axis=axes).reshape(shape).astype(dtype)
 
 
 def _backward(x, ad, th, lim, t_bar, res, row0, row1, ct):

@@ -150,7 +150,8 @@ class ColumnField:
 #: ``benchmarks/RESULTS.md``). It has no forward mode: ``jax.jvp`` or
 #: ``jax.jacfwd`` through such a rollout needs ``HAND_VJP = False``. The
 #: one-team and adaptive fields keep JAX's derivative (the adaptive step's
-#: stiffness estimate takes ``jax.jvp`` of the field).
+#: stiffness estimate takes ``jax.jvp`` of the field). Read when a rollout is
+#: traced: set it before jitting (a program traced with it keeps it).
 HAND_VJP = True
 
 

@@ -181,20 +181,21 @@ def tune_page(out: pathlib.Path, cfg: dict, report: dict, history: list) -> path
     the held-out metrics before / after, the loss and before / after figures."""
     bad_steps = sum(not h["finite"] for h in history)
     health = [(f"{bad_steps} of {len(history)} training steps non-finite (backed off)", "warn" if bad_steps else "ok")]
-    for who in ("paper", "tuned"):
+    base = report.get("base_gains", "paper gains")  # the "paper" entries: the base scenario's gains
+    for who, label in (("paper", base), ("tuned", "tuned gains")):
         frac = report[who]["nonfinite_fraction"]
-        health.append((f"{who} gains: {frac:.0%} of held-out runs non-finite", "bad" if frac else "ok"))
+        health.append((f"{label}: {frac:.0%} of held-out runs non-finite", "bad" if frac else "ok"))
     gains = [[k, report["paper_gains"][k], report["tuned_gains"][k]] for k in report["tuned_gains"]]
     keys = ("ise_mean", "ise_max", "settle_time_median", "settled_fraction", "peak_torque_max", "nonfinite_fraction")
     rows = [[k, report["paper"][k], report["tuned"][k]] for k in keys]
     if "ise_mean_ratio" in report:
-        rows.append(["ise_mean ratio (tuned / paper)", None, report["ise_mean_ratio"]])
+        rows.append([f"ise_mean ratio (tuned / {base})", None, report["ise_mean_ratio"]])
     if "peak_torque_ratio" in report:
-        rows.append(["peak_torque_max ratio (tuned / paper)", None, report["peak_torque_ratio"]])
+        rows.append([f"peak_torque_max ratio (tuned / {base})", None, report["peak_torque_ratio"]])
     sections = [("health", flags(health)),
-                ("gains", table(["gain", "paper", "tuned"], gains)),
+                ("gains", table(["gain", base, "tuned"], gains)),
                 (f"held-out metrics ({report['paper']['n']} scenarios, {report['evaluation_horizon']:g} s)",
-                 table(["metric", "paper gains", "tuned gains"], rows)),
+                 table(["metric", base, "tuned gains"], rows)),
                 ("figures", figures([pathlib.Path(out) / f for f in report["figures"]])),
                 ("configuration", config(cfg))]
     val = report.get("validation")

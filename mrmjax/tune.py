@@ -651,7 +651,8 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     report = {"paper": strip(paper), "tuned": strip(tuned),
               "paper_gains": {k: float(getattr(cfg.base.params.gains, k)) for k in cfg.tune},
               "tuned_gains": tuned_gains, "evaluation_horizon": float(ev["horizon"]),
-              "training_horizon": cfg.horizon, "figures": figs}
+              "training_horizon": cfg.horizon, "figures": figs,
+              "base_gains": _base_label(cfg)}  # what the "paper" entries hold
     if paper["ise_mean"] and tuned["ise_mean"]:
         report["ise_mean_ratio"] = tuned["ise_mean"] / paper["ise_mean"]
     if paper["peak_torque_max"] and tuned["peak_torque_max"]:
@@ -672,7 +673,7 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     tune_page(out, config_dict(cfg), report, res["history"])
     print(json.dumps({k: report[k] for k in ("paper_gains", "tuned_gains")}, indent=1))
     for k in ("ise_mean", "ise_max", "settle_time_median", "peak_torque_max", "nonfinite_fraction"):
-        print(f"{k:>20}: paper {paper[k]}  tuned {tuned[k]}")
+        print(f"{k:>20}: {report['base_gains']} {paper[k]}  tuned {tuned[k]}")
     kept = "the best on validation" if res["best"] else "the last step's (validation off)"
     print(f"tuned gains: {kept}, after {report['validation']['kept_after_steps']} of "
           f"{len(res['history'])} steps; {report['timing']['wall_s']:.0f} s wall, {report['timing']['cpu_s']:.0f} s CPU")

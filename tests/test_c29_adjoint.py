@@ -58,6 +58,8 @@ def test_hand_vjp_equals_jax_vjp(gravity, limits, per_team_gains):
         tau = np.abs(np.asarray(out[0]["tau1"]))
         assert (tau > np.asarray(args[3][0])).any() and (tau < np.asarray(args[3][0])).any()
     assert jax.tree.structure(got) == jax.tree.structure(ref)
+    # The custom_vjp wrapper's primal output (its forward shares the function's
+    # code; the old inline closed form's values: tests/test_closed_form.py).
     assert _max_rel_diff(out_hand, out) < 1e-14
     assert _max_rel_diff(got, ref) < 1e-12
 
@@ -90,5 +92,5 @@ def test_field_with_the_hand_vjp_equals_jax_vjp(sim2):
         return out, pull(cot), out_hand, pull_hand(cot)
 
     out, ref, out_hand, got = both(args, cot)
-    assert _max_rel_diff(out_hand, out) < 1e-14
+    assert _max_rel_diff(out_hand, out) < 1e-14  # the wrapper's primal, as above
     assert _max_rel_diff(got, ref) < 1e-12
