@@ -14,6 +14,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mrmjax._checkpoint import SegmentPlan, minimal_plan, peak_bytes, plan_segments
 from mrmjax._field import system_for
@@ -221,7 +222,7 @@ def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype,
     stats = (jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
     plan = segments(integrator, horizon, save_every)
     plans = _checkpoint_plans(integrator, plan, lambda remat: _step_bytes(fields, stepper, substep, (y0, stats), remat,
-                                                                           dtype, plan[0][2]))
+                                                                           dtype, plan[0][2], (located, tau_max)))
     y, steps, min_h, chunks = y0, 0, inf, []
     offset = 0
     for (n_seg, n_sub, h), cp in zip(plan, plans):
@@ -262,14 +263,52 @@ def _nbytes(tree) -> int:
     return sum(math.prod(a.shape) * jnp.dtype(a.dtype).itemsize for a in jax.tree.leaves(tree))
 
 
-def _step_bytes(fields, stepper, substep, carry, remat: bool, dtype, h: float) -> int:
+def _step_bytes(fields, stepper, substep, carry, remat: bool, dtype, h: float, key=None) -> int:
     """What the backward pass keeps for one RK4 step (with its health
     statistics): the residuals of its VJP, from shapes alone (nothing runs);
-    ``remat``: of the rematerialised step (its input)."""
+    ``remat``: of the rematerialised step (its input). ``key``: what
+    ``stepper`` and ``substep`` are built from (hashable); with it the figure
+    is memoised per field structure and shapes (it traces the step's VJP,
+    about 0.7 s of CPU, for every gradient program otherwise)."""
     field, _ = fields(jnp.asarray(0.0, dtype))
+    memo = None
+    if key is not None:
+        memo = _structure_key((key, field, carry, remat, jnp.dtype(dtype).name, float(h)))
+        if memo is not None and memo in _STEP_BYTES:
+            return _STEP_BYTES[memo]
     sub = substep(stepper(field, remat), jnp.asarray(0.0, dtype), jnp.asarray(h, dtype))
     pullback = jax.eval_shape(lambda c: jax.vjp(lambda c_: sub(c_, jnp.asarray(0.0, dtype))[0], c)[1], carry)
-    return _nbytes(pullback)
+    out = _nbytes(pullback)
+    if memo is not None and len(_STEP_BYTES) < 512:
+        _STEP_BYTES[memo] = out
+    return out
+
+
+_STEP_BYTES: dict = {}
+
+
+def _structure_key(obj):
+    """A hashable key of ``obj`` by structure: pytree nodes by their treedef
+    (static fields included), array leaves (tracers too) by shape, dtype and
+    weak type, other dataclasses field by field, other values as themselves;
+    None where something cannot be hashed (then nothing is memoised)."""
+    def walk(x):
+        leaves, treedef = jax.tree.flatten(x)
+        if not (treedef.num_leaves == 1 and treedef.num_nodes == 1):  # a pytree node
+            return (treedef, tuple(walk(a) for a in leaves))
+        if isinstance(x, (jax.Array, np.ndarray, np.generic)):
+            weak = bool(getattr(jax.typeof(x), "weak_type", False)) if isinstance(x, jax.Array) else False
+            return ("array", tuple(x.shape), jnp.result_type(x).name, weak)
+        if dataclasses.is_dataclass(x) and not isinstance(x, type):  # not a pytree: field by field
+            return (type(x),) + tuple((f.name, walk(getattr(x, f.name))) for f in dataclasses.fields(x))
+        return x
+
+    try:
+        key = walk(obj)
+        hash(key)
+        return key
+    except TypeError:
+        return None
 
 
 def _checkpoint_plans(integrator: RK4, plan, step_bytes) -> list[SegmentPlan]:
@@ -363,8 +402,8 @@ def checkpoint_schedule(params: Params, states: State, horizon: float, *, save_e
         stats = (jnp.zeros(w_shape, dtype),) * 3
         stepper = lambda field, remat: _stepper(field, remat, located)
         substep = lambda step, t_k, h_arr: _substep(step, t_k, h_arr, tau_max)
-        found.extend(scale * _step_bytes(fields, stepper, substep, (y0, stats), remat, dtype, plan[0][2])
-                     for remat in (True, False))
+        found.extend(scale * _step_bytes(fields, stepper, substep, (y0, stats), remat, dtype, plan[0][2],
+                                         (located, tau_max)) for remat in (True, False))
 
     if system.batched is not None:
         layout, fields, tau_max = _batched_fields(params, states, batch_params, None)
