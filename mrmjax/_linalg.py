@@ -48,18 +48,20 @@ def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple
     element-wise instead of batched small ``dot_general`` and LU): ``Ĵ Ĵᵀ + μ² I``
     is symmetric positive definite (``μ > 0`` where ``Ĵ Ĵᵀ`` is singular), so
     :func:`solve_spd_entries`."""
+    from mrmjax.robots._scalar import add
+
     n_x, n_q = j.shape
     if n_x > 3:
         inv, w = sr_inverse(j, w0, mu0)
         return inv @ x, w
     rows = [[j[a, k] for k in range(n_q)] for a in range(n_x)]
-    jjt = [[_sum([rows[a][k] * rows[b][k] for k in range(n_q)]) for b in range(n_x)] for a in range(n_x)]
+    jjt = [[add(*(rows[a][k] * rows[b][k] for k in range(n_q))) for b in range(n_x)] for a in range(n_x)]
     dj = _det_entries(rows) if n_x == n_q else None
     w2 = dj * dj if n_x == n_q else _det_entries(jjt)  # square: det(Ĵ)², no cancellation near a singularity
     mu2 = mu0**2 * jnp.maximum(0.0, 1.0 - w2 / w0**2)
     a = [[jjt[r][c] + mu2 if r == c else jjt[r][c] for c in range(n_x)] for r in range(n_x)]
     y = solve_spd_entries(a, [x[i] for i in range(n_x)])
-    out = jnp.stack([_sum([rows[c][i] * y[c] for c in range(n_x)]) for i in range(n_q)])
+    out = jnp.stack([add(*(rows[c][i] * y[c] for c in range(n_x))) for i in range(n_q)])
     return out, jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
 
 
@@ -71,13 +73,6 @@ def _det_entries(m: list):
         return m[0][0] * m[1][1] - m[0][1] * m[1][0]
     return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
-
-
-def _sum(xs: list):
-    out = xs[0]
-    for v in xs[1:]:
-        out = out + v
-    return out
 
 
 def solve_spd_entries(m: list, b: list) -> list:

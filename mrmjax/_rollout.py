@@ -221,8 +221,8 @@ def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype,
     w_shape = fields(jnp.asarray(0.0, dtype))[0].agent_shape(y0)
     stats = (jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
     plan = segments(integrator, horizon, save_every)
-    plans = _checkpoint_plans(integrator, plan, lambda remat: _step_bytes(fields, stepper, substep, (y0, stats), remat,
-                                                                           dtype, plan[0][2], (located, tau_max)))
+    plans = _checkpoint_plans(integrator, plan, lambda remat: _step_bytes(fields, (y0, stats), remat, dtype, plan[0][2],
+                                                                           located, tau_max))
     y, steps, min_h, chunks = y0, 0, inf, []
     offset = 0
     for (n_seg, n_sub, h), cp in zip(plan, plans):
@@ -263,20 +263,17 @@ def _nbytes(tree) -> int:
     return sum(math.prod(a.shape) * jnp.dtype(a.dtype).itemsize for a in jax.tree.leaves(tree))
 
 
-def _step_bytes(fields, stepper, substep, carry, remat: bool, dtype, h: float, key=None) -> int:
+def _step_bytes(fields, carry, remat: bool, dtype, h: float, located: bool, tau_max) -> int:
     """What the backward pass keeps for one RK4 step (with its health
-    statistics): the residuals of its VJP, from shapes alone (nothing runs);
-    ``remat``: of the rematerialised step (its input). ``key``: what
-    ``stepper`` and ``substep`` are built from (hashable); with it the figure
-    is memoised per field structure and shapes (it traces the step's VJP,
-    about 0.7 s of CPU, for every gradient program otherwise)."""
+    statistics, :func:`_substep`): the residuals of its VJP, from shapes alone
+    (nothing runs); ``remat``: of the rematerialised step (its input).
+    Memoised per field structure and shapes (it traces the step's VJP, about
+    0.7 s of CPU, for every gradient program otherwise)."""
     field, _ = fields(jnp.asarray(0.0, dtype))
-    memo = None
-    if key is not None:
-        memo = _structure_key((key, field, carry, remat, jnp.dtype(dtype).name, float(h)))
-        if memo is not None and memo in _STEP_BYTES:
-            return _STEP_BYTES[memo]
-    sub = substep(stepper(field, remat), jnp.asarray(0.0, dtype), jnp.asarray(h, dtype))
+    memo = _structure_key((located, tau_max, field, carry, remat, jnp.dtype(dtype).name, float(h)))
+    if memo is not None and memo in _STEP_BYTES:
+        return _STEP_BYTES[memo]
+    sub = _substep(_stepper(field, remat, located), jnp.asarray(0.0, dtype), jnp.asarray(h, dtype), tau_max)
     pullback = jax.eval_shape(lambda c: jax.vjp(lambda c_: sub(c_, jnp.asarray(0.0, dtype))[0], c)[1], carry)
     out = _nbytes(pullback)
     if memo is not None and len(_STEP_BYTES) < 512:
@@ -400,10 +397,8 @@ def checkpoint_schedule(params: Params, states: State, horizon: float, *, save_e
     def measure_bytes(fields, y0, tau_max, scale=1):
         w_shape = fields(jnp.asarray(0.0, dtype))[0].agent_shape(y0)
         stats = (jnp.zeros(w_shape, dtype),) * 3
-        stepper = lambda field, remat: _stepper(field, remat, located)
-        substep = lambda step, t_k, h_arr: _substep(step, t_k, h_arr, tau_max)
-        found.extend(scale * _step_bytes(fields, stepper, substep, (y0, stats), remat, dtype, plan[0][2],
-                                         (located, tau_max)) for remat in (True, False))
+        found.extend(scale * _step_bytes(fields, (y0, stats), remat, dtype, plan[0][2], located, tau_max)
+                     for remat in (True, False))
 
     if system.batched is not None:
         layout, fields, tau_max = _batched_fields(params, states, batch_params, None)

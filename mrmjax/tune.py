@@ -312,8 +312,12 @@ def late_window_ise(e2, save_every: float, late_start: float) -> jax.Array:
     """The ``late_ise`` term per scenario: the trapezoid of the squared error
     ``e2`` (``(batch, samples)``, saved every ``save_every`` s from 0) over
     ``[late_start, end]``; ``late_start`` lies on the save grid (:func:`load_config`)."""
-    first = int(round(late_start / save_every))
-    return jnp.sum((e2[:, first + 1:] + e2[:, first:-1]) * 0.5, -1) * save_every
+    return trapezoid(e2[:, int(round(late_start / save_every)):], save_every)
+
+
+def trapezoid(y, dt: float) -> jax.Array:
+    """``∫ y dt`` per row of ``y`` ``(batch, samples)`` sampled every ``dt``: the trapezoid rule."""
+    return jnp.sum((y[:, 1:] + y[:, :-1]) * 0.5, -1) * dt
 
 
 def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0.01):
@@ -328,7 +332,7 @@ def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0
         sols = _rollouts(p, states, keys, horizon, _save, save_every=save_every, integrator=integrator)
         ts = sols.ts[0]
         peak = jnp.max(sols.health.peak_torque, -1)
-        trap = lambda y: jnp.sum((y[:, 1:] + y[:, :-1]) * 0.5, -1) * save_every
+        trap = lambda y: trapezoid(y, save_every)
         terms = {
             "ise": trap(sols.ys["e2"]),
             "effort": trap(sols.ys["tau2"]),
