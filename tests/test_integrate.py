@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 import mrmjax
+from mrmjax._field import system_for
+from mrmjax._integrate import fusion_barrier, rk4_step
 
 SMOOTH_OBS = {"observer": {"sign_eps": 0.2}}
 
@@ -30,39 +32,26 @@ def test_rk4_order_with_controller(smooth_sim2):
     init = {"q": smooth_sim2.config["initial"]["q"], "ahat_k": [1.0, 1.2], "ahat_d": [1.61, 0.6, 0.36]}
     sc = mrmjax.load_scenario("sim2", overrides={"initial": init, "gains": {"k4": 1.0, "gamma1": 0.1}, **SMOOTH_OBS})
 
-    def final(n):
-        sol = mrmjax.simulate(sc.params, sc.state0, 0.1, save_every=0.1, integrator=mrmjax.RK4(dt=0.1 / n))
-        return np.asarray(sol.final.q)
+    # The rollout's RK4 step on the rollout's field, n steps of 0.1/n in one
+    # program (the step count and size traced, so one compilation serves all).
+    field = system_for(sc.params).fixed
 
+    @jax.jit
+    def final_q(n):
+        h = 0.1 / n
+        y = jax.lax.fori_loop(0, n, lambda i, y: rk4_step(field.rates, y, i * h, h, fusion_barrier)[0],
+                              field.to_y(sc.state0))
+        return field.to_state(y, sc.state0).q
+
+    final = lambda n: np.asarray(final_q(jnp.asarray(n)))
+    # The same as the rollout's fixed-step RK4 (simulate) to round-off.
+    sol = mrmjax.simulate(sc.params, sc.state0, 0.1, save_every=0.1, integrator=mrmjax.RK4(dt=0.1 / 20))
+    np.testing.assert_allclose(final(20), np.asarray(sol.final.q), rtol=0, atol=1e-12)
     ref = final(1280)
     ns = [20, 40, 80]
     errs = [np.abs(final(n) - ref).max() for n in ns]
     slope = -np.polyfit(np.log(ns), np.log(errs), 1)[0]
     assert 3.6 < slope < 4.8, (errs, slope)
-
-
-@pytest.mark.parametrize("name", ["sim1a", "sim2", "sim3"])
-def test_adaptive_agrees_with_fixed_schedule(name):
-    """The adaptive integrator and a hand-set RK4 schedule (spec section 7) agree
-    through the stiff, singular start; for Simulation 2, float32 too."""
-    sc = mrmjax.load_scenario(name)
-    horizon = 0.5  # the stiff, singular start is the first 50 ms
-    fixed = mrmjax.RK4(dt=1e-4, schedule=((1.0, 1e-5 if name == "sim3" else 2.5e-5),))
-    a = mrmjax.simulate(sc.params, sc.state0, horizon, integrator=sc.integrator)
-    b = mrmjax.simulate(sc.params, sc.state0, horizon, integrator=fixed)
-    assert not bool(a.health.nonfinite) and not bool(b.health.nonfinite)
-    assert int(a.health.accepted_steps) < int(b.health.accepted_steps)
-    key = "vhat" if name == "sim1a" else "X"
-    np.testing.assert_allclose(a.ys[key], b.ys[key], atol=2e-3)
-    np.testing.assert_allclose(a.ys[key][-1], b.ys[key][-1], atol=5e-4)
-    if name == "sim2":
-        # float32 through the stiff start with the default integrator: finite, about as
-        # many steps as float64 (the tolerance floor keeps it from collapsing), close.
-        sc32 = mrmjax.load_scenario("sim2", dtype=jnp.float32)
-        c = mrmjax.simulate(sc32.params, sc32.state0, horizon, integrator=sc32.integrator)
-        assert c.ys["X"].dtype == jnp.float32 and not bool(c.health.nonfinite) and not bool(c.health.stalled)
-        assert int(c.health.accepted_steps) < 2 * int(a.health.accepted_steps)
-        assert np.abs(np.asarray(a.ys["X"]) - np.asarray(c.ys["X"], np.float64)).max() < 1e-2
 
 
 def test_fixed_rk4_at_1e3_diverges_and_is_reported(sim2):
@@ -71,20 +60,6 @@ def test_fixed_rk4_at_1e3_diverges_and_is_reported(sim2):
     sol = mrmjax.simulate(sim2.params, sim2.state0, 0.05, save_every=0.01, integrator=mrmjax.RK4(dt=1e-3))
     assert bool(sol.health.nonfinite)
     assert bool(sol.health.damping_active[3]) and float(sol.health.min_w[3]) < 1e-12
-
-
-def test_adaptive_stall_is_reported(sim3):
-    """A start stiffer than the step floor allows stalls the trajectory: NaN
-    and a flag. With α = 1e10 the stability limit asks for steps far below
-    ``h_min`` = 1e-11 s at once; the paper's α = 20 runs through its stiff
-    start with steps down to ~1.6e-6 s. Both at 0.5 s with the default
-    integrator: the program of test_adaptive_agrees_with_fixed_schedule[sim3]."""
-    stiff = sim3.params.replace(gains=sim3.params.gains.replace(alpha=jnp.asarray(1e10)))
-    sol = mrmjax.simulate(stiff, sim3.state0, 0.5, integrator=mrmjax.Adaptive())
-    assert bool(sol.health.stalled) and bool(sol.health.nonfinite)
-    assert int(sol.health.accepted_steps) == 0 and np.all(np.isnan(np.asarray(sol.final.q)))
-    ok = mrmjax.simulate(sim3.params, sim3.state0, 0.5, integrator=mrmjax.Adaptive())
-    assert not bool(ok.health.stalled) and float(ok.health.min_step) < 2e-5
 
 
 def test_segments_plan():

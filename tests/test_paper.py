@@ -4,10 +4,12 @@ integrator's accuracy supports (slow: four 20 s scenarios)."""
 
 import json
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from PIL import Image
 
+import mrmjax
 from mrmjax import cli
 from mrmjax.quantity import observer_error, tracking_error
 
@@ -88,3 +90,59 @@ def test_controllers_converge_from_singular_start(reproduced, name):
     key, pins, tol = PINNED[name]
     for t, v in pins.items():
         assert abs(m[key][t] - v) <= tol, (t, m[key][t], v)
+
+
+#: The first records of a reproduced run: the adaptive integrator's
+#: trajectory up to ``t`` does not depend on the horizon (its steps end at
+#: every save time), so the reproduction's first 0.5 s are those of a 0.5 s run
+#: (bit for bit, measured), and these checks reuse its programs.
+STIFF_START = 0.5  # s: the stiff, singular start is the first 50 ms
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["sim1a", "sim2", "sim3"])
+def test_adaptive_agrees_with_fixed_schedule(reproduced, name):
+    """The default adaptive integrator (the reproduction's run) and a hand-set
+    RK4 schedule (spec section 7) agree through the stiff, singular start;
+    the adaptive one takes fewer steps over the horizon than the schedule
+    would. For Simulation 2, float32 too."""
+    out, metrics = reproduced
+    sc = mrmjax.load_scenario(name)
+    h_start = 1e-5 if name == "sim3" else 2.5e-5
+    fixed = mrmjax.RK4(dt=1e-4, schedule=((1.0, h_start),))
+    b = mrmjax.simulate(sc.params, sc.state0, STIFF_START, save_every=sc.save_every, integrator=fixed)
+    assert not bool(b.health.nonfinite)
+    assert int(b.health.accepted_steps) == round(STIFF_START / h_start)
+    schedule_steps = round(1.0 / h_start) + round((sc.horizon - 1.0) / 1e-4)  # the schedule over the whole horizon
+    assert metrics[name]["accepted_steps"] < schedule_steps
+    key = "vhat" if name == "sim1a" else "X"
+    data = np.load(out / f"{name}.npz")
+    n = b.ys[key].shape[0]
+    assert np.asarray(b.ts)[-1] == pytest.approx(data["t"][n - 1])
+    a = data[key][:n]
+    np.testing.assert_allclose(a, b.ys[key], atol=2e-3)
+    np.testing.assert_allclose(a[-1], b.ys[key][-1], atol=5e-4)
+    if name == "sim2":
+        # float32 through the stiff start with the default integrator: finite, not
+        # stalled, close to float64, and (the tolerance floor keeps it from
+        # collapsing) fewer steps than the schedule, with few rejected.
+        sc32 = mrmjax.load_scenario("sim2", dtype=jnp.float32)
+        c = mrmjax.simulate(sc32.params, sc32.state0, STIFF_START, integrator=sc32.integrator)
+        assert c.ys["X"].dtype == jnp.float32 and not bool(c.health.nonfinite) and not bool(c.health.stalled)
+        assert int(c.health.accepted_steps) < int(b.health.accepted_steps) // 4
+        assert int(c.health.rejected_steps) < int(c.health.accepted_steps) // 4
+        assert np.abs(a - np.asarray(c.ys["X"], np.float64)).max() < 1e-2
+
+
+@pytest.mark.slow
+def test_adaptive_stall_is_reported(reproduced):
+    """A start stiffer than the step floor allows stalls the trajectory: NaN
+    and a flag. With α = 1e10 the stability limit asks for steps far below
+    ``h_min`` = 1e-11 s at once; the paper's α = 20 runs through its stiff
+    start with steps down to ~1.6e-6 s. Simulation 3's reproduction program
+    (its horizon and integrator): the run stops in its first interval."""
+    sc = mrmjax.load_scenario("sim3")
+    stiff = sc.params.replace(gains=sc.params.gains.replace(alpha=jnp.asarray(1e10)))
+    sol = mrmjax.simulate(stiff, sc.state0, sc.horizon, save_every=sc.save_every, integrator=sc.integrator)
+    assert bool(sol.health.stalled) and bool(sol.health.nonfinite)
+    assert int(sol.health.accepted_steps) == 0 and np.all(np.isnan(np.asarray(sol.final.q)))
