@@ -136,6 +136,11 @@ def _batch_program(dt, locate, horizon):
 _programs = functools.cache(_batch_program)
 
 
+#: The located step of the 1-2 s window test: the batch, vmap and per-member
+#: tests below run the window's programs (same step, horizon, save grid).
+WINDOW_DT = 2.5e-3
+
+
 def _batch(params, states, dt, locate, horizon=1.0, fresh=False):
     """The batch rollout from ``(params, states)``; one jitted program per
     setting, shared by the tests; ``fresh``: a new one (traced afresh)."""
@@ -150,8 +155,8 @@ def test_located_rk4_on_simulation_2_window(warm):
     (plain RK4 needs 0.4 ms for 1e-4 m: benchmarks/quick.json)."""
     params, states = warm
     ref = np.asarray(_batch(params, states, 2.5e-5, False).ys)
-    loc = _batch(params, states, 2.5e-3, True)
-    plain = np.asarray(_batch(params, states, 2.5e-3, False).ys)
+    loc = _batch(params, states, WINDOW_DT, True)
+    plain = np.asarray(_batch(params, states, WINDOW_DT, False).ys)
     err_loc = np.max(np.abs(np.asarray(loc.ys) - ref))
     err_plain = np.max(np.abs(plain - ref))
     assert err_loc < 1e-4, (err_loc, err_plain)
@@ -159,7 +164,7 @@ def test_located_rk4_on_simulation_2_window(warm):
     assert not np.any(np.asarray(loc.health.nonfinite))
     # float32 (what sweeps run): the switches located too, within float32's reach.
     as32 = lambda tree: jax.tree.map(lambda a: a.astype(jnp.float32) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
-    loc32 = _batch(as32(params), as32(states), 2.5e-3, True)
+    loc32 = _batch(as32(params), as32(states), WINDOW_DT, True)
     assert loc32.ys.dtype == jnp.float32 and not np.any(np.asarray(loc32.health.nonfinite))
     err_32 = np.max(np.abs(np.asarray(loc32.ys, np.float64) - ref))
     assert err_32 < 2e-4 and err_plain > 5 * err_32, (err_32, err_loc, err_plain)
@@ -171,14 +176,13 @@ def test_located_rollout_batch_equals_vmap_of_rollout(warm):
     form does: tests/test_closed_form.py::test_held_signs_equal_the_generic_pipeline;
     the rollout code that passes them is the same for both fields.)"""
     params, states = warm
-    integ = mrmjax.RK4(dt=1e-3, locate_switches=True)
-    horizon = 0.5
-    batch = _batch(params, states, 1e-3, True, horizon)
-    one = lambda p, s: mrmjax.rollout(p, s, horizon, save_every=0.05, integrator=integ, save=_x)
+    integ = mrmjax.RK4(dt=WINDOW_DT, locate_switches=True)
+    batch = _batch(params, states, WINDOW_DT, True)  # the window test's programs
+    one = lambda p, s: mrmjax.rollout(p, s, 1.0, save_every=0.05, integrator=integ, save=_x)
     vm = jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, states)
     np.testing.assert_allclose(np.asarray(batch.ys), np.asarray(vm.ys), rtol=0, atol=1e-12)
     # The switches were met: the located run is not the plain one.
-    plain = _batch(params, states, 1e-3, False, horizon)
+    plain = _batch(params, states, WINDOW_DT, False)
     assert np.max(np.abs(np.asarray(plain.ys) - np.asarray(batch.ys))) > 1e-7
 
 
@@ -192,7 +196,7 @@ def test_located_ignored_with_the_smooth_sign(warm, monkeypatch):
     calls = []
     located = _rollout.switched_rk4_step
     monkeypatch.setattr(_rollout, "switched_rk4_step", lambda *a, **k: calls.append(1) or located(*a, **k))
-    _batch(params, states, 1e-3, True, 0.5, fresh=True)  # traced afresh, compiled as in the tests above: cached
+    _batch(params, states, WINDOW_DT, True, fresh=True)  # traced afresh, compiled as in the tests above: cached
     assert calls, "the exact sgn did not take the located step"
     calls.clear()
     p = params.replace(sign_eps=0.05)
@@ -233,14 +237,13 @@ def test_located_rollout_batch_with_batched_params(warm):
     member = lambda j: params.replace(gains=params.gains.replace(k3=k3[j]),
                                       leader=dataclasses.replace(params.leader, phase=phase[j]))
     bp = jax.tree.map(lambda *a: jnp.stack(a), *[member(j) for j in range(3)])
-    integ = mrmjax.RK4(dt=1e-3, locate_switches=True)
-    horizon = 0.5
-    batch = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, save_every=0.05, integrator=integ, save=_x,
+    integ = mrmjax.RK4(dt=WINDOW_DT, locate_switches=True)
+    batch = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, 1.0, save_every=0.05, integrator=integ, save=_x,
                                                       batch_params=True))(bp, states)
     for j in range(3):
-        shared = _batch(member(j), states, 1e-3, True, horizon)
+        shared = _batch(member(j), states, WINDOW_DT, True)
         np.testing.assert_allclose(np.asarray(batch.ys[j]), np.asarray(shared.ys[j]), rtol=0, atol=1e-12)
-    assert np.max(np.abs(np.asarray(batch.ys[1]) - np.asarray(_batch(params, states, 1e-3, True, horizon).ys[1]))) > 1e-6
+    assert np.max(np.abs(np.asarray(batch.ys[1]) - np.asarray(_batch(params, states, WINDOW_DT, True).ys[1]))) > 1e-6
 
 
 def test_sweep_key():
