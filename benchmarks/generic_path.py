@@ -27,6 +27,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import _common as C  # noqa: E402
 
 import mrmjax  # noqa: E402
+from mrmjax import _closed_form as closed_form  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
 SCENARIOS = ("sim2", "planar2_generic", "spatial3", "mixed3")
@@ -52,7 +53,7 @@ def measure(name: str, dtype, batch: int, steps: int, repeats: int) -> dict:
                 compile_s=round(compile_s, 2), seconds=tm, agent_steps_per_s=agent_steps / tm["median"],
                 cpu_s=min(cpu), agent_steps_per_cpu_s=agent_steps / min(cpu), load=os.getloadavg()[0],
                 flops_per_agent_step=None if flops is None else flops / agent_steps,
-                path="closed form" if mrmjax.system_for(sc.params).batched else "generic")
+                path="closed form" if closed_form.applies(sc.params) else "generic")
 
 
 def main(argv=None) -> dict:

@@ -1,7 +1,10 @@
 """The two adaptive task-space controllers, for one agent (spec sections 4-5).
 
-Every function here sees one agent's arrays; :mod:`mrmjax._system` lifts them
-over the team with ``vmap``. The robot model is static.
+Every function here sees one agent's arrays, components first, or the
+whole team's (and a batch's) in the component-major layout of
+:mod:`mrmjax._minor` (``q`` ``(n_q, N, B)``): every product is over the
+leading axes (:func:`mrmjax._linalg.matvec`) and element-wise over the
+rest. The robot model is static.
 """
 
 from __future__ import annotations
@@ -9,7 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mrmjax._linalg import solve, sr_solve
+from mrmjax._linalg import matvec, solve, sr_solve, tmatvec
 
 
 def reference_velocity(robot, q, ahat_k, vhat, e, k4, w0, mu0):
@@ -25,7 +28,7 @@ def reference_velocity(robot, q, ahat_k, vhat, e, k4, w0, mu0):
 def kinematic_update_measured(robot, q, qd, ahat_k, xdot, gamma2):
     """Eq. (30), second line: ``dâ_k/dt = −Γ2 Y_kᵀ (Ĵ q̇ − Ẋ)``, ``Ĵ q̇ = Y_k â_k`` (34)."""
     yk = robot.kinematic_regressor(q, qd)
-    return -gamma2 * yk.T @ (yk @ ahat_k - xdot)
+    return -gamma2 * tmatvec(yk, matvec(yk, ahat_k) - xdot)
 
 
 def measured_velocity_law(robot, gains, w0, mu0, q, qd, vhat, dvhat, ahat_k, ahat_d, e, de, xdot):
@@ -46,8 +49,8 @@ def measured_velocity_law(robot, gains, w0, mu0, q, qd, vhat, dvhat, ahat_k, aha
     qdr, qddr, w = jax.jvp(ref, (q, ahat_k, vhat, e), (qd, dak, dvhat, de), has_aux=True)
     r = qd - qdr  # (28)
     yd = robot.dynamic_regressor(q, qd, qdr, qddr)
-    tau = yd @ ahat_d - gains.alpha * r  # (29)
-    dad = -gains.gamma1 * yd.T @ r  # (30)
+    tau = matvec(yd, ahat_d) - gains.alpha * r  # (29)
+    dad = -gains.gamma1 * tmatvec(yd, r)  # (30)
     return tau, dak, dad, w
 
 
@@ -62,7 +65,7 @@ def modified_reference_acceleration(robot, gains, w0, mu0, q, qd, vhat, dvhat, a
     """
     jhat, djhat = jax.jvp(robot.jacobian, (q, ahat_k), (qd, dak))
     k5, k6 = gains.k5, gains.k6
-    rhs = dvhat + k6 * vhat - k5 * e_hat_dot - djhat @ qd_mr - k5 * k6 * e
+    rhs = dvhat + k6 * vhat - k5 * e_hat_dot - matvec(djhat, qd_mr) - k5 * k6 * e
     qdd, w = sr_solve(jhat, rhs, w0, mu0)
     return qdd - k6 * qd_mr, w
 
@@ -80,12 +83,12 @@ def filtered_velocity_law(robot, gains, w0, mu0, q, qd, x, vhat, dvhat, ahat_k, 
     y = lam * (x - z)
     dz = y
     dw = lam * (robot.kinematic_regressor(q, qd) - wk)
-    dak = -gains.gamma3 * gains.gamma4 * wk.T @ (wk @ ahat_k - y)  # (44)
+    dak = -gains.gamma3 * gains.gamma4 * tmatvec(wk, matvec(wk, ahat_k) - y)  # (44)
     qdd_mr, w = modified_reference_acceleration(robot, gains, w0, mu0, q, qd, vhat, dvhat, ahat_k, dak, qd_mr, e, e_hat_dot)
     r = qd - qd_mr
     yd = robot.dynamic_regressor(q, qd, qd_mr, qdd_mr)
-    tau = yd @ ahat_d - gains.alpha * r  # (43)
-    dad = -gains.gamma1 * yd.T @ r  # (44)
+    tau = matvec(yd, ahat_d) - gains.alpha * r  # (43)
+    dad = -gains.gamma1 * tmatvec(yd, r)  # (44)
     return tau, dak, dad, dz, dw, qdd_mr, w
 
 
@@ -95,7 +98,7 @@ def forward_dynamics(robot, q, qd, tau, a_d):
     :meth:`~mrmjax.robots.SerialArm.forward_dynamics`, the same to round-off)."""
     if hasattr(robot, "forward_dynamics"):
         return robot.forward_dynamics(q, qd, tau, a_d)
-    rhs = tau - robot.coriolis(q, qd, a_d) @ qd - robot.gravity_torque(q, a_d)
+    rhs = tau - matvec(robot.coriolis(q, qd, a_d), qd) - robot.gravity_torque(q, a_d)
     return solve(robot.inertia(q, a_d), rhs)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax
 
 from mrmjax import _closed_form as closed_form
-from mrmjax._system import Aux, Params, State, StateField, System
+from mrmjax._system import Aux, MinorField, Params, State, StateField, System
 from mrmjax.robots import PlanarTwoLink
 
 
@@ -18,13 +18,15 @@ def system_for(params: Params) -> System:
     """The :class:`System` of ``params``: the one place that chooses a field by
     robot and controller. Controller (29) on planar two-link arms takes the
     closed form (:mod:`mrmjax._closed_form`, the same field to round-off);
-    everything else the generic pipeline."""
+    everything else the generic pipeline, on the State for adaptive steps and
+    component-major (:mod:`mrmjax._minor`) for fixed steps and batches."""
     if closed_form.applies(params):
         return closed_form.c29_system(params)
     # The paper's hand-derived arm is cheap to compile; a general model's field
     # is large, so an adaptive step holds it once, its stages in a loop.
     generic = StateField(params, unroll=isinstance(params.robot, PlanarTwoLink))
-    return System(state=generic, fixed=generic)
+    return System(state=generic, fixed=MinorField(params),
+                  batched=lambda batch_params: MinorField(params, True, batch_params))
 
 
 def evaluate(params: Params, state: State, t: jax.Array, signs=None) -> tuple[State, Aux]:

@@ -1,5 +1,10 @@
 """Small dense algebra in closed form where the size is known (2×2), with a
-general fallback, and the singularity-robust inverse of spec section 6."""
+general fallback, and the singularity-robust inverse of spec section 6.
+
+Matrices and vectors here have their rows (and columns) as the LEADING axes
+and any number of trailing axes, over which everything is element-wise
+(the component-major layout of :mod:`mrmjax._minor`): ``a`` ``(n, m, ...)``,
+``x`` ``(m, ...)``."""
 
 from __future__ import annotations
 
@@ -13,13 +18,37 @@ def det(a: jax.Array) -> jax.Array:
     return jnp.linalg.det(a)
 
 
+def matvec(a: jax.Array, x: jax.Array) -> jax.Array:
+    """``a x``: ``(a x)_i = Σ_k a_ik x_k`` over the leading axes, element-wise
+    over the trailing ones (sums of products of entries: XLA's CPU reductions
+    over a leading axis of 2 or 3 run several times slower, measured)."""
+    n, m = a.shape[:2]
+    return jnp.stack([_sum([a[i, k] * x[k] for k in range(m)]) for i in range(n)])
+
+
+def tmatvec(a: jax.Array, x: jax.Array) -> jax.Array:
+    """``aᵀ x``: ``Σ_i a_ik x_i`` over the leading axes, element-wise over the trailing ones."""
+    n, m = a.shape[:2]
+    return jnp.stack([_sum([a[i, k] * x[i] for i in range(n)]) for k in range(m)])
+
+
+def _sum(xs):
+    out = xs[0]
+    for x in xs[1:]:
+        out = out + x
+    return out
+
+
 def solve(a: jax.Array, b: jax.Array) -> jax.Array:
-    """``a⁻¹ b`` for a square ``a``; Cramer's rule for 2×2."""
-    if a.shape == (2, 2):
-        d = det(a)
-        inv = jnp.array([[a[1, 1], -a[0, 1]], [-a[1, 0], a[0, 0]]]) / d
-        return inv @ b
-    return jnp.linalg.solve(a, b)
+    """``a⁻¹ b`` for a square ``a`` (``(n, n, ...)``, ``b`` ``(n, ...)``): Cramer's
+    rule for 2×2; larger ones must be symmetric positive definite (a mass
+    matrix) and take ``L D Lᵀ`` (:func:`solve_spd_entries`)."""
+    n = a.shape[0]
+    if n == 2:
+        d = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+        return jnp.stack([a[1, 1] * b[0] - a[0, 1] * b[1], a[0, 0] * b[1] - a[1, 0] * b[0]]) / d
+    rows = [[a[i, j] for j in range(n)] for i in range(n)]
+    return jnp.stack(jnp.broadcast_arrays(*solve_spd_entries(rows, [b[i] for i in range(n)])))
 
 
 def sr_inverse(j: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -50,8 +79,11 @@ def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple
     :func:`solve_spd_entries`."""
     from mrmjax.robots._scalar import add
 
-    n_x, n_q = j.shape
+    n_x, n_q = j.shape[:2]
     if n_x > 3:
+        if j.ndim > 2:
+            raise ValueError(f"sr_solve: a task dimension of {n_x} > 3 takes one agent's (n_x, n_q) Jacobian, "
+                             f"got shape {j.shape}")
         inv, w = sr_inverse(j, w0, mu0)
         return inv @ x, w
     rows = [[j[a, k] for k in range(n_q)] for a in range(n_x)]
@@ -63,6 +95,18 @@ def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple
     y = solve_spd_entries(a, [x[i] for i in range(n_x)])
     out = jnp.stack([add(*(rows[c][i] * y[c] for c in range(n_x))) for i in range(n_q)])
     return out, jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
+
+
+def manipulability(j: jax.Array) -> jax.Array:
+    """``w = √det(Ĵ Ĵᵀ)`` (``|det Ĵ|`` when square) of :func:`sr_inverse`, for
+    ``j`` ``(n_x, n_q, ...)`` with ``n_x ≤ 3``, never differentiated."""
+    n_x, n_q = j.shape[:2]
+    rows = [[j[a, k] for k in range(n_q)] for a in range(n_x)]
+    if n_x == n_q:
+        w2 = _det_entries(rows) ** 2
+    else:
+        w2 = _det_entries([[sum(rows[a][k] * rows[b][k] for k in range(n_q)) for b in range(n_x)] for a in range(n_x)])
+    return jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
 
 
 def _det_entries(m: list):

@@ -26,7 +26,8 @@ import jax.numpy as jnp
 from mrmjax._controller import (filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity,
                                 saturate)
 from mrmjax._graph import consensus_error, heard_consensus_error
-from mrmjax._linalg import sr_inverse
+from mrmjax._linalg import manipulability, matvec
+from mrmjax._minor import Layout, from_minor, to_minor
 from mrmjax._observer import observer, switching_gain as _switching_gain, switching_rates
 from mrmjax.robots.team import per_agent
 
@@ -230,49 +231,74 @@ def switching_gain(params: Params, state: State) -> jax.Array:
 
 def evaluate_generic(params: Params, state: State, t: jax.Array, signs=None,
                      readings: Readings | None = None) -> tuple[State, Aux]:
-    """:func:`mrmjax.evaluate` through the robot interface, for any robot and controller:
-    measurement, observer, the per-agent laws ``vmap``ped, plant.
+    """:func:`mrmjax.evaluate` through the robot interface, for any robot and
+    controller, on a :class:`State` (agent axis first): :func:`rates_minor`
+    on the state laid out component-major (:mod:`mrmjax._minor`).
 
     ``readings`` (a sampled controller, spec section 10): the measurement
     and the neighbours' terms of every sum over ``j`` are taken from it
     (:class:`Readings`) instead of from ``state``."""
+    s = None if signs is None else to_minor(signs, False)
+    dy, aux = rates_minor(params, to_minor(state, False), t, s, readings, Layout())
+    return from_minor(dy, False), aux
+
+
+def rates_minor(params: Params, y: State, t: jax.Array, signs=None, readings: Readings | None = None,
+                lay: Layout = Layout()) -> tuple[State, Aux]:
+    """The generic pipeline on a component-major state ``y`` (``q`` ``(n_q,
+    N)``, or ``(n_q, N, B)`` for a batch: :class:`~mrmjax._minor.Layout`):
+    measurement, observer, the laws of every agent at once, plant. ``signs``
+    is laid out like ``y.vhat``; ``readings`` (one team) agent-first, as
+    :class:`Readings` says. ``aux``: ``tau`` agent-first (``(N[, B], n_q)``)
+    and ``w`` ``(N[, B])``."""
     robot, g, graph = params.robot, params.gains, params.graph
-    lead = params.leader.derivatives(t, 1)
-    x0, xd0 = (lead[0], lead[1]) if readings is None or readings.leader is None else readings.leader
+    lead = lay.leader(params.leader, t, 1)
+    x0, xd0 = lead[0], lead[1]
+    if readings is not None and readings.leader is not None:
+        x0, xd0 = (to_minor(a, False) for a in readings.leader)
     if readings is None:
-        cons = lambda name, z, z0: consensus_error(graph, z, z0)
+        cons = lambda name, z, z0: lay.consensus(graph, z, z0)
     else:
-        cons = lambda name, z, z0: heard_consensus_error(graph, z, readings.heard[name], z0)
+        cons = lambda name, z, z0: lay.consensus(graph, z, z0, to_minor(readings.heard[name], False))
+    per = lambda fn, *a: lay.per_agent(robot, fn, *a)
+    a_k, a_d, base = lay.agent(params.a_k), lay.agent(params.a_d), lay.agent(params.base)
+    w0, mu0 = params.w0, params.mu0
 
     # Observer (8)-(9).
-    vbar = cons("vhat", state.vhat, xd0)
-    dvhat, dxi = observer(state.vhat, state.xi, vbar, g.k1, g.k2, g.k3, params.sign_eps, signs)
+    vbar = cons("vhat", y.vhat, xd0)
+    dvhat, dxi = observer(y.vhat, y.xi, vbar, g.k1, g.k2, g.k3, params.sign_eps, signs)
 
-    zeros = jax.tree.map(jnp.zeros_like, state)
+    zeros = jax.tree.map(jnp.zeros_like, y)
+    agent_first = lambda a: jnp.moveaxis(a, 0, -1)
     if params.controller == "observer":
-        w = per_agent(robot, lambda r, q, ak: sr_inverse(r.jacobian(q, ak), params.w0, params.mu0)[1], state.q, state.ahat_k)
-        return zeros.replace(vhat=dvhat, xi=dxi), Aux(jnp.zeros_like(state.q), w)
+        w = per(lambda r, q, ak: manipulability(r.jacobian(q, ak)), y.q, y.ahat_k)
+        return zeros.replace(vhat=dvhat, xi=dxi), Aux(agent_first(jnp.zeros_like(y.q)), w)
 
-    x, xdot = measure(params, state) if readings is None else (readings.x, readings.xdot)
+    if readings is None:  # Eqs. (4)-(5) with the true kinematics
+        x = per(lambda r, q, ak: r.forward_kinematics(q, ak), y.q, a_k) + base
+        xdot = matvec(per(lambda r, q, ak: r.jacobian(q, ak), y.q, a_k), y.qd)
+    else:
+        x, xdot = to_minor(readings.x, False), to_minor(readings.xdot, False)
     e = cons("X", x, x0)
     if params.controller == "c29":
         de = cons("Xd", xdot, xd0)
-        law = lambda r, *a: measured_velocity_law(r, g, params.w0, params.mu0, *a)
-        tau, dak, dad, w = per_agent(robot, law, state.q, state.qd, state.vhat, dvhat, state.ahat_k, state.ahat_d, e, de, xdot)
+        law = lambda r, *a: measured_velocity_law(r, g, w0, mu0, *a)
+        tau, dak, dad, w = per(law, y.q, y.qd, y.vhat, dvhat, y.ahat_k, y.ahat_d, e, de, xdot)
         extra = {}
     elif params.controller == "c43":
-        jhat = per_agent(robot, lambda r, q, ak: r.jacobian(q, ak), state.q, state.ahat_k)
-        e_hat_dot = cons("Xhatd", jnp.einsum("nij,nj->ni", jhat, state.qd), xd0)
-        law = lambda r, *a: filtered_velocity_law(r, g, params.w0, params.mu0, *a)
-        tau, dak, dad, dz, dw, qdd_mr, w = per_agent(
-            robot, law, state.q, state.qd, x, state.vhat, dvhat, state.ahat_k, state.ahat_d, state.z, state.W, state.qd_mr, e, e_hat_dot)
+        jhat = per(lambda r, q, ak: r.jacobian(q, ak), y.q, y.ahat_k)
+        e_hat_dot = cons("Xhatd", matvec(jhat, y.qd), xd0)
+        law = lambda r, *a: filtered_velocity_law(r, g, w0, mu0, *a)
+        tau, dak, dad, dz, dw, qdd_mr, w = per(law, y.q, y.qd, x, y.vhat, dvhat, y.ahat_k, y.ahat_d, y.z, y.W,
+                                               y.qd_mr, e, e_hat_dot)
         extra = dict(z=dz, W=dw, qd_mr=qdd_mr)
     else:
         raise ValueError(f"controller {params.controller!r} is unknown; choose one of {CONTROLLERS}")
 
-    qdd = per_agent(robot, forward_dynamics, state.q, state.qd, saturate(tau, params.tau_max), params.a_d)
-    deriv = zeros.replace(q=state.qd, qd=qdd, vhat=dvhat, xi=dxi, ahat_d=dad, ahat_k=dak, **extra)
-    return deriv, Aux(tau, w)
+    qdd = per(forward_dynamics, y.q, y.qd, saturate(tau, lay.agent(params.tau_max)), a_d)
+    deriv = zeros.replace(q=y.qd, qd=qdd, vhat=dvhat, xi=dxi, ahat_d=jnp.broadcast_to(dad, y.ahat_d.shape),
+                          ahat_k=jnp.broadcast_to(dak, y.ahat_k.shape), **extra)
+    return deriv, Aux(agent_first(tau), w)
 
 
 class Field(Protocol):
@@ -358,6 +384,51 @@ class StateField:
 
     def error_part(self, y):
         return y.replace(vhat=None, xi=None)
+
+
+@dataclasses.dataclass(frozen=True)
+class MinorField:
+    """The generic pipeline's fixed-step :class:`Field`, component-major
+    (:func:`rates_minor`, :mod:`mrmjax._minor`): one team's leaves
+    ``(*c, N)``, or with ``batch`` a batch of ``B`` teams' ``(*c, N, B)``
+    (every ``params`` leaf with a leading batch axis if ``batch_params``).
+    ``z, W, q̇_mr`` are integrated under controller (43) only (None in ``y``
+    otherwise: constant, as the closed form's columns leave them)."""
+
+    params: Params
+    batch: bool = False
+    batch_params: bool = False
+
+    @property
+    def layout(self) -> Layout:
+        return Layout(self.batch, self.batch_params)
+
+    def to_y(self, state):
+        y = to_minor(state, self.batch)
+        # What only controller (43) moves (its filters and modified reference) is not integrated otherwise.
+        return y if self.params.controller == "c43" else y.replace(z=None, W=None, qd_mr=None)
+
+    def to_state(self, y, like):
+        s = from_minor(y, self.batch)
+        return s.replace(**{k: getattr(like, k) for k in ("z", "W", "qd_mr") if getattr(s, k) is None})
+
+    def rates(self, y, t, signs=None):
+        return rates_minor(self.params, y, t, signs, None, self.layout)
+
+    def switching(self, y, dy, t):
+        lay, p = self.layout, self.params
+        lead = lay.leader(p.leader, t, 3)
+        cons = lambda z, z0: lay.consensus(p.graph, z, z0)
+        return switching_rates(p.gains.k1, cons, lead, y.vhat, dy.vhat, dy.xi)
+
+    def per_member(self, tree):
+        if not self.batch:
+            return jnp.min(jnp.stack([jnp.min(a) for a in jax.tree.leaves(tree)]))
+        per = lambda a: jnp.min(a.reshape(-1, a.shape[-1]), axis=0)
+        return jnp.min(jnp.stack([per(a) for a in jax.tree.leaves(tree)]), axis=0)
+
+    def agent_shape(self, y):
+        return y.q.shape[1:]
 
 
 @dataclasses.dataclass(frozen=True)

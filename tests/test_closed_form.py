@@ -168,18 +168,25 @@ def test_rollout_batch_equals_the_generic_rollout(monkeypatch):
 
 
 def test_rollout_batch_of_c43_equals_one_rollout_per_member():
-    """Controller (43) has no batch-minor path (rollout_batch is vmap(rollout)
-    there): each member of the batch against its own un-batched rollout."""
-    sc = mrmjax.load_scenario("sim3")
-    states = _batch(sc, 2)
+    """Controller (43) takes the generic pipeline's batch layout (every leaf
+    (…, N, B), mrmjax._minor): each member of a batch, with its own gains,
+    graph and leader, against its own un-batched rollout (one team,
+    component-major (…, N))."""
+    base = mrmjax.load_scenario("sim3")
+    scs = [base, mrmjax.load_scenario("sim3", overrides={
+        "gains": {"k5": 6.5, "k6": 1.7, "lambda1": 40.0}, "leader": {"radius": 0.4, "phase": 0.3},
+        "graph": {"n_agents": 4, "edges": [[1, 2], [2, 3], [3, 4], [4, 1]], "leader_access": [2, 4]}})]
+    params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params for s in scs])
+    states = jax.tree.map(lambda *a: jnp.stack(a), *[jax.tree.map(lambda a: a[k], _batch(s, 2)) for k, s in enumerate(scs)])
     horizon, dt = STIFF["sim3"]
     kw = dict(save_every=horizon / 2, integrator=mrmjax.RK4(dt=dt))
-    got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
+    got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, batch_params=True, **kw))(params, states)
     one = jax.jit(lambda p, s: mrmjax.rollout(p, s, horizon, **kw))
     for k in range(2):
-        ref = one(sc.params, jax.tree.map(lambda a: a[k], states))
+        ref = one(scs[k].params, jax.tree.map(lambda a: a[k], states))
         assert not bool(ref.health.nonfinite)
         _assert_trees_close(jax.tree.map(lambda a: a[k], got), ref)
+    assert float(jnp.max(jnp.abs(got.final.q[0] - got.final.q[1]))) > 1e-3
 
 
 def test_rollout_batch_equals_vmap_of_rollout_batched_params():

@@ -165,3 +165,36 @@ def test_bad_groups_are_named():
         mrmjax.load_scenario(_base({"group": [g([1, 2]), g([3, 4])], "l1": 1.0}))
     with pytest.raises(mrmjax.ScenarioError, match="robot.group.1..model is missing"):
         mrmjax.load_scenario(_base({"group": [{"agents": [1, 2]}, g([3, 4])]}))
+
+
+def test_a_batch_of_mixed_teams_equals_each_team_alone(teams, field):
+    """The generic pipeline's batch field (component-major, every leaf (…, N, B):
+    mrmjax._minor) on three mixed teams, each with its own gains and graph,
+    the first with a NaN joint angle: each member's rates and torques are
+    those of the team alone (the module's field), and the NaN stays in its
+    member (the models' kept sines, mrmjax.robots._scalar.sincos, must not
+    spread it)."""
+    from mrmjax._system import MinorField
+
+    mixed, _ = teams
+    p0, s0 = mixed.params, mixed.state0
+    ring = mrmjax.Graph(jnp.asarray(mrmjax.ring(4)), jnp.asarray([0.0, 1.0, 0.0, 1.0]))
+    ps = [p0, p0.replace(gains=p0.gains.replace(k4=7.0, alpha=31.0, gamma1=2.5)), p0.replace(graph=ring)]
+    rng = np.random.default_rng(5)
+    ss = [s0.replace(q=s0.q + 0.1 * k * rng.normal(size=s0.q.shape), qd=s0.qd + 0.2 * rng.normal(size=s0.q.shape))
+          for k in range(3)]
+    ss[0] = ss[0].replace(q=ss[0].q.at[0, 0].set(jnp.nan))  # the first entry of the batch's q (2, N, B)
+    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)
+    f = MinorField(stack(ps), batch=True, batch_params=True)
+    t = jnp.asarray(0.4)
+    dy, aux = jax.jit(lambda y: f.rates(y, t))(f.to_y(stack(ss)))
+    assert dy.W is None  # controller (29) does not integrate (43)'s filters
+    d = f.to_state(dy, stack(ss))
+    for k in range(3):
+        ref, ref_aux = field(ps[k], ss[k], t)
+        if k > 0:
+            assert np.all(np.isfinite(np.asarray(aux.tau[:, k])))
+        for name in ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k"):
+            np.testing.assert_allclose(getattr(d, name)[k], getattr(ref, name), rtol=1e-11, atol=1e-11, err_msg=name)
+        np.testing.assert_allclose(aux.tau[:, k], ref_aux.tau, rtol=1e-11, atol=1e-11)
+    assert np.isnan(np.asarray(aux.tau[0, 0])).any()

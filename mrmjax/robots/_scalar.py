@@ -3,7 +3,8 @@ general serial-arm model (:mod:`mrmjax.robots.serial`).
 
 A value is either a Python ``float`` (a constant the description fixes: an
 entry of a fixed rotation, a known translation, a zero) or a scalar JAX array
-(one agent's; ``(B, N)`` under the callers' ``vmap``). Vectors are lists of
+(one agent's; ``(N, B)`` in the component-major layout of
+:mod:`mrmjax._minor`, ``(B, N)`` under a caller's ``vmap``). Vectors are lists of
 values and matrices lists of rows, so a traced program holds only the
 element-wise products the chain structurally needs: a product with a
 constant zero is never emitted, a product with ±1 is a copy or a negation,
@@ -108,9 +109,39 @@ def lin(coefs, vecs):
     return vadd(*(scale(c, v) for c, v in zip(coefs, vecs))) if vecs else []
 
 
+@jax.custom_jvp
+def sincos(x):
+    """``(sin x, cos x)``, computed once per distinct ``x`` in a compiled
+    program and kept (:func:`_kept_sincos`); its derivative (the custom JVP)
+    reuses them, so forward-mode AD through a model (``q̈_r``, the partials
+    ``∂/∂q_i``) adds no sine of its own."""
+    return _kept_sincos(x)
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def _kept_sincos(x):
+    """``(sin x, cos x)`` through a ``lax.cond`` whose predicate is always
+    true but opaque to XLA (NaN included): XLA's CPU fusion otherwise
+    recomputes a sine in every consumer (measured: 18 sines and 18 cosines
+    for the paper's arm's 3 angles in one field evaluation, about half its
+    time), and the copies from every method of a model (each walks the
+    chain) merge into one, as identical conditionals do. Under ``vmap`` of a
+    caller the predicate is batched and the ``cond`` a ``select``: the same
+    values."""
+    p = jnp.reshape(x, -1)[0]
+    return jax.lax.cond((p == p) | jnp.isnan(p), lambda a: (jnp.sin(a), jnp.cos(a)),
+                        lambda a: (a * jnp.nan, a * jnp.nan), x)
+
+
 def rotation(axis, angle):
     """Rodrigues about a constant unit ``axis``: ``R_ij = c δ_ij + (1 − c) a_i a_j + s S(a)_ij``."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
+    s, c = sincos(angle)
     omc = 1.0 - c
     skew = [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]
     out = []
@@ -127,10 +158,28 @@ def rotation(axis, angle):
 
 
 def array(values, dtype):
-    """Nested lists of values as one array (constants broadcast by ``stack``)."""
-    if isinstance(values, (list, tuple)):
-        return jnp.stack([array(v, dtype) for v in values])
-    return jnp.asarray(values, dtype)
+    """Nested lists of values as one array, the lists' axes first; the values
+    (scalars for one agent, or arrays of any one trailing shape: the
+    component-major layout of :mod:`mrmjax._minor`) and the constants are
+    broadcast to their common shape."""
+    flat = []
+
+    def walk(v):
+        if isinstance(v, (list, tuple)):
+            for x in v:
+                walk(x)
+        else:
+            flat.append(v)
+
+    walk(values)
+    shape = jnp.broadcast_shapes(*(jnp.shape(v) for v in flat))
+
+    def build(v):
+        if isinstance(v, (list, tuple)):
+            return jnp.stack([build(x) for x in v])
+        return jnp.broadcast_to(jnp.asarray(v, dtype), shape)
+
+    return build(values)
 
 
 def jvp(f, primals, tangents):

@@ -7,6 +7,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from mrmjax.robots._scalar import array as _array, sincos
+
 #: Physical parameters of one arm and the paper's values (Section 4).
 BODY_KEYS = ("l1", "l2", "m1", "m2", "lg1", "lg2")
 PAPER_BODY = {"l1": 1.0, "l2": 1.2, "m1": 1.0, "m2": 1.0, "lg1": 0.5, "lg2": 0.6}
@@ -53,61 +55,55 @@ class PlanarTwoLink:
 
     # -- kinematics, Eqs. (4)-(6) ------------------------------------------------
     def forward_kinematics(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
-        q1, q12 = q[0], q[0] + q[1]
-        return jnp.stack([
-            a_k[0] * jnp.cos(q1) + a_k[1] * jnp.cos(q12),
-            a_k[0] * jnp.sin(q1) + a_k[1] * jnp.sin(q12),
-        ])
+        (s1, c1), (s12, c12) = sincos(q[0]), sincos(q[0] + q[1])
+        return _array([a_k[0] * c1 + a_k[1] * c12, a_k[0] * s1 + a_k[1] * s12], q.dtype)
 
     def joint_positions(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
         """(3, 2): shoulder (the origin), elbow, end effector."""
-        elbow = a_k[0] * jnp.stack([jnp.cos(q[0]), jnp.sin(q[0])])
+        s1, c1 = sincos(q[0])
+        elbow = a_k[0] * jnp.stack([c1, s1])
         return jnp.stack([jnp.zeros_like(elbow), elbow, self.forward_kinematics(q, a_k)])
 
     def jacobian(self, q: jax.Array, a_k: jax.Array) -> jax.Array:
-        q1, q12 = q[0], q[0] + q[1]
-        s1, c1, s12, c12 = jnp.sin(q1), jnp.cos(q1), jnp.sin(q12), jnp.cos(q12)
+        (s1, c1), (s12, c12) = sincos(q[0]), sincos(q[0] + q[1])
         l1, l2 = a_k[0], a_k[1]
-        return jnp.array([
+        return _array([
             [-l1 * s1 - l2 * s12, -l2 * s12],
             [l1 * c1 + l2 * c12, l2 * c12],
-        ])
+        ], q.dtype)
 
     def kinematic_regressor(self, q: jax.Array, qd: jax.Array) -> jax.Array:
-        q1, q12 = q[0], q[0] + q[1]
+        (s1, c1), (s12, c12) = sincos(q[0]), sincos(q[0] + q[1])
         w12 = qd[0] + qd[1]
-        return jnp.array([
-            [-jnp.sin(q1) * qd[0], -jnp.sin(q12) * w12],
-            [jnp.cos(q1) * qd[0], jnp.cos(q12) * w12],
-        ])
+        return _array([[-s1 * qd[0], -s12 * w12], [c1 * qd[0], c12 * w12]], q.dtype)
 
     # -- dynamics, Eqs. (1) and (3) ---------------------------------------------
     def inertia(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
-        c2 = jnp.cos(q[1])
+        c2 = sincos(q[1])[1]
         t1, t2, t3 = a_d[0], a_d[1], a_d[2]
-        return jnp.array([[t1 + 2 * t2 * c2, t3 + t2 * c2], [t3 + t2 * c2, t3]])
+        return _array([[t1 + 2 * t2 * c2, t3 + t2 * c2], [t3 + t2 * c2, t3]], q.dtype)
 
     def coriolis(self, q: jax.Array, qd: jax.Array, a_d: jax.Array) -> jax.Array:
-        h = a_d[1] * jnp.sin(q[1])
-        return jnp.array([[-h * qd[1], -h * (qd[0] + qd[1])], [h * qd[0], 0.0 * h]])
+        h = a_d[1] * sincos(q[1])[0]
+        return _array([[-h * qd[1], -h * (qd[0] + qd[1])], [h * qd[0], 0.0]], q.dtype)
 
     def gravity_torque(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         if not self.gravity:
-            return jnp.zeros(2, dtype=q.dtype)
-        c1, c12 = jnp.cos(q[0]), jnp.cos(q[0] + q[1])
-        return jnp.stack([a_d[3] * c1 + a_d[4] * c12, a_d[4] * c12])
+            return jnp.zeros_like(q)
+        c1, c12 = sincos(q[0])[1], sincos(q[0] + q[1])[1]
+        return _array([a_d[3] * c1 + a_d[4] * c12, a_d[4] * c12], q.dtype)
 
     def dynamic_regressor(
         self, q: jax.Array, qd: jax.Array, qd_r: jax.Array, qdd_r: jax.Array
     ) -> jax.Array:
-        c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
-        zero = jnp.zeros_like(c2)
+        s2, c2 = sincos(q[1])
+        zero = 0.0
         rows = [
             [qdd_r[0], c2 * (2 * qdd_r[0] + qdd_r[1]) - s2 * (qd[1] * qd_r[0] + (qd[0] + qd[1]) * qd_r[1]), qdd_r[1]],
             [zero, c2 * qdd_r[0] + s2 * qd[0] * qd_r[0], qdd_r[0] + qdd_r[1]],
         ]
         if self.gravity:
-            c1, c12 = jnp.cos(q[0]), jnp.cos(q[0] + q[1])
+            c1, c12 = sincos(q[0])[1], sincos(q[0] + q[1])[1]
             rows[0] += [c1, c12]
             rows[1] += [zero, c12]
-        return jnp.array(rows)
+        return _array(rows, q.dtype)

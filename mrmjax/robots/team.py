@@ -50,7 +50,10 @@ class Padded:
         return a_d[: self.robot.n_d]
 
     def _pad(self, y, width):
-        return jnp.pad(y, ((0, 0), (0, width - y.shape[1]))) if y.shape[1] < width else y
+        """Zero columns up to ``width`` (axis 1; any trailing axes are the agents' and the batch's)."""
+        if y.shape[1] >= width:
+            return y
+        return jnp.pad(y, ((0, 0), (0, width - y.shape[1])) + ((0, 0),) * (y.ndim - 2))
 
     def forward_kinematics(self, q, a_k):
         return self.robot.forward_kinematics(q, self._k(a_k))
