@@ -66,13 +66,15 @@ def test_grad_every_gain_c29():
         return jnp.mean(jnp.sum((sol.ys["X"] - sol.ys["X0"][:, None]) ** 2, -1)) + 1e-8 * jnp.mean(sol.ys["tau"] ** 2)
 
     g0 = sc.params.gains
-    grads = jax.jit(jax.grad(cost))(g0)
+    # One program (the value and the gradient) for the gradient and the central differences.
+    value_and_grad = jax.jit(jax.value_and_grad(cost))
+    grads = value_and_grad(g0)[1]
     for k in mrmjax.GAIN_NAMES:
         assert np.isfinite(float(getattr(grads, k))), k
     used = ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"]
     for k in mrmjax.GAIN_NAMES:  # the gains the controller uses, and only those, reach the cost
         assert (float(getattr(grads, k)) != 0.0) == (k in used), (k, float(getattr(grads, k)))
-    f = jax.jit(cost)
+    f = lambda g: value_and_grad(g)[0]
     for k in ("alpha", "k4"):
         d = 1e-4 * float(getattr(g0, k))
         fd = (f(g0.replace(**{k: getattr(g0, k) + d})) - f(g0.replace(**{k: getattr(g0, k) - d}))) / (2 * d)
