@@ -299,8 +299,9 @@ def test_controller_43_over_two_team_sizes(tmp_path):
     group of chunks per size, every scenario complete, and the summaries of the
     recorded trajectories (``mrmjax.rollout``, a separate program) match."""
     cfg = copy.deepcopy(BASE)
+    # Both recorded scenarios of one size: one trajectory program (mrmjax.rollout) for them.
     cfg.update(name="c43_sizes", controller="c43", n_agents=[3, 4], n_scenarios=4, chunk_size=2,
-               trajectories={"indices": [1, 2], "every": 0.05})
+               trajectories={"indices": [2, 3], "every": 0.05})
     cfg["gains"] = {"alpha": 20.0, "k5": [8.0, 12.0], "lambda1": 10.0}
     cfg["integrator"] = {"dt": 1e-4}  # (43)'s start: scenario 2 peaks at 4.7e4 N·m and diverges at 2.5e-4
     spec = parse_sweep(cfg)

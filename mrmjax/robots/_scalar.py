@@ -133,7 +133,10 @@ def _kept_sincos(x):
     time), and the copies from every method of a model (each walks the
     chain) merge into one, as identical conditionals do. Under ``vmap`` of a
     caller the predicate is batched and the ``cond`` a ``select``: the same
-    values."""
+    values. Evaluated eagerly (no trace, nothing to fuse): plain ``sin``,
+    ``cos``, since a ``cond`` dispatched at every call is slow there."""
+    if not isinstance(x, jax.core.Tracer):
+        return jnp.sin(x), jnp.cos(x)
     p = jnp.reshape(x, -1)[0]
     return jax.lax.cond((p == p) | jnp.isnan(p), lambda a: (jnp.sin(a), jnp.cos(a)),
                         lambda a: (a * jnp.nan, a * jnp.nan), x)
