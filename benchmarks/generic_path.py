@@ -3,7 +3,8 @@ and RK4 throughput of a batch of teams, per embedded scenario (issue 11 item 7).
 
 For each scenario and dtype: one RK4 rollout of ``--steps`` steps of 25 µs from t = 0 over
 a batch of ``--batch`` perturbed teams (``mrmjax.rollout_batch``: the closed
-form's batch-minor path for sim2, ``vmap`` of the generic field otherwise),
+form's batch-minor path for sim2, the generic pipeline's component-major batch
+otherwise, and for ``sim2:generic``, the paper's hand-derived arm through it),
 compiled apart from the run; agent-steps/s from the median wall time of
 repeats and from the least CPU time (``time.process_time``: what a shared,
 loaded machine inflates least; run it pinned to one core, ``taskset -c 0``,
@@ -30,10 +31,19 @@ import mrmjax  # noqa: E402
 from mrmjax import _closed_form as closed_form  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
-SCENARIOS = ("sim2", "planar2_generic", "spatial3", "mixed3")
+SCENARIOS = ("sim2", "sim2:generic", "planar2_generic", "spatial3", "mixed3")
 
 
 def measure(name: str, dtype, batch: int, steps: int, repeats: int) -> dict:
+    """One row; ``NAME:generic`` runs ``NAME`` through the generic pipeline
+    even where the closed form applies (the paper's hand-derived arm)."""
+    scenario, _, forced = name.partition(":")
+    if forced:
+        applies, closed_form.applies = closed_form.applies, lambda params: False
+        try:
+            return measure(scenario, dtype, batch, steps, repeats) | dict(scenario=name)
+        finally:
+            closed_form.applies = applies
     sc = mrmjax.load_scenario(name, dtype=dtype)
     states = C.perturbed(sc.state0, batch)
     h = 2.5e-5  # the stiff start's step: every member stays finite from t = 0

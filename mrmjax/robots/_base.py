@@ -1,9 +1,16 @@
 """The small interface every robot model implements.
 
 A robot model is a frozen, hashable dataclass (it is static under ``jit``); its
-methods are pure functions of one agent's arrays, lifted over the team with
-``vmap`` by the caller. Parameters are explicit arguments, so the same methods
-serve the true robot (plant) and the controller's estimates.
+methods are pure functions of one agent's arrays, components first (``q``
+``(n_q,)``, ``J`` ``(n_x, n_q)``), and must take any number of trailing axes
+element-wise: the generic pipeline calls them once on every agent (and batch
+member) at once, ``q`` ``(n_q, N)`` or ``(n_q, N, B)`` (:mod:`mrmjax._minor`);
+other callers ``vmap`` them over agent-first arrays
+(:func:`mrmjax.robots.team.per_agent`). Index components (``q[0]``) and build
+results with :func:`mrmjax.robots._scalar.array`, which broadcasts its
+entries; ``sin``/``cos`` of joint angles through
+:func:`mrmjax.robots._scalar.sincos`. Parameters are explicit arguments, so the
+same methods serve the true robot (plant) and the controller's estimates.
 """
 
 from __future__ import annotations
