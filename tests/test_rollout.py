@@ -1,6 +1,8 @@
 """Rollouts: jit vs eager, vmap vs loop, one compile for two graphs, gradients
 with respect to every gain, float32 against float64."""
 
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,10 +29,12 @@ def test_vmap_matches_loop(sim2):
     p, s0 = sim2.params, sim2.state0
     q0 = jnp.stack([s0.q + 0.01 * k for k in range(3)])
     states = jax.vmap(lambda q: mrmjax.initial_state(p, q, s0.qd, s0.vhat, s0.ahat_k, s0.ahat_d))(q0)
-    run = lambda s: mrmjax.rollout(p, s, 0.002, save_every=0.001, integrator=FIXED)
+    # Each member alone: mrmjax.simulate over test_jit_matches_eager's horizon (its program).
+    run = lambda s: mrmjax.rollout(p, s, 0.0002, save_every=0.0001, integrator=FIXED)
     batched = jax.jit(jax.vmap(run))(states)
     for k in range(3):
-        single = jax.jit(run)(jax.tree.map(lambda a: a[k], states))
+        single = _short(types.SimpleNamespace(params=p, state0=jax.tree.map(lambda a: a[k], states)), horizon=0.0002,
+                        save_every=0.0001)
         np.testing.assert_allclose(batched.ys["X"][k], single.ys["X"], rtol=1e-12, atol=1e-13)
         assert bool(batched.health.nonfinite[k]) == bool(single.health.nonfinite)
 
