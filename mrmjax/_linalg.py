@@ -4,7 +4,8 @@ general fallback, and the singularity-robust inverse of spec section 6.
 Matrices and vectors here have their rows (and columns) as the LEADING axes
 and any number of trailing axes, over which everything is element-wise
 (the component-major layout of :mod:`mrmjax._minor`): ``a`` ``(n, m, ...)``,
-``x`` ``(m, ...)``."""
+``x`` ``(m, ...)``; except :func:`det` and :func:`sr_inverse`, which take one
+matrix."""
 
 from __future__ import annotations
 
@@ -80,12 +81,9 @@ def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple
     from mrmjax.robots._scalar import add
 
     n_x, n_q = j.shape[:2]
-    if n_x > 3:
-        if j.ndim > 2:
-            raise ValueError(f"sr_solve: a task dimension of {n_x} > 3 takes one agent's (n_x, n_q) Jacobian, "
-                             f"got shape {j.shape}")
-        inv, w = sr_inverse(j, w0, mu0)
-        return inv @ x, w
+    if n_x > 3:  # no scalar code: sr_inverse per matrix, over the trailing axes
+        return _per_matrix(lambda j_, x_, w0_, mu0_: (lambda inv, w: (inv @ x_, w))(*sr_inverse(j_, w0_, mu0_)),
+                           j, x, w0, mu0)
     rows = [[j[a, k] for k in range(n_q)] for a in range(n_x)]
     jjt = [[add(*(rows[a][k] * rows[b][k] for k in range(n_q))) for b in range(n_x)] for a in range(n_x)]
     dj = _det_entries(rows) if n_x == n_q else None
@@ -101,6 +99,9 @@ def manipulability(j: jax.Array) -> jax.Array:
     """``w = √det(Ĵ Ĵᵀ)`` (``|det Ĵ|`` when square) of :func:`sr_inverse`, for
     ``j`` ``(n_x, n_q, ...)`` with ``n_x ≤ 3``, never differentiated."""
     n_x, n_q = j.shape[:2]
+    if n_x > 3:
+        one = jnp.zeros(j.shape[:1] + (1,) * (j.ndim - 2), j.dtype)
+        return _per_matrix(lambda j_, x_, w0_, mu0_: (x_, sr_inverse(j_, 1.0, 0.0)[1]), j, one, 1.0, 0.0)[1]
     rows = [[j[a, k] for k in range(n_q)] for a in range(n_x)]
     if n_x == n_q:
         w2 = _det_entries(rows) ** 2
@@ -109,8 +110,21 @@ def manipulability(j: jax.Array) -> jax.Array:
     return jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
 
 
+def _per_matrix(fn, j, x, w0, mu0):
+    """``fn(j_, x_, w0_, mu0_) -> (vector, scalar)`` on one ``(n_x, n_q)``
+    matrix, ``vmap``ped over the trailing axes of ``j`` ``(n_x, n_q, ...)`` and
+    ``x`` ``(n_x, ...)`` (broadcast to each other); ``w0, mu0`` scalars or
+    shaped like the trailing axes. Returns ``((n_q, ...), (...))``."""
+    trail = jnp.broadcast_shapes(j.shape[2:], x.shape[1:], jnp.shape(w0), jnp.shape(mu0))
+    flat = lambda a, lead: jnp.moveaxis(jnp.broadcast_to(a, lead + trail).reshape(lead + (-1,)), -1, 0)
+    v, s = jax.vmap(fn)(flat(j, j.shape[:2]), flat(x, x.shape[:1]), flat(w0, ()), flat(mu0, ()))
+    return jnp.moveaxis(v, 0, -1).reshape(v.shape[1:] + trail), s.reshape(trail)
+
+
 def _det_entries(m: list):
     """The determinant of a 1×1, 2×2 or 3×3 matrix of scalars (cofactors)."""
+    if len(m) > 3:
+        raise ValueError(f"_det_entries: {len(m)}×{len(m)} (cofactors for at most 3×3)")
     if len(m) == 1:
         return m[0][0]
     if len(m) == 2:

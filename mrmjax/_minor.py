@@ -64,9 +64,9 @@ class Layout:
     def agent(self, v):
         """A per-agent parameter leaf ``(N, *c)`` (``(B, N, *c)`` batched) laid
         out against the state: ``(*c, N)``, ``(*c, N, 1)`` or ``(*c, N, B)``;
-        None stays None."""
-        if v is None:
-            return None
+        None stays None, and a scalar (one limit for every joint) is itself."""
+        if v is None or jnp.ndim(v) == 0:
+            return v
         if self.batch_params:
             return to_minor(v, True)
         v = to_minor(v, False)

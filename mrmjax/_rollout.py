@@ -328,12 +328,13 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     ``states`` (and of every ``params`` leaf with ``batch_params``); every leaf
     of the :class:`Solution` has that leading batch axis.
 
-    With :class:`RK4`, a network whose :class:`~mrmjax._system.System` has a
-    batch-minor field (controller (29) on planar arms: the closed-form hot
-    path) integrates the batch as the MINOR axis of every column, ``(N, B)``,
-    so element-wise loops run over the batch, not over the N agents; the
-    results equal ``vmap(rollout)`` to round-off. Anything else is
-    ``vmap(rollout)``.
+    With :class:`RK4` (continuous model), the batch is the MINOR axis of every
+    array of its :class:`~mrmjax._system.System`'s batched field (the closed
+    form's columns ``(N, B)`` for controller (29) on planar arms, the generic
+    pipeline's component-major ``(*c, N, B)`` otherwise), so element-wise
+    loops run over the agents and the batch together; the results equal
+    ``vmap(rollout)`` to round-off. The adaptive integrator and a sampled
+    controller are ``vmap(rollout)``.
     """
     p_axis = 0 if batch_params else None
     system = system_for(params)

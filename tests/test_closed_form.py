@@ -144,10 +144,11 @@ STIFF = {"sim2": (0.02, 2.5e-5), "sim3": (0.01, 6.25e-6)}
 
 
 def test_rollout_batch_equals_the_generic_rollout(monkeypatch):
-    """The hot path's batch-minor RK4 rollout (columns, (N, B)) against
-    vmap(rollout) through the generic pipeline on the State: the same
-    trajectories, saved samples and health, through the singular start. A spy
-    checks which path each one took."""
+    """The hot path's batch-minor RK4 rollout (columns, (N, B)) against the
+    generic pipeline's batch (component-major (…, N, B), the params shared by
+    the members): two derivations of the same field, the same trajectories,
+    saved samples and health, through the singular start. A spy checks which
+    path each one took."""
     sc = mrmjax.load_scenario("sim2")
     states = _batch(sc)
     horizon, dt = STIFF["sim2"]
@@ -160,7 +161,7 @@ def test_rollout_batch_equals_the_generic_rollout(monkeypatch):
     assert calls, "the hot path was not taken"
     monkeypatch.setattr(closed_form, "applies", lambda params: False)
     calls.clear()
-    ref = jax.jit(jax.vmap(lambda p, s: mrmjax.rollout(p, s, horizon, **kw), in_axes=(None, 0)))(sc.params, states)
+    ref = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
     assert not calls, "the generic path took the hot path"
     assert not np.any(np.asarray(ref.health.nonfinite)) and float(jnp.max(ref.health.peak_torque)) < 1e6
     assert np.all(np.asarray(got.health.damping_active)[:, 3])  # agent 4 starts singular

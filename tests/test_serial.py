@@ -355,6 +355,12 @@ def test_armature_and_friction():
     assert rel(got["Y"] @ pi, want) < 1e-12
     np.testing.assert_allclose(got["M"] - base["M"], np.broadcast_to(np.diag([0.05, 0.03]), got["M"].shape), atol=1e-14)
     np.testing.assert_allclose(got["C"] - got["Cs"], np.broadcast_to(np.diag([0.4, 0.2]), got["M"].shape), atol=1e-14)
+    # Every agent at once (the component-major layout: trailing axes), as one agent at a time.
+    a_d = arm.nominal_params()[1]
+    q2, qd2 = jnp.stack([q[0], q[0][::-1]], -1), jnp.stack([qd[0], 2 * qd[0]], -1)  # (n_q, 2)
+    c2 = arm.coriolis(q2, qd2, jnp.stack([a_d, 0.9 * a_d], -1))
+    for k, s in enumerate((1.0, 0.9)):
+        np.testing.assert_allclose(c2[..., k], arm.coriolis(q2[:, k], qd2[:, k], s * a_d), rtol=1e-13, atol=1e-14)
 
 
 # -- bad descriptions -----------------------------------------------------------------------

@@ -296,8 +296,9 @@ def test_summaries_match_the_recorded_trajectories(reference):
 
 def test_controller_43_over_two_team_sizes(tmp_path):
     """A c43 sweep over teams of 3 and 4 (``large.toml``'s shape, tiny): one
-    group of chunks per size, every scenario complete, and the summaries of the
-    recorded trajectories (``mrmjax.rollout``, a separate program) match."""
+    group of chunks per size, every scenario complete and finite, and the
+    summaries of the recorded trajectories (``mrmjax.rollout``, a separate
+    program; the two scenarios of the 4-agent chunk, so one program) match."""
     cfg = copy.deepcopy(BASE)
     # Both recorded scenarios of one size: one trajectory program (mrmjax.rollout) for them.
     cfg.update(name="c43_sizes", controller="c43", n_agents=[3, 4], n_scenarios=4, chunk_size=2,

@@ -169,11 +169,13 @@ def test_bad_groups_are_named():
 
 def test_a_batch_of_mixed_teams_equals_each_team_alone(teams, field):
     """The generic pipeline's batch field (component-major, every leaf (…, N, B):
-    mrmjax._minor) on three mixed teams, each with its own gains and graph,
-    the first with a NaN joint angle: each member's rates and torques are
+    mrmjax._minor) on three mixed teams, each with its own gains and graph and
+    its own time, the first with a NaN joint angle: each member's rates and torques are
     those of the team alone (the module's field), and the NaN stays in its
     member (the models' kept sines, mrmjax.robots._scalar.sincos, must not
-    spread it)."""
+    spread it); the observer's switching functions too. The reference runs the
+    same pipeline on one team (the per-agent laws alone:
+    test_each_agent_follows_its_own_models_law)."""
     from mrmjax._system import MinorField
 
     mixed, _ = teams
@@ -186,12 +188,16 @@ def test_a_batch_of_mixed_teams_equals_each_team_alone(teams, field):
     ss[0] = ss[0].replace(q=ss[0].q.at[0, 0].set(jnp.nan))  # the first entry of the batch's q (2, N, B)
     stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)
     f = MinorField(stack(ps), batch=True, batch_params=True)
-    t = jnp.asarray(0.4)
-    dy, aux = jax.jit(lambda y: f.rates(y, t))(f.to_y(stack(ss)))
+    ts = jnp.asarray([0.4, 0.9, 1.3])  # one time per member, as a located step's split times are
+    y = f.to_y(stack(ss))
+    dy, aux, sw = jax.jit(lambda y_: (lambda d_, a_: (d_, a_, f.switching(y_, d_, ts)))(*f.rates(y_, ts)))(y)
     assert dy.W is None  # controller (29) does not integrate (43)'s filters
     d = f.to_state(dy, stack(ss))
     for k in range(3):
-        ref, ref_aux = field(ps[k], ss[k], t)
+        ref, ref_aux = field(ps[k], ss[k], ts[k])
+        ref_sw = jax.jit(mrmjax._system.switching)(ps[k], ss[k], ref, ts[k])
+        for a, b in zip(sw, ref_sw):  # the observer's switching functions, (n_x, N, B) against (N, n_x)
+            np.testing.assert_allclose(np.moveaxis(np.asarray(a)[..., k], 0, -1), b, rtol=1e-11, atol=1e-11)
         if k > 0:
             assert np.all(np.isfinite(np.asarray(aux.tau[:, k])))
         for name in ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k"):

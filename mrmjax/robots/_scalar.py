@@ -134,8 +134,10 @@ def _kept_sincos(x):
     chain) merge into one, as identical conditionals do. Under ``vmap`` of a
     caller the predicate is batched and the ``cond`` a ``select``: the same
     values. Evaluated eagerly (no trace, nothing to fuse): plain ``sin``,
-    ``cos``, since a ``cond`` dispatched at every call is slow there."""
-    if not isinstance(x, jax.core.Tracer):
+    ``cos``, since a ``cond`` dispatched at every call is slow there; and off
+    the CPU too, where a conditional's predicate is read back by the host at
+    every evaluation (unmeasured there: no GPU was lent)."""
+    if not isinstance(x, jax.core.Tracer) or jax.default_backend() != "cpu":
         return jnp.sin(x), jnp.cos(x)
     p = jnp.reshape(x, -1)[0]
     return jax.lax.cond((p == p) | jnp.isnan(p), lambda a: (jnp.sin(a), jnp.cos(a)),

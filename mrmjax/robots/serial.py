@@ -21,9 +21,11 @@ one set of functions serves every arm:
   bilinear ``φ``, and every term is a contraction of the columns, their
   derivative along q̇ (and q̇_r) and their partials ``∂/∂q_i`` (forward-mode AD of
   the chain): ``Y_d`` is exact (Property 2), with no nested AD.
-- the model is scalar code (:mod:`mrmjax.robots._scalar`): lists of per-agent
-  scalars, the description's numbers as Python constants, so structural zeros
-  fold at trace time and a ``vmap``ped batch is element-wise throughout.
+- the model is scalar code (:mod:`mrmjax.robots._scalar`): lists of values
+  (one agent's scalars, or every agent's and batch member's ``(N, B)``
+  arrays in the component-major layout of :mod:`mrmjax._minor`), the
+  description's numbers as Python constants, so structural zeros fold at
+  trace time and the whole team is element-wise throughout.
 - the controller's ``a_d`` are base (minimal) parameters ``β = K π`` by default
   (:func:`base_parameters`), or any user map ``K`` whose rows span the
   identifiable space; the dynamics are evaluated at ``π = P β`` with ``K P = I``,
@@ -40,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrmjax._linalg import solve_spd_entries
+from mrmjax._linalg import matvec, solve_spd_entries
 from mrmjax.robots import _scalar as S
 
 #: Per-link inertial parameter names, in the order of spec section 9.
@@ -161,7 +163,7 @@ class SerialArm:
 
     def full_params(self, a_d: jax.Array) -> jax.Array:
         """``π = P a_d`` (the inertial parameters the dynamics are evaluated at)."""
-        return jnp.asarray(np.asarray(self.param_map), jnp.result_type(a_d)) @ a_d
+        return jnp.tensordot(jnp.asarray(np.asarray(self.param_map), jnp.result_type(a_d)), a_d, axes=1)
 
     # -- kinematics, Eqs. (4)-(6) ------------------------------------------------------
     def _chain(self, qs, translation):
@@ -419,7 +421,10 @@ class SerialArm:
         with viscous friction (then ``Ṁ − 2(C + F_v)`` is skew minus ``2F_v ≥ 0``,
         which keeps the passivity the proofs use)."""
         c = self.christoffel(q, qd, a_d)
-        return c + jnp.diag(self.full_params(a_d)[self.n_pi - self.n_q:]) if self.friction else c
+        if not self.friction:
+            return c
+        fv = self.full_params(a_d)[self.n_pi - self.n_q:]  # (n_q, ...): diag(F_v) over the leading axes
+        return c + jnp.eye(self.n_q, dtype=c.dtype).reshape((self.n_q, self.n_q) + (1,) * (fv.ndim - 1)) * fv[None]
 
     def gravity_torque(self, q: jax.Array, a_d: jax.Array) -> jax.Array:
         """``G(q) = ∂U/∂q``, ``U = −Σ_b m_b gᵀ p_cb(q)``."""
@@ -436,7 +441,7 @@ class SerialArm:
 
     def inverse_dynamics(self, q, qd, qd_r, qdd_r, pi):
         """``M q̈_r + C(q, q̇) q̇_r (+ F_v q̇_r) + G`` at full parameters ``π``."""
-        return self.full_regressor(q, qd, qd_r, qdd_r) @ pi
+        return matvec(self.full_regressor(q, qd, qd_r, qdd_r), pi)
 
     def full_regressor(self, q, qd, qd_r, qdd_r) -> jax.Array:
         """``Y_π`` with ``Y_π π`` = :meth:`inverse_dynamics` (n_q × n_π)."""
