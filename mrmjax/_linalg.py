@@ -23,21 +23,18 @@ def matvec(a: jax.Array, x: jax.Array) -> jax.Array:
     """``a x``: ``(a x)_i = Σ_k a_ik x_k`` over the leading axes, element-wise
     over the trailing ones (sums of products of entries: XLA's CPU reductions
     over a leading axis of 2 or 3 run several times slower, measured)."""
+    from mrmjax.robots._scalar import add
+
     n, m = a.shape[:2]
-    return jnp.stack([_sum([a[i, k] * x[k] for k in range(m)]) for i in range(n)])
+    return jnp.stack([add(*(a[i, k] * x[k] for k in range(m))) for i in range(n)])
 
 
 def tmatvec(a: jax.Array, x: jax.Array) -> jax.Array:
     """``aᵀ x``: ``Σ_i a_ik x_i`` over the leading axes, element-wise over the trailing ones."""
+    from mrmjax.robots._scalar import add
+
     n, m = a.shape[:2]
-    return jnp.stack([_sum([a[i, k] * x[i] for i in range(n)]) for k in range(m)])
-
-
-def _sum(xs):
-    out = xs[0]
-    for x in xs[1:]:
-        out = out + x
-    return out
+    return jnp.stack([add(*(a[i, k] * x[i] for i in range(n))) for k in range(m)])
 
 
 def solve(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -82,12 +79,10 @@ def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple
 
     n_x, n_q = j.shape[:2]
     if n_x > 3:  # no scalar code: sr_inverse per matrix, over the trailing axes
-        return _per_matrix(lambda j_, x_, w0_, mu0_: (lambda inv, w: (inv @ x_, w))(*sr_inverse(j_, w0_, mu0_)),
-                           j, x, w0, mu0)
+        return _sr_solve_per_matrix(j, x, w0, mu0)
     rows = [[j[a, k] for k in range(n_q)] for a in range(n_x)]
-    jjt = [[add(*(rows[a][k] * rows[b][k] for k in range(n_q))) for b in range(n_x)] for a in range(n_x)]
-    dj = _det_entries(rows) if n_x == n_q else None
-    w2 = dj * dj if n_x == n_q else _det_entries(jjt)  # square: det(Ĵ)², no cancellation near a singularity
+    jjt = _gram_entries(rows)
+    w2 = _w2_entries(rows, jjt)
     mu2 = mu0**2 * jnp.maximum(0.0, 1.0 - w2 / w0**2)
     a = [[jjt[r][c] + mu2 if r == c else jjt[r][c] for c in range(n_x)] for r in range(n_x)]
     y = solve_spd_entries(a, [x[i] for i in range(n_x)])
@@ -100,24 +95,40 @@ def manipulability(j: jax.Array) -> jax.Array:
     ``j`` ``(n_x, n_q, ...)`` with ``n_x ≤ 3``, never differentiated."""
     n_x, n_q = j.shape[:2]
     if n_x > 3:
-        one = jnp.zeros(j.shape[:1] + (1,) * (j.ndim - 2), j.dtype)
-        return _per_matrix(lambda j_, x_, w0_, mu0_: (x_, sr_inverse(j_, 1.0, 0.0)[1]), j, one, 1.0, 0.0)[1]
-    rows = [[j[a, k] for k in range(n_q)] for a in range(n_x)]
-    if n_x == n_q:
-        w2 = _det_entries(rows) ** 2
+        w2 = jnp.linalg.det(jnp.einsum("ak...,bk...->...ab", j, j))
     else:
-        w2 = _det_entries([[sum(rows[a][k] * rows[b][k] for k in range(n_q)) for b in range(n_x)] for a in range(n_x)])
+        w2 = _w2_entries([[j[a, k] for k in range(n_q)] for a in range(n_x)])
     return jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
 
 
-def _per_matrix(fn, j, x, w0, mu0):
-    """``fn(j_, x_, w0_, mu0_) -> (vector, scalar)`` on one ``(n_x, n_q)``
-    matrix, ``vmap``ped over the trailing axes of ``j`` ``(n_x, n_q, ...)`` and
-    ``x`` ``(n_x, ...)`` (broadcast to each other); ``w0, mu0`` scalars or
-    shaped like the trailing axes. Returns ``((n_q, ...), (...))``."""
+def _gram_entries(rows: list) -> list:
+    """``Ĵ Ĵᵀ`` of a matrix given as rows of entries."""
+    from mrmjax.robots._scalar import add
+
+    return [[add(*(ra[k] * rb[k] for k in range(len(ra)))) for rb in rows] for ra in rows]
+
+
+def _w2_entries(rows: list, jjt: list | None = None):
+    """``det(Ĵ Ĵᵀ)`` of a matrix given as rows of entries: ``det(Ĵ)²`` when
+    square (no cancellation near a singularity)."""
+    if len(rows) == len(rows[0]):
+        d = _det_entries(rows)
+        return d * d
+    return _det_entries(_gram_entries(rows) if jjt is None else jjt)
+
+
+def _sr_solve_per_matrix(j, x, w0, mu0):
+    """:func:`sr_solve` by :func:`sr_inverse` on each ``(n_x, n_q)`` matrix,
+    ``vmap``ped over the trailing axes of ``j`` and ``x`` (broadcast to each
+    other); ``w0, mu0`` scalars or shaped like those axes."""
     trail = jnp.broadcast_shapes(j.shape[2:], x.shape[1:], jnp.shape(w0), jnp.shape(mu0))
     flat = lambda a, lead: jnp.moveaxis(jnp.broadcast_to(a, lead + trail).reshape(lead + (-1,)), -1, 0)
-    v, s = jax.vmap(fn)(flat(j, j.shape[:2]), flat(x, x.shape[:1]), flat(w0, ()), flat(mu0, ()))
+
+    def one(j_, x_, w0_, mu0_):
+        inv, w = sr_inverse(j_, w0_, mu0_)
+        return inv @ x_, w
+
+    v, s = jax.vmap(one)(flat(j, j.shape[:2]), flat(x, x.shape[:1]), flat(w0, ()), flat(mu0, ()))
     return jnp.moveaxis(v, 0, -1).reshape(v.shape[1:] + trail), s.reshape(trail)
 
 

@@ -24,9 +24,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from mrmjax.robots.team import MixedTeam
+from mrmjax.robots.team import MixedTeam, by_group
 
 
 def to_minor(tree, batch: bool):
@@ -111,21 +110,8 @@ class Layout:
     def per_agent(self, robot, fn, *args):
         """``fn(model, *args)`` on component-major arrays: the model's methods
         and the laws take every agent at once; a :class:`MixedTeam` runs each
-        model on its agents (taken along the agent axis), the results put back
-        in the team's order."""
+        model on its agents, taken along the agent axis
+        (:func:`mrmjax.robots.team.by_group`)."""
         if not isinstance(robot, MixedTeam):
             return fn(robot, *args)
-        ax = self.agent_axis
-        outs, order = [], []
-        for model, idx in robot.groups:
-            take = np.asarray(idx)
-            if list(idx) == list(range(idx[0], idx[-1] + 1)):
-                rows = lambda a, i0=idx[0], i1=idx[-1] + 1: jax.lax.slice_in_dim(a, i0, i1, axis=a.ndim + ax)
-            else:
-                rows = lambda a, take=take: jnp.take(a, take, axis=ax)
-            outs.append(fn(model, *(rows(a) for a in args)))
-            order += list(idx)
-        inverse = np.argsort(order)
-        same = list(inverse) == list(range(len(order)))
-        put = (lambda a: a) if same else (lambda a: jnp.take(a, inverse, axis=ax))
-        return jax.tree.map(lambda *o: put(jnp.concatenate(o, axis=ax)), *outs)
+        return by_group(robot, fn, args, axis=self.agent_axis)

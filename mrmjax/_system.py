@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from mrmjax._controller import (filtered_velocity_law, forward_dynamics, measured_velocity_law, reference_velocity,
                                 saturate)
-from mrmjax._graph import consensus_error, heard_consensus_error
+from mrmjax._graph import consensus_error
 from mrmjax._linalg import manipulability, matvec
 from mrmjax._minor import Layout, from_minor, to_minor
 from mrmjax._observer import observer, switching_gain as _switching_gain, switching_rates

@@ -160,16 +160,24 @@ class MixedTeam:
 def per_agent(robot, fn, *args):
     """``fn(robot, *one agent's args)`` over the team, agent axis first in
     ``args`` and in the result: one ``vmap``; for a :class:`MixedTeam` one
-    ``vmap`` per group (its agents gathered, the results put back in order)."""
+    ``vmap`` per group (:func:`by_group`)."""
     if not isinstance(robot, MixedTeam):
         return jax.vmap(lambda *a: fn(robot, *a))(*args)
+    return by_group(robot, lambda m, *a: jax.vmap(lambda *b: fn(m, *b))(*a), args, axis=0)
+
+
+def by_group(team: MixedTeam, fn, args, axis: int):
+    """``fn(model, *its agents' args)`` once per group of ``team``, each arg's
+    agents taken along ``axis`` (a contiguous group as a slice), the results
+    concatenated along it and put back in the team's order."""
     outs, order = [], []
-    for model, idx in robot.groups:
-        take = np.asarray(idx)
-        rows = (lambda a: a[idx[0]: idx[-1] + 1]) if list(idx) == list(range(idx[0], idx[-1] + 1)) else (
-            lambda a: jnp.take(a, take, axis=0))
-        outs.append(jax.vmap(lambda *a, m=model: fn(m, *a))(*(rows(a) for a in args)))
+    for model, idx in team.groups:
+        if list(idx) == list(range(idx[0], idx[-1] + 1)):
+            rows = lambda a, i0=idx[0], i1=idx[-1] + 1: jax.lax.slice_in_dim(a, i0, i1, axis=axis % a.ndim)
+        else:
+            rows = lambda a, take=np.asarray(idx): jnp.take(a, take, axis=axis)
+        outs.append(fn(model, *(rows(a) for a in args)))
         order += list(idx)
     inverse = np.argsort(order)
-    put = (lambda a: a) if list(inverse) == list(range(len(order))) else (lambda a: jnp.take(a, inverse, axis=0))
-    return jax.tree.map(lambda *o: put(jnp.concatenate(o)), *outs)
+    put = (lambda a: a) if list(inverse) == list(range(len(order))) else (lambda a: jnp.take(a, inverse, axis=axis))
+    return jax.tree.map(lambda *o: put(jnp.concatenate(o, axis=axis)), *outs)
