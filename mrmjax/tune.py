@@ -27,6 +27,7 @@ fixed draws), the held-out set with draws of its own seed.
 from __future__ import annotations
 
 import argparse
+import collections
 import copy
 import dataclasses
 import functools
@@ -395,15 +396,58 @@ def _save_ckpt(path: pathlib.Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+#: The training programs built so far (:func:`_kept`), newest last, at most
+#: ``_KEPT_PROGRAMS`` of them.
+_PROGRAMS: collections.OrderedDict = collections.OrderedDict()
+_KEPT_PROGRAMS = 8
+
+
+def _program_key(kind: str, cfg: TuneConfig):
+    """What the training loss is built from (:func:`make_loss`): the base
+    ``Params`` (structure and every leaf's bytes), the objective, horizon,
+    integrator and save interval; None where some part cannot be hashed."""
+    leaves, tree = jax.tree.flatten(cfg.base.params)
+    try:
+        key = (kind, tree, tuple((str(np.asarray(x).dtype), np.shape(x), np.asarray(x).tobytes()) for x in leaves),
+               tuple(sorted(cfg.objective.items())), float(cfg.horizon), cfg.integrator, float(cfg.save_every))
+        hash(key)
+    except (TypeError, ValueError):
+        return None
+    return key
+
+
+def _kept(kind: str, cfg: TuneConfig, build):
+    """``build()``'s jitted program, or the one already built from an equal
+    configuration (:func:`_program_key`): JAX caches traces by function, so
+    the same function is neither traced nor compiled again (a validation, a
+    resumed run, or a second ``tune`` in one process)."""
+    key = _program_key(kind, cfg)
+    try:
+        if key is not None and key in _PROGRAMS:
+            _PROGRAMS.move_to_end(key)
+            return _PROGRAMS[key]
+    except (TypeError, ValueError):  # a structure whose static parts do not compare
+        return build()
+    fn = build()
+    if key is not None:
+        _PROGRAMS[key] = fn
+        while len(_PROGRAMS) > _KEPT_PROGRAMS:
+            _PROGRAMS.popitem(last=False)
+    return fn
+
+
 def make_grad(cfg: TuneConfig):
     """The jitted ``value_and_grad`` of the training loss (one compilation per
-    configuration shape; pass it to :func:`tune` to reuse it across runs)."""
-    return jax.jit(jax.value_and_grad(make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every), has_aux=True))
+    configuration; an equal configuration gets the same function back, so
+    it is traced and compiled once: :func:`_kept`)."""
+    loss = lambda: make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every)
+    return _kept("grad", cfg, lambda: jax.jit(jax.value_and_grad(loss(), has_aux=True)))
 
 
 def make_forward(cfg: TuneConfig):
-    """The jitted training loss, ``(theta, states[, keys]) -> (loss, terms)``, forward only."""
-    return jax.jit(make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every))
+    """The jitted training loss, ``(theta, states[, keys]) -> (loss, terms)``,
+    forward only (kept as :func:`make_grad`'s)."""
+    return _kept("forward", cfg, lambda: jax.jit(make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every)))
 
 
 def make_validate(cfg: TuneConfig):

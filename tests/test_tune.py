@@ -68,6 +68,25 @@ def test_gradient_matches_finite_differences_per_gain(scenario):
         assert abs(g - float(fd)) <= 1e-6 * abs(g), (k, g, float(fd))
 
 
+def test_an_equal_configuration_gets_the_same_program():
+    """``make_grad``/``make_forward`` of equal configurations (the optimiser's
+    settings are not in the loss) return the same jitted function, so it is
+    traced and compiled once; any change to what the loss is built from (a
+    gain of the base scenario, an objective weight, the horizon, the
+    integrator) gives another."""
+    a = gentle_cfg()
+    assert tune.make_grad(a) is tune.make_grad(gentle_cfg(optimizer={"steps": 3, "batch": 2}))
+    assert tune.make_forward(a) is tune.make_forward(gentle_cfg()) and tune.make_forward(a) is not tune.make_grad(a)
+    others = [gentle_cfg(path=DATA / "gentle_sim3.toml"),
+              dataclasses.replace(a, base=dataclasses.replace(a.base, params=a.base.params.replace(
+                  gains=a.base.params.gains.replace(k4=a.base.params.gains.k4 * (1 + 1e-15))))),
+              dataclasses.replace(a, objective={**a.objective, "itse": 0.5}),
+              dataclasses.replace(a, horizon=0.2),
+              dataclasses.replace(a, integrator=dataclasses.replace(a.integrator, dt=5e-4))]
+    grads = [tune.make_grad(c) for c in others] + [tune.make_grad(a)]
+    assert len({id(g) for g in grads}) == len(grads)
+
+
 def test_tune_end_to_end_and_its_tuned_toml_from_another_directory(tmp_path, monkeypatch, capsys):
     """examples/tune.py (``mrmjax tune``'s steps on examples/tune.toml, whose base
     scenario is a path relative to it) on a tiny size: it writes
