@@ -11,7 +11,6 @@ import jax
 
 from mrmjax import _closed_form as closed_form
 from mrmjax._system import Aux, MinorField, Params, State, StateField, System
-from mrmjax.robots import PlanarTwoLink
 
 
 def system_for(params: Params) -> System:
@@ -22,9 +21,11 @@ def system_for(params: Params) -> System:
     component-major (:mod:`mrmjax._minor`) for fixed steps and batches."""
     if closed_form.applies(params):
         return closed_form.c29_system(params)
-    # The paper's hand-derived arm is cheap to compile; a general model's field
-    # is large, so an adaptive step holds it once, its stages in a loop.
-    generic = StateField(params, unroll=isinstance(params.robot, PlanarTwoLink))
+    # The generic field is large, so an adaptive step holds it once, its stages
+    # in a loop (for the paper's arm under (43), sim3's 20 s, measured: compile
+    # 31 -> 19 s of CPU and the run 6.9 -> 4.3 s; the closed form keeps its
+    # stages apart, whose run is 2.4x slower in a loop).
+    generic = StateField(params, unroll=False)
     return System(state=generic, fixed=MinorField(params),
                   batched=lambda batch_params: MinorField(params, True, batch_params))
 
