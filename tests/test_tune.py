@@ -282,14 +282,15 @@ def test_bad_memory_budget(budget):
 
 def test_torque_excess_is_the_hinge_on_peak_torque():
     """``torque_excess`` = (peak / limit − 1)² above the limit, 0 below it (one
-    scenario, so the batch mean is that scenario's value)."""
-    for limit in (1.0, 1e12):
-        cfg = _cfg(objective={"torque_excess": 1.0, "torque_limit": limit, "ise": 0.0, "terminal": 0.0, "itse": 0.0,
-                              "effort": 0.0, "lemma3": 0.0})
-        loss = tune.make_loss(cfg, cfg.horizon, cfg.integrator, save_every=0.001)
-        states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 1)
-        theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
-        total, terms = jax.jit(loss)(theta, states)
+    scenario, so the batch mean is that scenario's value). Both limits in one
+    program: the two losses' rollouts are the same computation, compiled once."""
+    limits = (1.0, 1e12)
+    cfgs = [_cfg(objective={"torque_excess": 1.0, "torque_limit": limit, "ise": 0.0, "terminal": 0.0, "itse": 0.0,
+                            "effort": 0.0, "lemma3": 0.0}) for limit in limits]
+    losses = [tune.make_loss(cfg, cfg.horizon, cfg.integrator, save_every=0.001) for cfg in cfgs]
+    states = tune.draw_states(cfgs[0], cfgs[0].base.params, jax.random.PRNGKey(0), 1)
+    theta = {k: jnp.log(getattr(cfgs[0].base.params.gains, k)) for k in cfgs[0].tune}
+    for limit, (total, terms) in zip(limits, jax.jit(lambda th, s: [f(th, s) for f in losses])(theta, states)):
         peak = float(terms["peak_torque"])
         assert peak > 1.0
         assert float(total) == pytest.approx(max(peak / limit - 1.0, 0.0) ** 2, rel=1e-12)
