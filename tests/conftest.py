@@ -43,9 +43,10 @@ jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE
 # tracing and lowering (tests/test_tune.py's (43) gradient: 8.4-8.8 s of
 # tracing with the defaults, 7.0-7.3 s without them; 13 full collections
 # found 32-54 objects to free, the peak memory the same). The imports' objects
-# are frozen out of it for good.
-gc.freeze()
-gc.set_threshold(100_000, 50, 100)
+# are frozen out of it for good. ``MRMJAX_TEST_GC_DEFAULTS=1``: Python's defaults.
+if os.environ.get("MRMJAX_TEST_GC_DEFAULTS", "0") != "1":
+    gc.freeze()
+    gc.set_threshold(100_000, 50, 100)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
 
