@@ -407,8 +407,9 @@ def _program_key(kind: str, cfg: TuneConfig):
     ``Params`` (structure and every leaf's bytes), the objective, horizon,
     integrator and save interval; None where some part cannot be hashed."""
     leaves, tree = jax.tree.flatten(cfg.base.params)
+    arrays = [np.asarray(x) for x in leaves]
     try:
-        key = (kind, tree, tuple((str(np.asarray(x).dtype), np.shape(x), np.asarray(x).tobytes()) for x in leaves),
+        key = (kind, tree, tuple((a.dtype.str, a.shape, a.tobytes()) for a in arrays),
                tuple(sorted(cfg.objective.items())), float(cfg.horizon), cfg.integrator, float(cfg.save_every))
         hash(key)
     except (TypeError, ValueError):
