@@ -1,20 +1,21 @@
 """Sweeps over several processes (``jax.distributed``), run for real: two local
 processes with one CPU device each and the coordinator on 127.0.0.1, launched
 as a user launches them (``mrmjax sweep FILE --out DIR --coordinator HOST:PORT
---num-processes 2 --process-id I``), against a one-process run of the same file.
+--num-processes 2 --process-id I``), against a one-process run of the same file
+(``mrmjax sweep``'s entry point, in the test's process).
 
 Every launch goes through the command line in a subprocess with a timeout, and
 every process is killed in a ``finally``. The launches share the suite's persistent
-compilation cache (``JAX_COMPILATION_CACHE_DIR``, tests/conftest.py), so a
-program one launch's process 0 compiled is loaded by the next launches'
+compilation cache (``JAX_COMPILATION_CACHE_DIR``, tests/conftest.py), so the
+program that the one-process run compiled is loaded by every launch's
 process 0 (JAX writes the cache from process 0 only; process 1 compiles its
-device's program in every launch).
+device's program in every launch, 5 to 6 s of CPU).
 
-Wall time: four sweep launches (one process, then three of two) cost about
-45 s of CPU, most of it XLA compiling the sweep program (5 to 6 s in each
-process 1) and importing JAX; on this 2-core machine shared with other jobs
-(load 7 to 10) they took 90 to 108 s, and the bad-start test 12 s more; hence
-``slow`` (deselected by ``make test-fast``, run by ``make test``).
+Two launches of two processes run a sweep (the first killed mid-sweep, the
+second resuming it), two more fail at their start; hence ``slow``
+(deselected by ``make test-fast``, run by ``make test``). An uninterrupted
+two-process launch is not run on its own: the killed launch is one until
+the kill, and its chunks are compared with the one-process run's.
 """
 
 import mrmjax  # noqa: F401  (first: enables float64)
@@ -194,35 +195,25 @@ def test_how_a_sweep_is_launched_is_not_in_its_digest(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """The one-process run, then an uninterrupted two-process run of the same
-    file (one after the other: launched together they took longer, as every
-    process then compiled, and the machine has two cores)."""
+def reference(tmp_path_factory):
+    """The one-process run of the file, in this process (``mrmjax sweep``'s
+    entry point; its program, under the suite's settings, is the one each
+    launch's process 0 then loads from the compilation cache)."""
     root = tmp_path_factory.mktemp("multiprocess")
     (root / "tiny.toml").write_text(TOML)
-    _finish(_Launch(root / "tiny.toml", root / "one", 1, root / "log-one"))
-    two = _Launch(root / "tiny.toml", root / "two", 2, root / "log-two")
-    _finish(two)
-    return dict(root=root, two=two)
-
-
-@pytest.mark.slow  # runs in `make test` (see the module docstring)
-def test_two_processes_give_the_one_process_results(runs):
-    root, two = runs["root"], runs["two"]
-    timing = json.loads((root / "two" / "summary.json").read_text())["timing"]
-    assert len(set(timing["devices"])) == 2, timing  # both processes' devices
-    assert timing["scenarios_run"] == 16, timing
-    assert "16/16 scenarios" in two.text(0, "out") and "scenarios;" not in two.text(1, "out")  # process 0 reports
-    _chunks_equal(root / "one", root / "two")
-    assert _summary_without_timing(root / "one") == _summary_without_timing(root / "two")
+    assert sweep.sweep_main([str(root / "tiny.toml"), "--out", str(root / "one"), "--quiet"]) == 0
+    return root
 
 
 @pytest.mark.slow  # runs in `make test`
-def test_a_process_killed_mid_sweep_then_both_resumed(runs):
-    """SIGKILL of process 1 once the store lists a chunk (process 0 is left a
-    moment to notice, then killed as well, as a scheduler would), then both
-    restarted with ``--resume``: every scenario once, the one-process bits."""
-    root = runs["root"]
+def test_two_processes_killed_mid_sweep_then_resumed_give_the_one_process_results(reference):
+    """Two processes from the start, SIGKILL of process 1 once the store lists
+    a chunk (process 0 is left a moment to notice, then killed as well, as a
+    scheduler would), then both restarted with ``--resume``: every scenario
+    once, on both processes' devices, reported by process 0 only, and the
+    one-process run's bits, the chunks written before the kill (two
+    processes, uninterrupted so far) and those after it alike."""
+    root = reference
     toml, out = root / "tiny.toml", root / "killed"
     launch = _Launch(toml, out, 2, root / "log-killed")
     try:
@@ -238,28 +229,31 @@ def test_a_process_killed_mid_sweep_then_both_resumed(runs):
     listed = sorted(_store.read_manifest(out)["chunks"])
     assert 1 <= len(listed) < N_CHUNKS, f"the kill did not land mid-sweep: {listed}"
 
-    _finish(_Launch(toml, out, 2, root / "log-resumed", "--resume"))
+    resumed = _Launch(toml, out, 2, root / "log-resumed", "--resume")
+    _finish(resumed)
     m = _store.read_manifest(out)
     assert sorted(m["chunks"]) == [s["name"] for s in sweep.plan(parse_sweep(toml))]
     assert sorted(p.name for p in (out / _store.CHUNK_DIR).iterdir()) == sorted(f"{c}.npz" for c in m["chunks"])
     index = np.concatenate([c["index"] for _, c in _store.load_chunks(out)])
     assert np.array_equal(np.sort(index), np.arange(16)) and index.size == 16  # each scenario exactly once
     timing = json.loads((out / "summary.json").read_text())["timing"]
-    assert timing["scenarios_run"] == 16 - 2 * len(listed)  # the chunks already listed were not run again
+    assert timing["scenarios_run"] == 16 - 2 * len(listed), timing  # the chunks already listed were not run again
+    assert len(set(timing["devices"])) == 2, timing  # both processes' devices
+    assert "16/16 scenarios" in resumed.text(0, "out") and "scenarios;" not in resumed.text(1, "out")  # process 0 reports
     _chunks_equal(root / "one", out)
     assert _summary_without_timing(root / "one") == _summary_without_timing(out)
 
 
 @pytest.mark.slow  # runs in `make test`
-def test_a_bad_start_stops_every_process(runs):
+def test_a_bad_start_stops_every_process(reference):
     """Process 1 given another sweep file, or process 0 unable to open --out
     (a sweep is there and --resume is missing): every process exits with
     status 2 and says why, before anything compiles; none is left waiting."""
-    root = runs["root"]
+    root = reference
     (root / "other.toml").write_text(TOML.replace("seed = 3", "seed = 4"))
     mixed = _Launch([root / "tiny.toml", root / "other.toml"], root / "mixed", 2, root / "log-mixed")
     try:
-        taken = _Launch(root / "tiny.toml", root / "two", 2, root / "log-taken")
+        taken = _Launch(root / "tiny.toml", root / "one", 2, root / "log-taken")
     except BaseException:
         mixed.kill()
         raise
