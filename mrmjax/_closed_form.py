@@ -122,6 +122,13 @@ class ColumnField:
     batch_params: bool = False
     hand_vjp: bool = False
 
+    @property
+    def unroll_rk4(self) -> bool:
+        # One team's RK4 stages in a loop (faster to compile and to run), a
+        # batch's apart (in a loop its forward run was 5-20 % slower at
+        # 1,024: benchmarks/RESULTS.md, "RK4's stages in a loop").
+        return self.batch_minor
+
     def to_y(self, state):
         y = unpack(state)
         return {k: jnp.moveaxis(v, 0, -1) for k, v in y.items()} if self.batch_minor else y  # (B, N) -> (N, B)

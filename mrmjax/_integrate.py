@@ -302,19 +302,32 @@ def _axpy(a, x, y):
     return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
 
 
-def rk4_step(f, y, t, h, barrier=None):
+def rk4_step(f, y, t, h, barrier=None, unroll: bool = True):
     """One classical RK4 step; returns ``(y(t + h), aux at (y, t))``.
 
     ``barrier(t, k)``, if given, is applied to each stage derivative but the
-    last (see :func:`fusion_barrier`).
+    last (see :func:`fusion_barrier`). ``unroll=False`` evaluates the three
+    further stages in a loop (:func:`_rk4_from`).
     """
     bar = (lambda k: barrier(t, k)) if barrier else (lambda k: k)
     k1, aux = f(y, t)
-    return _rk4_from(f, y, t, h, bar(k1), bar), aux
+    return _rk4_from(f, y, t, h, bar(k1), bar, unroll), aux
 
 
-def _rk4_from(f, y, t, h, k1, bar):
-    """RK4 over ``h`` from ``y`` at ``t`` whose first stage ``k1`` is known."""
+def _rk4_from(f, y, t, h, k1, bar, unroll: bool = True):
+    """RK4 over ``h`` from ``y`` at ``t`` whose first stage ``k1`` is known.
+    ``unroll=False`` evaluates the three further stages in a ``fori_loop``
+    carrying the last stage and the weighted sum, so the compiled program
+    holds ``f`` once, not three times (the same step to round-off).
+    Measured under XLA's defaults on one core (``benchmarks/rk4_stages.py``,
+    ``benchmarks/RESULTS.md``): one 4-agent team of the paper's arm as fast
+    or faster per step (up to 15 %) and 13-27 % faster to compile; a batch
+    of 1,024 30 % faster to compile but 5-20 % slower to run under (29)'s
+    closed form, half as fast under the generic field (unrolled stages fuse
+    across the batch). So the fields of one team loop, those of a batch
+    keep their stages apart (``Field.unroll_rk4``)."""
+    if not unroll:
+        return _rk4_looped(f, y, t, h, k1, bar)
     k2, _ = f(_axpy(h / 2, k1, y), t + h / 2)
     k2 = bar(k2)
     k3, _ = f(_axpy(h / 2, k2, y), t + h / 2)
@@ -322,6 +335,23 @@ def _rk4_from(f, y, t, h, k1, bar):
     k4, _ = f(_axpy(h, k3, y), t + h)
     incr = jax.tree.map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, k1, k2, k3, k4)
     return _axpy(h, incr, y)
+
+
+def _rk4_looped(f, y, t, h, k1, bar):
+    """:func:`_rk4_from` with stages 2-4 in a ``fori_loop``: stage ``i`` is
+    ``f(y + c_i h k_{i-1})`` with ``c = (1/2, 1/2, 1)``, added to the sum
+    with weight 2, 2, 1; the barrier on each of them."""
+    dtype = jnp.result_type(h)
+    c = jnp.asarray([0.5, 0.5, 1.0], dtype)
+    w = jnp.asarray([2.0, 2.0, 1.0], dtype)
+
+    def stage(i, carry):
+        k, total = carry
+        k = bar(f(_axpy(c[i] * h, k, y), t + c[i] * h)[0])  # the last stage's too (it is carried)
+        return k, jax.tree.map(lambda s, ki: s + w[i] * ki, total, k)
+
+    _, total = jax.lax.fori_loop(0, 3, stage, (k1, k1))
+    return _axpy(h, jax.tree.map(lambda s: s / 6, total), y)
 
 
 def _first_crossing(s0, s1, s2, h):
@@ -346,7 +376,7 @@ def _first_crossing(s0, s1, s2, h):
     return jnp.where(crosses, r, h), crosses
 
 
-def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None):
+def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None, unroll: bool = True):
     """One RK4 step split at the first sign switch of the observer inside it.
 
     The observer's ``sgn(v̄)`` (8) jumps where a component of ``v̄`` crosses
@@ -371,7 +401,8 @@ def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None):
     ``vmap`` the ``cond`` becomes a ``select``: both sub-steps always run.
 
     ``f(y, t, signs)`` takes the held signs (shaped like ``σ``; NaN:
-    evaluate). Returns ``(y(t + h), aux at (y, t))``.
+    evaluate); ``unroll`` as in :func:`_rk4_from`. Returns ``(y(t + h), aux
+    at (y, t))``.
     """
     bar = (lambda k: barrier(t, k)) if barrier else (lambda k: k)
     k1, aux = f(y, t, None)
@@ -393,12 +424,12 @@ def switched_rk4_step(f, switching, per_member, y, t, h, barrier=None):
     # Where some v̄ starts exactly at 0, k1 saw sgn(0) = 0, not the sign held: evaluate it again.
     on_zero = jnp.any(jnp.stack([jnp.any((a == 0) & (b != 0)) for a, b in zip(leaves, rates)]))
     k1 = jax.lax.cond(on_zero, lambda k: bar(f(y, t, held)[0]), lambda k: k, k1)
-    y_a = _rk4_from(ff(held), y, t, h_a, k1, bar)
+    y_a = _rk4_from(ff(held), y, t, h_a, k1, bar, unroll)
 
     def second(y_a):
         t_b, h_b = t + h_a, h - h_a
         k1b, _ = f(y_a, t_b, flipped)
-        y_b = _rk4_from(ff(flipped), y_a, t_b, h_b, bar(k1b), bar)
+        y_b = _rk4_from(ff(flipped), y_a, t_b, h_b, bar(k1b), bar, unroll)
         # A member without a switch keeps y_a exactly (its field at y_a never enters).
         return jax.tree.map(lambda b, a: jnp.where(h_b > 0, b, a), y_b, y_a)
 

@@ -186,12 +186,13 @@ def _locates(params, integrator: RK4) -> bool:
 def _stepper(field, remat: bool, located: bool):
     """One RK4 step of ``field`` (:func:`switched_rk4_step` if ``located``);
     ``remat``: rematerialised, so the backward pass keeps its input state,
-    not every stage's intermediates, and recomputes the step."""
-    f = field.rates
+    not every stage's intermediates, and recomputes the step. The stages
+    are apart or in a loop as the field asks (``field.unroll_rk4``)."""
+    f, unroll = field.rates, field.unroll_rk4
     if located:
-        step = lambda y, t, h: switched_rk4_step(f, field.switching, field.per_member, y, t, h, fusion_barrier)
+        step = lambda y, t, h: switched_rk4_step(f, field.switching, field.per_member, y, t, h, fusion_barrier, unroll)
     else:
-        step = lambda y, t, h: rk4_step(f, y, t, h, fusion_barrier)
+        step = lambda y, t, h: rk4_step(f, y, t, h, fusion_barrier, unroll)
     return jax.checkpoint(step) if remat else step
 
 

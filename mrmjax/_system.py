@@ -340,6 +340,8 @@ class Field(Protocol):
 
     #: Whether an adaptive step traces its stages apart (else in a loop).
     unroll: bool
+    #: Whether a fixed (RK4) step traces its stages apart (else in a loop).
+    unroll_rk4: bool
 
 
 @dataclasses.dataclass(frozen=True)
@@ -350,11 +352,14 @@ class StateField:
     (default: the generic pipeline :func:`mrmjax._system.evaluate_generic`); the
     switching functions are the observer's (robot-independent). ``unroll``:
     whether an adaptive step traces its stages apart (False: in a loop, one
-    copy of an expensive field in the compiled program)."""
+    copy of an expensive field in the compiled program); ``unroll_rk4``: the
+    same for a fixed step (one team's: faster in a loop, to compile and to
+    run, :func:`mrmjax._integrate._rk4_from`)."""
 
     params: Params
     evaluate: Callable = evaluate_generic
     unroll: bool = True
+    unroll_rk4: bool = False
 
     def to_y(self, state):
         return state
@@ -402,6 +407,13 @@ class MinorField:
     @property
     def layout(self) -> Layout:
         return Layout(self.batch, self.batch_params)
+
+    @property
+    def unroll_rk4(self) -> bool:
+        # A batch's RK4 stages apart: they fuse across the batch (the forward
+        # run 1.3-2x faster at batch 16-1,024 than in a loop); one team's in
+        # a loop (faster to compile and to run: benchmarks/RESULTS.md).
+        return self.batch
 
     def to_y(self, state):
         y = to_minor(state, self.batch)
