@@ -164,9 +164,12 @@ HAND_VJP = True
 
 def c29_system(params):
     """The :class:`~mrmjax._system.System` of controller (29) on planar arms:
-    :func:`c29_field` on the State (adaptive steps), columns for fixed steps,
-    batch-minor columns for a batch."""
-    return System(state=StateField(params, c29_field), fixed=ColumnField(params),
+    :func:`c29_field` on the State (adaptive steps, the Dormand-Prince stages
+    in a loop: Simulation 2's 20 s, one core, the least of three runs each,
+    compiled 7.1 -> 5.4 s and ran 5.0 -> 4.0 s of CPU under the test suite's
+    XLA settings, 24 -> 22 s and 3.8 -> 2.9 s under XLA's defaults, least of two), columns
+    for fixed steps, batch-minor columns for a batch."""
+    return System(state=StateField(params, c29_field, unroll=False), fixed=ColumnField(params),
                   batched=lambda batch_params: ColumnField(params, True, batch_params, HAND_VJP))
 
 

@@ -23,8 +23,7 @@ def system_for(params: Params) -> System:
         return closed_form.c29_system(params)
     # The generic field is large, so an adaptive step holds it once, its stages
     # in a loop (for the paper's arm under (43), sim3's 20 s, measured: compile
-    # 31 -> 19 s of CPU and the run 6.9 -> 4.3 s; the closed form keeps its
-    # stages apart, whose run is 2.4x slower in a loop).
+    # 31 -> 19 s of CPU and the run 6.9 -> 4.3 s; the closed form loops too).
     generic = StateField(params, unroll=False)
     return System(state=generic, fixed=MinorField(params),
                   batched=lambda batch_params: MinorField(params, True, batch_params))
