@@ -1,5 +1,7 @@
 """Integrators: RK4 order, adaptive vs fixed on the paper scenarios, health."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -174,3 +176,21 @@ def test_dp5_stages_in_a_loop_equal_the_unrolled_step():
             np.testing.assert_allclose(x, z, rtol=1e-14, atol=1e-15)
         errs.append(float(jnp.max(jnp.abs(e1["u"]))))
     assert 16 < errs[0] / errs[1] < 64  # the embedded estimate is O(h^5)
+
+
+def test_rk4_stages_in_a_loop_equal_the_closed_form_step():
+    """``unroll=False`` (one team's fixed step: its field traced once) and the
+    unrolled RK4 step are both RK4's closed form on a linear pytree field:
+    for y' = A y, ``y1 = (I + hA + (hA)²/2 + (hA)³/6 + (hA)⁴/24) y0``. (The
+    located step's sub-steps take the same stages: batch-minor, apart,
+    against ``vmap`` of one team's, in a loop, in tests/test_switches.py.)"""
+    a = jnp.array([[-0.3, 2.0, 0.1], [-1.1, -0.2, 0.5], [0.4, -0.7, -0.9]])
+    f = lambda y, t: ({"u": a[:2] @ jnp.concatenate([y["u"], y["w"]]), "w": a[2:] @ jnp.concatenate([y["u"], y["w"]])},
+                      None)
+    y0 = {"u": jnp.array([0.7, -0.4]), "w": jnp.array([1.3])}
+    h = 0.15
+    ha = h * np.asarray(a)
+    exact = sum(np.linalg.matrix_power(ha, k) / math.factorial(k) for k in range(5)) @ np.array([0.7, -0.4, 1.3])
+    both = jax.jit(lambda: [rk4_step(f, y0, 0.2, h, unroll=u)[0] for u in (True, False)])
+    for y1 in both():
+        np.testing.assert_allclose(np.concatenate([y1["u"], y1["w"]]), exact, rtol=1e-14, atol=1e-15)
