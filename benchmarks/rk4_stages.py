@@ -6,12 +6,15 @@ optimisations off).
     PYTHONPATH=. python benchmarks/rk4_stages.py [--rounds 2] [--suite-settings]
 
 Cases: one team of Simulation 2 (controller (29), closed form) and of
-Simulation 3 ((43), generic field), ``rollout`` 1 s at RK4 1e-4 s; a batch of
-1,024 of each in float32, ``rollout_batch`` 1 s at 1e-3 s; and the tuner's
-(43) gradient (tests/test_tune.py's gentle configuration: 2 teams, 0.3 s at
-1 ms, every step rematerialised). ``library`` is what mrmjax does (a
-batch's stages apart, one team's in a loop: ``Field.unroll_rk4``), the other
-two force every fixed step one way. Prints a Markdown table; the
+Simulation 3 ((43), generic field) after their stiff phase
+(``_common.warm_state``), ``rollout`` 1 s at RK4 1e-4 s; a batch of 1,024
+perturbed teams of each in float32, ``rollout_batch`` 1 s at the step the
+benchmarks use after the stiff phase (1e-3 s for (29), 5e-4 s for (43));
+and the tuner's (43) gradient (tests/test_tune.py's gentle configuration:
+2 teams, 0.3 s at 1 ms from a start RK4 is stable at, every step
+rematerialised). Every run is checked finite. ``library`` is what mrmjax
+does (a batch's stages apart, one team's in a loop: ``Field.unroll_rk4``),
+the other two force every fixed step one way. Prints a Markdown table; the
 figures in benchmarks/RESULTS.md came from it.
 """
 
@@ -23,6 +26,7 @@ import os
 import pathlib
 import subprocess
 import sys
+import tempfile
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -33,6 +37,7 @@ MODES = ("apart", "loop", "library")
 def _child(case: str, mode: str) -> dict:
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     import mrmjax
     from mrmjax import _integrate, tune
@@ -41,19 +46,26 @@ def _child(case: str, mode: str) -> dict:
         original, forced = _integrate._rk4_from, mode == "apart"
         _integrate._rk4_from = lambda f, y, t, h, k1, bar, unroll=True: original(f, y, t, h, k1, bar, forced)
 
-    if case.startswith("team"):
-        sc = mrmjax.load_scenario(case[-4:])
-        integ = mrmjax.RK4(dt=1e-4)
-        fn, args, unit = jax.jit(lambda s: mrmjax.rollout(sc.params, s, 1.0, save_every=0.1, integrator=integ).ys["X"]), \
-            (sc.state0,), 1e4
-    elif case.startswith("batch"):
-        sc = mrmjax.load_scenario(case[-4:], dtype=jnp.float32)
-        keys = jax.random.split(jax.random.PRNGKey(0), 1024)
-        states = jax.vmap(lambda k: sc.state0.replace(
-            q=sc.state0.q + 0.05 * jax.random.normal(k, sc.state0.q.shape, jnp.float32)))(keys)
-        integ = mrmjax.RK4(dt=1e-3)
-        fn, args, unit = jax.jit(lambda s: mrmjax.rollout_batch(sc.params, s, 1.0, save_every=0.1,
-                                                                integrator=integ).ys["X"]), (states,), 1e3
+    if case.startswith(("team", "batch")):
+        import pickle
+
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        import _common
+
+        controller = "c29" if case.endswith("sim2") else "c43"
+        with open(os.environ["RK4_STAGES_WARM"], "rb") as fh:
+            params, state = pickle.load(fh)[controller]
+        health = lambda sol: (sol.ys["X"], sol.health.nonfinite)
+        if case.startswith("team"):
+            integ = mrmjax.RK4(dt=1e-4)
+            fn = jax.jit(lambda s: health(mrmjax.rollout(params, s, 1.0, save_every=0.1, integrator=integ)))
+            args, unit = (state,), 1e4
+        else:
+            cast = lambda a: a.astype(jnp.float32) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a
+            params, state = jax.tree.map(cast, params), jax.tree.map(cast, _common.perturbed(state, 1024))
+            integ = mrmjax.RK4(dt=_common.WARM[controller][2])
+            fn = jax.jit(lambda s: health(mrmjax.rollout_batch(params, s, 1.0, save_every=0.1, integrator=integ)))
+            args, unit = (state,), 1.0 / integ.dt
     else:
         sys.path.insert(0, str(ROOT / "tests"))
         from test_tune import gentle_cfg
@@ -64,7 +76,11 @@ def _child(case: str, mode: str) -> dict:
     t0 = time.process_time()
     compiled = fn.lower(*args).compile()
     compile_s = time.process_time() - t0
-    jax.block_until_ready(compiled(*args))
+    out = jax.block_until_ready(compiled(*args))
+    if case.startswith(("team", "batch")):
+        assert np.all(np.isfinite(np.asarray(out[0]))) and not np.any(np.asarray(out[1])), f"{case} went non-finite"
+    else:
+        assert all(np.isfinite(np.asarray(v)).all() for v in jax.tree.leaves(out)), "the gradient is not finite"
     runs = []
     for _ in range(3):
         t0 = time.perf_counter()
@@ -79,12 +95,28 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--suite-settings", action="store_true")
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
+    ap.add_argument("--warm", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.warm:
+        import pickle
+
+        import jax
+
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        import _common
+        with open(a.warm, "wb") as fh:
+            pickle.dump({c: jax.device_get(_common.warm_state(4, c)) for c in ("c29", "c43")}, fh)
+        return
     if a.child:
         print(json.dumps(_child(*a.child)))
         return
     env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_ENABLE_X64="1", JAX_PLATFORMS="cpu")
-    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    for key in ("JAX_COMPILATION_CACHE_DIR", "XLA_FLAGS", "JAX_DISABLE_MOST_OPTIMIZATIONS"):
+        env.pop(key, None)
+    # The two teams after their stiff phase, computed once (float64, the spec's schedules).
+    warm = pathlib.Path(tempfile.mkdtemp()) / "warm.pkl"
+    subprocess.run([sys.executable, __file__, "--warm", str(warm)], env=env, check=True)
+    env["RK4_STAGES_WARM"] = str(warm)
     if a.suite_settings:
         env.update(XLA_FLAGS="--xla_cpu_use_fusion_emitters=false", JAX_DISABLE_MOST_OPTIMIZATIONS="1")
     best: dict = {}

@@ -124,9 +124,9 @@ class ColumnField:
 
     @property
     def unroll_rk4(self) -> bool:
-        # One team's RK4 stages in a loop (faster to compile and to run), a
-        # batch's apart (in a loop its forward run was 5-20 % slower at
-        # 1,024: benchmarks/RESULTS.md, "RK4's stages in a loop").
+        # One team's RK4 stages in a loop (faster to compile, as fast or
+        # faster to run), a batch's apart (faster to run: benchmarks/RESULTS.md,
+        # "RK4's stages in a loop").
         return self.batch_minor
 
     def to_y(self, state):

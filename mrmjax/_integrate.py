@@ -306,8 +306,9 @@ def rk4_step(f, y, t, h, barrier=None, unroll: bool = True):
     """One classical RK4 step; returns ``(y(t + h), aux at (y, t))``.
 
     ``barrier(t, k)``, if given, is applied to each stage derivative but the
-    last (see :func:`fusion_barrier`). ``unroll=False`` evaluates the three
-    further stages in a loop (:func:`_rk4_from`).
+    last (see :func:`fusion_barrier`; with ``unroll=False`` to the last too).
+    ``unroll=False`` evaluates the three further stages in a loop
+    (:func:`_rk4_from`).
     """
     bar = (lambda k: barrier(t, k)) if barrier else (lambda k: k)
     k1, aux = f(y, t)
@@ -318,14 +319,13 @@ def _rk4_from(f, y, t, h, k1, bar, unroll: bool = True):
     """RK4 over ``h`` from ``y`` at ``t`` whose first stage ``k1`` is known.
     ``unroll=False`` evaluates the three further stages in a ``fori_loop``
     carrying the last stage and the weighted sum, so the compiled program
-    holds ``f`` once, not three times (the same step to round-off).
-    Measured under XLA's defaults on one core (``benchmarks/rk4_stages.py``,
-    ``benchmarks/RESULTS.md``): one 4-agent team of the paper's arm as fast
-    or faster per step (up to 15 %) and 13-27 % faster to compile; a batch
-    of 1,024 30 % faster to compile but 5-20 % slower to run under (29)'s
-    closed form, half as fast under the generic field (unrolled stages fuse
-    across the batch). So the fields of one team loop, those of a batch
-    keep their stages apart (``Field.unroll_rk4``)."""
+    holds ``f`` once, not three times (the same step to round-off). One
+    team's step is faster to compile and as fast or faster to run in the
+    loop; a batch's runs faster apart, its stages fused across the members
+    (``benchmarks/rk4_stages.py``; ``benchmarks/RESULTS.md``, "RK4's stages
+    in a loop"). So one team's fields loop and a batch's keep their stages
+    apart (``Field.unroll_rk4``); a ``vmap`` of one team's rollout (not
+    :func:`mrmjax.rollout_batch`) batches the loop."""
     if not unroll:
         return _rk4_looped(f, y, t, h, k1, bar)
     k2, _ = f(_axpy(h / 2, k1, y), t + h / 2)
@@ -340,15 +340,15 @@ def _rk4_from(f, y, t, h, k1, bar, unroll: bool = True):
 def _rk4_looped(f, y, t, h, k1, bar):
     """:func:`_rk4_from` with stages 2-4 in a ``fori_loop``: stage ``i`` is
     ``f(y + c_i h k_{i-1})`` with ``c = (1/2, 1/2, 1)``, added to the sum
-    with weight 2, 2, 1; the barrier on each of them."""
-    dtype = jnp.result_type(h)
-    c = jnp.asarray([0.5, 0.5, 1.0], dtype)
-    w = jnp.asarray([2.0, 2.0, 1.0], dtype)
-
+    with weight 2, 2, 1; the barrier on each of them (the last one's too: it
+    is carried). The nodes and weights are weakly typed scalars, so the step
+    keeps the state's dtype whatever ``h`` is (a Python number, an integer)."""
     def stage(i, carry):
         k, total = carry
-        k = bar(f(_axpy(c[i] * h, k, y), t + c[i] * h)[0])  # the last stage's too (it is carried)
-        return k, jax.tree.map(lambda s, ki: s + w[i] * ki, total, k)
+        last = i == 2
+        c, w = jnp.where(last, 1.0, 0.5), jnp.where(last, 1.0, 2.0)
+        k = bar(f(_axpy(c * h, k, y), t + c * h)[0])
+        return k, jax.tree.map(lambda s, ki: s + w * ki, total, k)
 
     _, total = jax.lax.fori_loop(0, 3, stage, (k1, k1))
     return _axpy(h, jax.tree.map(lambda s: s / 6, total), y)

@@ -353,8 +353,8 @@ class StateField:
     switching functions are the observer's (robot-independent). ``unroll``:
     whether an adaptive step traces its stages apart (False: in a loop, one
     copy of an expensive field in the compiled program); ``unroll_rk4``: the
-    same for a fixed step (one team's: faster in a loop, to compile and to
-    run, :func:`mrmjax._integrate._rk4_from`)."""
+    same for a fixed step (one team's: in a loop, faster to compile,
+    :func:`mrmjax._integrate._rk4_from`)."""
 
     params: Params
     evaluate: Callable = evaluate_generic
@@ -410,9 +410,9 @@ class MinorField:
 
     @property
     def unroll_rk4(self) -> bool:
-        # A batch's RK4 stages apart: they fuse across the batch (the forward
-        # run 1.3-2x faster at batch 16-1,024 than in a loop); one team's in
-        # a loop (faster to compile and to run: benchmarks/RESULTS.md).
+        # A batch's RK4 stages apart: they fuse across the batch (its forward
+        # run about twice as fast at 1,024 as in a loop); one team's in a loop
+        # (faster to compile, as fast or faster to run: benchmarks/RESULTS.md).
         return self.batch
 
     def to_y(self, state):
@@ -453,7 +453,7 @@ class System:
         State's leaves; :func:`evaluate`; what a sample records).
       fixed: the :class:`Field` fixed-step integration runs on (its fastest
         layout; ``state`` where there is no other). A fixed-step field needs
-        ``to_y, to_state, rates, switching, per_member, agent_shape`` only.
+        ``to_y, to_state, rates, switching, per_member, agent_shape, unroll_rk4`` only.
       batched: ``batched(batch_params) -> Field`` on a batch of networks with
         the batch as the MINOR axis of every array, or None: a batch is then
         ``vmap`` of one rollout.

@@ -160,7 +160,7 @@ def test_default_adaptive_converges_on_simulation_1_before_3_s():
 
 
 def test_dp5_stages_in_a_loop_equal_the_unrolled_step():
-    """``unroll=False`` (a general robot's adaptive step: its field traced once)
+    """``unroll=False`` (every robot's adaptive step: its field traced once)
     is the same Dormand–Prince step as the unrolled one, to round-off, on a
     pytree field whose every stage matters (y' = A y + sin 3t, w' = -w u_1), with
     an embedded error estimate of order h^5."""
@@ -180,17 +180,31 @@ def test_dp5_stages_in_a_loop_equal_the_unrolled_step():
 
 def test_rk4_stages_in_a_loop_equal_the_closed_form_step():
     """``unroll=False`` (one team's fixed step: its field traced once) and the
-    unrolled RK4 step are both RK4's closed form on a linear pytree field:
-    for y' = A y, ``y1 = (I + hA + (hA)²/2 + (hA)³/6 + (hA)⁴/24) y0``. (The
-    located step's sub-steps take the same stages: batch-minor, apart,
+    unrolled RK4 step are both RK4's closed form: on the linear part y' = A y,
+    ``y1 = (I + hA + (hA)²/2 + (hA)³/6 + (hA)⁴/24) y0``; on s' = t³ RK4 is
+    Simpson's rule, exact (the stages' times). With the fusion barrier, and in
+    float32 with a Python-number and an integer step (the state's dtype kept).
+    (The located step's sub-steps take the same stages: batch-minor, apart,
     against ``vmap`` of one team's, in a loop, in tests/test_switches.py.)"""
     a = jnp.array([[-0.3, 2.0, 0.1], [-1.1, -0.2, 0.5], [0.4, -0.7, -0.9]])
-    f = lambda y, t: ({"u": a[:2] @ jnp.concatenate([y["u"], y["w"]]), "w": a[2:] @ jnp.concatenate([y["u"], y["w"]])},
-                      None)
-    y0 = {"u": jnp.array([0.7, -0.4]), "w": jnp.array([1.3])}
-    h = 0.15
+
+    def f(y, t):
+        x = jnp.concatenate([y["u"], y["w"]])
+        return {"u": a[:2] @ x, "w": a[2:] @ x, "s": jnp.reshape(t**3, (1,))}, None
+
+    y0 = {"u": jnp.array([0.7, -0.4]), "w": jnp.array([1.3]), "s": jnp.array([0.25])}
+    t0, h = 0.2, 0.15
     ha = h * np.asarray(a)
     exact = sum(np.linalg.matrix_power(ha, k) / math.factorial(k) for k in range(5)) @ np.array([0.7, -0.4, 1.3])
-    both = jax.jit(lambda: [rk4_step(f, y0, 0.2, h, unroll=u)[0] for u in (True, False)])
+    exact_s = 0.25 + ((t0 + h) ** 4 - t0**4) / 4
+    both = jax.jit(lambda: [rk4_step(f, y0, t0, h, fusion_barrier, unroll=u)[0] for u in (True, False)])
     for y1 in both():
         np.testing.assert_allclose(np.concatenate([y1["u"], y1["w"]]), exact, rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(y1["s"], [exact_s], rtol=1e-14)
+    y32 = jax.tree.map(lambda v: v.astype(jnp.float32), y0)
+    f32 = lambda y, t: (jax.tree.map(lambda v: v.astype(jnp.float32), f(y, t)[0]), None)
+    for step in (h, 1):
+        got = [rk4_step(f32, y32, jnp.float32(t0), step, unroll=u)[0] for u in (True, False)]
+        assert {v.dtype for g in got for v in jax.tree.leaves(g)} == {jnp.dtype(jnp.float32)}
+        for x, z in zip(jax.tree.leaves(got[0]), jax.tree.leaves(got[1])):
+            np.testing.assert_allclose(x, z, rtol=2e-6)

@@ -23,6 +23,7 @@ import mrmjax  # noqa: F401  (first: enables float64)
 import json
 import os
 import pathlib
+import shutil
 import signal
 import socket
 import subprocess
@@ -98,7 +99,10 @@ def _env(cache: pathlib.Path) -> dict:
     for key in ("XLA_FLAGS", "MRMJAX_COORDINATOR", "MRMJAX_NUM_PROCESSES", "MRMJAX_PROCESS_ID",
                 "MRMJAX_DISTRIBUTED", "JAX_COORDINATOR_ADDRESS"):
         env.pop(key, None)
-    env["XLA_FLAGS"] = "--xla_cpu_use_fusion_emitters=false"  # the suite's emitters (conftest.py), no device-count flag
+    # This process's XLA flags (conftest.py's, so the launches compile what the
+    # in-process reference compiled), without a device-count flag.
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "force_host_platform_device_count" not in f]
+    env["XLA_FLAGS"] = " ".join(flags)
     return env
 
 
@@ -251,9 +255,10 @@ def test_a_bad_start_stops_every_process(reference):
     status 2 and says why, before anything compiles; none is left waiting."""
     root = reference
     (root / "other.toml").write_text(TOML.replace("seed = 3", "seed = 4"))
+    shutil.copytree(root / "one", root / "taken")  # a sweep is there (a copy: the reference stays untouched)
     mixed = _Launch([root / "tiny.toml", root / "other.toml"], root / "mixed", 2, root / "log-mixed")
     try:
-        taken = _Launch(root / "tiny.toml", root / "one", 2, root / "log-taken")
+        taken = _Launch(root / "tiny.toml", root / "taken", 2, root / "log-taken")
     except BaseException:
         mixed.kill()
         raise
