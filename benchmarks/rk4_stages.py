@@ -13,8 +13,9 @@ benchmarks use after the stiff phase (1e-3 s for (29), 5e-4 s for (43));
 and the tuner's (43) gradient (tests/test_tune.py's gentle configuration:
 2 teams, 0.3 s at 1 ms from a start RK4 is stable at, every step
 rematerialised). Every run is checked finite. ``library`` is what mrmjax
-does (a batch's stages apart, one team's in a loop: ``Field.unroll_rk4``),
-the other two force every fixed step one way. Prints a Markdown table; the
+does (``Field.unroll_rk4``: the generic field's batch keeps its stages
+apart, every other field loops), the other two force every fixed step one
+way. ``RK4_STAGES_BATCH`` sets the batch (default 1,024). Prints a Markdown table; the
 figures in benchmarks/RESULTS.md came from it.
 """
 
@@ -62,7 +63,8 @@ def _child(case: str, mode: str) -> dict:
             args, unit = (state,), 1e4
         else:
             cast = lambda a: a.astype(jnp.float32) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a
-            params, state = jax.tree.map(cast, params), jax.tree.map(cast, _common.perturbed(state, 1024))
+            batch = int(os.environ.get("RK4_STAGES_BATCH", "1024"))
+            params, state = jax.tree.map(cast, params), jax.tree.map(cast, _common.perturbed(state, batch))
             integ = mrmjax.RK4(dt=_common.WARM[controller][2])
             fn = jax.jit(lambda s: health(mrmjax.rollout_batch(params, s, 1.0, save_every=0.1, integrator=integ)))
             args, unit = (state,), 1.0 / integ.dt

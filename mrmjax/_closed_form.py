@@ -122,12 +122,10 @@ class ColumnField:
     batch_params: bool = False
     hand_vjp: bool = False
 
-    @property
-    def unroll_rk4(self) -> bool:
-        # One team's RK4 stages in a loop (faster to compile, as fast or
-        # faster to run), a batch's apart (faster to run: benchmarks/RESULTS.md,
-        # "RK4's stages in a loop").
-        return self.batch_minor
+    #: RK4's stages in a loop, for one team and for a batch: faster to
+    #: compile, as fast or faster to run (benchmarks/RESULTS.md, "RK4's
+    #: stages in a loop").
+    unroll_rk4 = False
 
     def to_y(self, state):
         y = unpack(state)

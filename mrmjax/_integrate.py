@@ -319,13 +319,13 @@ def _rk4_from(f, y, t, h, k1, bar, unroll: bool = True):
     """RK4 over ``h`` from ``y`` at ``t`` whose first stage ``k1`` is known.
     ``unroll=False`` evaluates the three further stages in a ``fori_loop``
     carrying the last stage and the weighted sum, so the compiled program
-    holds ``f`` once, not three times (the same step to round-off). One
-    team's step is faster to compile and as fast or faster to run in the
-    loop; a batch's runs faster apart, its stages fused across the members
+    holds ``f`` once, not three times (the same step to round-off). In the
+    loop a step compiles faster and runs as fast or faster, but for a batch
+    of the generic field, whose unrolled stages fuse across the members
     (``benchmarks/rk4_stages.py``; ``benchmarks/RESULTS.md``, "RK4's stages
-    in a loop"). So one team's fields loop and a batch's keep their stages
-    apart (``Field.unroll_rk4``); a ``vmap`` of one team's rollout (not
-    :func:`mrmjax.rollout_batch`) batches the loop."""
+    in a loop"). Each field says which it takes (``Field.unroll_rk4``); a
+    ``vmap`` of one team's rollout (not :func:`mrmjax.rollout_batch`)
+    batches one team's choice."""
     if not unroll:
         return _rk4_looped(f, y, t, h, k1, bar)
     k2, _ = f(_axpy(h / 2, k1, y), t + h / 2)

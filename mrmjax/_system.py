@@ -411,7 +411,7 @@ class MinorField:
     @property
     def unroll_rk4(self) -> bool:
         # A batch's RK4 stages apart: they fuse across the batch (its forward
-        # run about twice as fast at 1,024 as in a loop); one team's in a loop
+        # run 8 % faster at 1,024 than in a loop); one team's in a loop
         # (faster to compile, as fast or faster to run: benchmarks/RESULTS.md).
         return self.batch
 
