@@ -115,21 +115,21 @@ def main() -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_ENABLE_X64="1", JAX_PLATFORMS="cpu")
     for key in ("JAX_COMPILATION_CACHE_DIR", "XLA_FLAGS", "JAX_DISABLE_MOST_OPTIMIZATIONS"):
         env.pop(key, None)
-    # The two teams after their stiff phase, computed once (float64, the spec's schedules).
-    warm = pathlib.Path(tempfile.mkdtemp()) / "warm.pkl"
-    subprocess.run([sys.executable, __file__, "--warm", str(warm)], env=env, check=True)
-    env["RK4_STAGES_WARM"] = str(warm)
     if a.suite_settings:
         env.update(XLA_FLAGS="--xla_cpu_use_fusion_emitters=false", JAX_DISABLE_MOST_OPTIMIZATIONS="1")
     best: dict = {}
-    for _ in range(a.rounds):  # rounds interleave the modes
-        for case in CASES:
-            for mode in MODES:
-                out = subprocess.run(["taskset", "-c", "0", sys.executable, __file__, "--child", case, mode],
-                                     env=env, capture_output=True, text=True, check=True).stdout
-                r = json.loads(out.strip().splitlines()[-1])
-                old = best.get((case, mode))
-                best[(case, mode)] = r if old is None else {k: min(old[k], r[k]) for k in r}
+    with tempfile.TemporaryDirectory() as tmp:
+        # The two teams after their stiff phase, computed once (float64, the spec's schedules).
+        env["RK4_STAGES_WARM"] = warm = str(pathlib.Path(tmp) / "warm.pkl")
+        subprocess.run([sys.executable, __file__, "--warm", warm], env=env, check=True)
+        for _ in range(a.rounds):  # rounds interleave the modes
+            for case in CASES:
+                for mode in MODES:
+                    out = subprocess.run(["taskset", "-c", "0", sys.executable, __file__, "--child", case, mode],
+                                         env=env, capture_output=True, text=True, check=True).stdout
+                    r = json.loads(out.strip().splitlines()[-1])
+                    old = best.get((case, mode))
+                    best[(case, mode)] = r if old is None else {k: min(old[k], r[k]) for k in r}
     print(f"XLA: {'the suite settings' if a.suite_settings else 'defaults'}; least of {a.rounds} rounds, one core\n")
     print("| case | " + " | ".join(f"{m} compile s | {m} µs/step" for m in MODES) + " |")
     print("|---|" + "---|---|" * len(MODES))

@@ -359,7 +359,7 @@ class StateField:
     params: Params
     evaluate: Callable = evaluate_generic
     unroll: bool = True
-    unroll_rk4: bool = False
+    unroll_rk4 = False  # not a field: one team's fixed steps always loop
 
     def to_y(self, state):
         return state

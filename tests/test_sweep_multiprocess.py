@@ -96,7 +96,7 @@ CACHE = pathlib.Path(os.environ.get("JAX_COMPILATION_CACHE_DIR", REPO / ".jax_ca
 def _env(cache: pathlib.Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(REPO), JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    for key in ("XLA_FLAGS", "MRMJAX_COORDINATOR", "MRMJAX_NUM_PROCESSES", "MRMJAX_PROCESS_ID",
+    for key in ("MRMJAX_COORDINATOR", "MRMJAX_NUM_PROCESSES", "MRMJAX_PROCESS_ID",
                 "MRMJAX_DISTRIBUTED", "JAX_COORDINATOR_ADDRESS"):
         env.pop(key, None)
     # This process's XLA flags (conftest.py's, so the launches compile what the
