@@ -61,7 +61,7 @@ SCHEMA = {
                   "peak_torque": _N, "torque_excess": _N, "torque_limit": _N, "lemma3": _N},
     "distribution": {"q": _N, "qd": _N, "vhat": _N, "ahat_k": _N, "ahat_d": _N},
     "optimizer": {"steps": INT, "batch": INT, "learning_rate": _N, "clip": _N, "seed": INT,
-                  "schedule": STR, "warmup": INT, "final_fraction": _N},
+                  "schedule": STR, "warmup": INT, "final_fraction": _N, "gradient": STR, "smoothing": _N},
     "validation": {"n": INT, "seed": INT, "every": INT, "program": STR, "horizon": _N},
     "evaluation": {"n": INT, "seed": INT, "horizon": _N},
 }
@@ -72,8 +72,10 @@ DEFAULTS = {
     "objective": {"ise": 1.0, "effort": 0.0, "terminal": 0.0, "itse": 0.0, "late_ise": 0.0, "late_start": 0.0,
                   "peak_torque": 0.0, "torque_excess": 0.0, "torque_limit": 0.0, "lemma3": 0.0},
     "distribution": {"q": 0.1, "qd": 0.2, "vhat": 0.5, "ahat_k": 0.1, "ahat_d": 0.3},
+    # gradient: "reverse" (reverse mode through the rollout) or "central" (central differences of the
+    # training loss at ± smoothing in each log-gain: the mean derivative over that segment)
     "optimizer": {"steps": 20, "batch": 4, "learning_rate": 0.05, "clip": 1.0, "seed": 0,
-                  "schedule": "constant", "warmup": 0, "final_fraction": 0.1},
+                  "schedule": "constant", "warmup": 0, "final_fraction": 0.1, "gradient": "reverse", "smoothing": 0.05},
     # every = 0: no validation (the last step's gains); horizon: with program = "evaluation" only
     # (default: the training horizon)
     "validation": {"n": 8, "seed": 2016, "every": 1, "program": "training"},
@@ -81,6 +83,9 @@ DEFAULTS = {
 }
 #: ``[optimizer] schedule``: the learning rate's shape over the steps (:func:`learning_rate_at`).
 SCHEDULES = ("constant", "cosine", "exponential")
+#: ``[optimizer] gradient``: reverse mode through the rollout (:func:`make_grad`), or central
+#: differences of the training loss at ``± smoothing`` in each log-gain (:func:`make_central`).
+GRADIENTS = ("reverse", "central")
 #: ``[validation] program``: the training objective's forward rollout (smoothed ``sgn``,
 #: fixed-step RK4, the training horizon), or the held-out evaluation's (exact ``sgn``,
 #: adaptive integrator, ``[validation] horizon``: costlier, about 2× a gradient step here).
@@ -224,6 +229,12 @@ def _check_schedule(o: dict) -> None:
                         "which the rate ramps up to learning_rate")
     if o["learning_rate"] <= 0:
         raise TuneError("optimizer.learning_rate must be > 0")
+    if o["gradient"] not in GRADIENTS:
+        raise TuneError(f"optimizer.gradient = {o['gradient']!r}: choose from {', '.join(GRADIENTS)} (\"central\": "
+                        "central differences at ± optimizer.smoothing in each log-gain)")
+    if not 0 < o["smoothing"] <= 1:
+        raise TuneError(f"optimizer.smoothing = {o['smoothing']} must be in (0, 1]: the half-width, in log-gain, of "
+                        "the central differences of optimizer.gradient = \"central\" (0.05: ± 5 %)")
     if not 0 < o["final_fraction"] <= 1:
         raise TuneError(f"optimizer.final_fraction = {o['final_fraction']} must be in (0, 1]: the last step's rate "
                         "as a fraction of learning_rate (cosine and exponential schedules)")
@@ -451,6 +462,30 @@ def make_forward(cfg: TuneConfig):
     return _kept("forward", cfg, lambda: jax.jit(make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every)))
 
 
+def make_central(cfg: TuneConfig):
+    """``(theta, states[, keys]) -> ((loss, terms), grads)`` as :func:`make_grad`'s,
+    but each ``grads[k]`` the central difference ``(L(θ + σ e_k) − L(θ − σ e_k)) / 2σ``
+    of the training loss, ``σ = [optimizer] smoothing`` in log-gain: the mean of
+    ∂L/∂θ_k over ``[θ_k − σ, θ_k + σ]``, on the same scenarios. ``2 len(tune) + 1``
+    calls of :func:`make_forward`'s program, no reverse pass.
+
+    For a loss rippled at a finer scale than the optimiser's steps, where the
+    exact derivative says nothing of the trend (controller (43) over 10 s:
+    docs/tuning.md, "A rippled loss")."""
+    forward, sigma = make_forward(cfg), float(cfg.optimizer["smoothing"])
+
+    def central(theta, states, keys=None):
+        f = (lambda th: forward(th, states)) if keys is None else (lambda th: forward(th, states, keys))
+        value, terms = f(theta)
+        grads = {}
+        for k in theta:
+            up, down = (f({**theta, k: theta[k] + s})[0] for s in (sigma, -sigma))
+            grads[k] = (up - down) / (2 * sigma)
+        return (value, terms), grads
+
+    return central
+
+
 def make_validate(cfg: TuneConfig):
     """``validate(theta) -> dict`` (``ise_mean``, ``peak_torque_max``,
     ``nonfinite_fraction``, and more) of the gains ``theta`` on the fixed
@@ -492,9 +527,11 @@ def tune(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False, log=print,
     Checkpoints to ``out/tuner_state.npz`` after every step; ``resume``
     continues from it. ``grad_fn`` and ``validate_fn`` (``theta -> dict`` with
     ``ise_mean``, ``peak_torque_max``, ``nonfinite_fraction``) default to
-    :func:`make_grad` and :func:`make_validate` of ``cfg``."""
+    :func:`make_grad` (:func:`make_central` for ``[optimizer] gradient =
+    "central"``) and :func:`make_validate` of ``cfg``."""
     out.mkdir(parents=True, exist_ok=True)
-    grad_fn = make_grad(cfg) if grad_fn is None else grad_fn
+    if grad_fn is None:
+        grad_fn = make_grad(cfg) if cfg.optimizer["gradient"] == "reverse" else make_central(cfg)
     every = int(cfg.validation["every"])
     if every and validate_fn is None:
         validate_fn = make_validate(cfg)

@@ -53,19 +53,47 @@ def test_gradient_matches_finite_differences_per_gain(scenario):
     rollout: for (29) the batch-minor hot path) against central differences,
     gain by gain, over 0.3 s from a gentle start; the smallest gradient, k2's,
     is 1e-4 of the largest, and each must match to 1e-6."""
-    cfg = gentle_cfg(scenario)
-    forward = tune.make_forward(cfg)  # the validation's program (tests/test_tune.py's end-to-end run's)
-    f = lambda th, s: forward(th, s)[0]
+    cfg = gentle_cfg(scenario, optimizer={"steps": 2, "batch": 2, "gradient": "central", "smoothing": 1e-5})
+    # The central differences are the tuner's own (optimizer.gradient = "central", on the
+    # validation's forward program: tests/test_tune.py's end-to-end run's), checked by hand on one gain.
+    forward = tune.make_forward(cfg)
     states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 2)
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
     (value, _), grad = tune.make_grad(cfg)(theta, states)
-    assert float(value) == pytest.approx(float(f(theta, states)), rel=1e-12)
+    (value_c, _), fd = tune.make_central(cfg)(theta, states)
+    assert float(value) == pytest.approx(float(value_c), rel=1e-12)
+    k = cfg.tune[-1]
+    by_hand = (forward({**theta, k: theta[k] + 1e-5}, states)[0] - forward({**theta, k: theta[k] - 1e-5}, states)[0]) / 2e-5
+    assert float(fd[k]) == float(by_hand)
+    assert set(fd) == set(grad) == set(cfg.tune)
     for k in cfg.tune:
-        d = 1e-5
-        fd = (f({**theta, k: theta[k] + d}, states) - f({**theta, k: theta[k] - d}, states)) / (2 * d)
         g = float(grad[k])
         assert g != 0.0 and np.isfinite(g), k
-        assert abs(g - float(fd)) <= 1e-6 * abs(g), (k, g, float(fd))
+        assert abs(g - float(fd[k])) <= 1e-6 * abs(g), (k, g, float(fd[k]))
+
+
+def test_the_tuner_steps_along_its_central_differences(tmp_path):
+    """``optimizer.gradient = "central"``: the tuner's first step is Adam's
+    (``θ − lr g/|g|`` per gain) along the central differences at ± smoothing
+    of the training loss on that step's scenarios, and its recorded loss is
+    the loss at the starting gains (the finite-difference test's forward program)."""
+    opt = {"steps": 1, "batch": 2, "gradient": "central", "smoothing": 0.2, "learning_rate": 0.01}
+    cfg = gentle_cfg(optimizer=opt, validation={"every": 0})
+    res = tune.tune(cfg, tmp_path, log=lambda s: None)
+    theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
+    states = tune.draw_states(cfg, cfg.base.params, jax.random.fold_in(jax.random.PRNGKey(0), 0), 2)
+    forward = tune.make_forward(cfg)
+    (step,) = res["history"]
+    assert step["loss"] == pytest.approx(float(forward(theta, states)[0]), rel=1e-12)
+    g = {}
+    for k in cfg.tune:
+        up, down = (float(forward({**theta, k: theta[k] + d}, states)[0]) for d in (0.2, -0.2))
+        g[k] = (up - down) / 0.4
+        assert g[k] != 0.0, k
+    clip = min(1.0, 1.0 / np.sqrt(sum(x * x for x in g.values())))  # optimizer.clip = 1 on the global norm
+    for k in cfg.tune:  # Adam's first step: m̂ = ĝ, v̂ = ĝ², eps 1e-8
+        want = float(theta[k]) - 0.01 * g[k] * clip / (abs(g[k] * clip) + 1e-8)
+        assert np.log(step["gains"][k]) == pytest.approx(want, abs=1e-12), k
 
 
 def test_an_equal_configuration_gets_the_same_program():
@@ -330,6 +358,9 @@ def test_late_ise_is_the_ise_of_the_late_window():
     ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"warmup": 20}}, r"warmup = 20 must be < optimizer.steps = 20"),
     ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"final_fraction": 0.0}}, r"final_fraction = 0.0 must be in \(0, 1\]"),
     ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"final_fraction": 1.5}}, r"final_fraction = 1.5 must be in \(0, 1\]"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"gradient": "forward"}}, r"gradient = 'forward': choose from reverse, central"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"smoothing": 0.0}}, r"smoothing = 0.0 must be in \(0, 1\]"),
+    ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"smoothing": 2.0}}, r"smoothing = 2.0 must be in \(0, 1\]"),
     ({"scenario": "sim2", "tune": ["k4"], "optimizer": {"learning_rate": 0}}, "learning_rate must be > 0"),
     ({"scenario": "sim2", "tune": ["k4"], "objective": {"late_ise": 1.0}}, r"late_ise needs 0 < objective.late_start"),
     ({"scenario": "sim2", "tune": ["k4"], "objective": {"late_ise": 1.0, "late_start": 3.0}},
