@@ -399,9 +399,13 @@ def test_example_file_loads():
     assert cfg.optimizer["schedule"] == "cosine" and cfg.validation["program"] == "training"
     c43 = tune.load_config("experiments/tune/small_c43.toml")
     assert c43.base.params.controller == "c43" and c43.tune == ("k1", "k2", "k3", "alpha")
-    settle = tune.load_config("experiments/tune/settle_c29.toml")  # warm-started from small.toml's tuned gains
-    assert settle.tune == ("gamma2", "alpha") and float(settle.base.params.gains.alpha) == pytest.approx(164.561, rel=1e-5)
-    assert settle.objective["late_ise"] > 0 and settle.objective["late_start"] == 5.0
+    stage1 = tune.load_config("experiments/tune/settle_c29_stage1.toml")  # warm-started from small.toml's tuned gains
+    assert stage1.tune == ("gamma2", "alpha") and float(stage1.base.params.gains.alpha) == pytest.approx(164.561, rel=1e-5)
+    assert stage1.objective["late_ise"] > 0 and stage1.objective["late_start"] == 5.0
+    settle = tune.load_config("experiments/tune/settle_c29.toml")  # stage 2, from stage 1's tuned gains
+    g = settle.base.params.gains
+    assert settle.tune == ("gamma2", "k4") and float(g.alpha) == pytest.approx(365.561, rel=1e-5)
+    assert float(g.gamma2) == pytest.approx(0.266147, rel=1e-5) and float(g.k1) == pytest.approx(42.904, rel=1e-4)
 
 
 def test_a_sampled_scenario_is_tuned_as_it_runs():
