@@ -2,7 +2,9 @@
 
 The rollout is differentiated in reverse mode (fixed-step RK4, checkpointed
 within ``[integrator] memory_budget`` MiB, smoothed ``sgn``) with respect to
-the log of every tuned gain, so gains stay positive. Each optimiser step draws a fresh mini-batch of
+the log of every tuned gain, so gains stay positive; or, with ``[optimizer]
+gradient = "central"``, the loss is differenced at ``± smoothing`` in each
+log-gain (for a loss rippled finer than the optimiser's steps). Each optimiser step draws a fresh mini-batch of
 scenarios around a base scenario, at a learning rate from ``[optimizer]
 schedule``; a non-finite loss or gradient backs off the learning rate and
 skips the update; the tuner state is checkpointed to disk after every step so
@@ -462,12 +464,36 @@ def make_forward(cfg: TuneConfig):
     return _kept("forward", cfg, lambda: jax.jit(make_loss(cfg, cfg.horizon, cfg.integrator, cfg.save_every)))
 
 
+def central_differences(f, theta: dict, sigma: float):
+    """``((loss, terms), grads)`` of ``f(theta) -> (loss, terms)``: each
+    ``grads[k]`` is ``(L(θ + σ e_k) − L(θ − σ e_k)) / 2σ``, the mean of ∂L/∂θ_k
+    over ``[θ_k − σ, θ_k + σ]``. Where one side's loss is not finite (a probe
+    outside the integrator's stable range, the step itself inside it), the
+    one-sided difference from the finite side and ``L(θ)``; where both are
+    not, NaN (the tuner then skips the step)."""
+    value, terms = f(theta)
+    v = float(value)
+    grads = {}
+    for k in theta:
+        up, down = (float(f({**theta, k: theta[k] + s})[0]) for s in (sigma, -sigma))
+        if np.isfinite(up) and np.isfinite(down):
+            g = (up - down) / (2 * sigma)
+        elif np.isfinite(up):
+            g = (up - v) / sigma
+        elif np.isfinite(down):
+            g = (v - down) / sigma
+        else:
+            g = float("nan")
+        grads[k] = jnp.asarray(g, jnp.result_type(theta[k]))
+    return (value, terms), grads
+
+
 def make_central(cfg: TuneConfig):
     """``(theta, states[, keys]) -> ((loss, terms), grads)`` as :func:`make_grad`'s,
-    but each ``grads[k]`` the central difference ``(L(θ + σ e_k) − L(θ − σ e_k)) / 2σ``
-    of the training loss, ``σ = [optimizer] smoothing`` in log-gain: the mean of
-    ∂L/∂θ_k over ``[θ_k − σ, θ_k + σ]``, on the same scenarios. ``2 len(tune) + 1``
-    calls of :func:`make_forward`'s program, no reverse pass.
+    but with :func:`central_differences` of the training loss at ``σ =
+    [optimizer] smoothing`` in log-gain, on the same scenarios (and the same
+    sampled-controller keys) for every probe: ``2 len(tune) + 1`` calls of
+    :func:`make_forward`'s program, no reverse pass.
 
     For a loss rippled at a finer scale than the optimiser's steps, where the
     exact derivative says nothing of the trend (controller (43) over 10 s:
@@ -476,12 +502,7 @@ def make_central(cfg: TuneConfig):
 
     def central(theta, states, keys=None):
         f = (lambda th: forward(th, states)) if keys is None else (lambda th: forward(th, states, keys))
-        value, terms = f(theta)
-        grads = {}
-        for k in theta:
-            up, down = (f({**theta, k: theta[k] + s})[0] for s in (sigma, -sigma))
-            grads[k] = (up - down) / (2 * sigma)
-        return (value, terms), grads
+        return central_differences(f, theta, sigma)
 
     return central
 

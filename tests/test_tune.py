@@ -55,16 +55,12 @@ def test_gradient_matches_finite_differences_per_gain(scenario):
     is 1e-4 of the largest, and each must match to 1e-6."""
     cfg = gentle_cfg(scenario, optimizer={"steps": 2, "batch": 2, "gradient": "central", "smoothing": 1e-5})
     # The central differences are the tuner's own (optimizer.gradient = "central", on the
-    # validation's forward program: tests/test_tune.py's end-to-end run's), checked by hand on one gain.
-    forward = tune.make_forward(cfg)
+    # validation's forward program: tests/test_tune.py's end-to-end run's).
     states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(0), 2)
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
     (value, _), grad = tune.make_grad(cfg)(theta, states)
     (value_c, _), fd = tune.make_central(cfg)(theta, states)
     assert float(value) == pytest.approx(float(value_c), rel=1e-12)
-    k = cfg.tune[-1]
-    by_hand = (forward({**theta, k: theta[k] + 1e-5}, states)[0] - forward({**theta, k: theta[k] - 1e-5}, states)[0]) / 2e-5
-    assert float(fd[k]) == float(by_hand)
     assert set(fd) == set(grad) == set(cfg.tune)
     for k in cfg.tune:
         g = float(grad[k])
@@ -72,12 +68,15 @@ def test_gradient_matches_finite_differences_per_gain(scenario):
         assert abs(g - float(fd[k])) <= 1e-6 * abs(g), (k, g, float(fd[k]))
 
 
-def test_the_tuner_steps_along_its_central_differences(tmp_path):
-    """``optimizer.gradient = "central"``: the tuner's first step is Adam's
-    (``θ − lr g/|g|`` per gain) along the central differences at ± smoothing
-    of the training loss on that step's scenarios, and its recorded loss is
-    the loss at the starting gains (the finite-difference test's forward program)."""
-    opt = {"steps": 1, "batch": 2, "gradient": "central", "smoothing": 0.2, "learning_rate": 0.01}
+@pytest.mark.parametrize("gradient", ["central", "reverse"])
+def test_the_tuner_steps_along_its_gradient(tmp_path, gradient):
+    """``optimizer.gradient``: the tuner's first step is Adam's along the
+    central differences at ± smoothing of the training loss (``"central"``,
+    by hand here from the forward program) or along reverse mode's gradient
+    (``"reverse"``), on that step's scenarios: Adam's first moment after it is
+    ``0.1 ĝ`` (ĝ the gradient clipped to global norm 1), its step
+    ``θ − lr ĝ/(|ĝ| + 1e-8)``; its recorded loss is the loss at the starting gains."""
+    opt = {"steps": 1, "batch": 2, "gradient": gradient, "smoothing": 0.2, "learning_rate": 0.01}
     cfg = gentle_cfg(optimizer=opt, validation={"every": 0})
     res = tune.tune(cfg, tmp_path, log=lambda s: None)
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}
@@ -85,15 +84,70 @@ def test_the_tuner_steps_along_its_central_differences(tmp_path):
     forward = tune.make_forward(cfg)
     (step,) = res["history"]
     assert step["loss"] == pytest.approx(float(forward(theta, states)[0]), rel=1e-12)
-    g = {}
-    for k in cfg.tune:
-        up, down = (float(forward({**theta, k: theta[k] + d}, states)[0]) for d in (0.2, -0.2))
-        g[k] = (up - down) / 0.4
-        assert g[k] != 0.0, k
+    if gradient == "central":
+        g = {}
+        for k in cfg.tune:
+            up, down = (float(forward({**theta, k: theta[k] + d}, states)[0]) for d in (0.2, -0.2))
+            g[k] = (up - down) / 0.4
+    else:
+        g = {k: float(v) for k, v in tune.make_grad(cfg)(theta, states)[1].items()}
+    assert all(x != 0.0 for x in g.values())
     clip = min(1.0, 1.0 / np.sqrt(sum(x * x for x in g.values())))  # optimizer.clip = 1 on the global norm
-    for k in cfg.tune:  # Adam's first step: m̂ = ĝ, v̂ = ĝ², eps 1e-8
+    z = np.load(tmp_path / "tuner_state.npz")
+    paths = jax.tree_util.tree_flatten_with_path(tune._optimizer(cfg).init(theta))[0]
+    for k in cfg.tune:
+        (i,) = [i for i, (path, _) in enumerate(paths)
+                if any(getattr(e, "name", None) == "mu" for e in path) and any(getattr(e, "key", None) == k for e in path)]
+        assert float(z[f"opt_{i}"]) == pytest.approx(0.1 * g[k] * clip, rel=1e-9), k
         want = float(theta[k]) - 0.01 * g[k] * clip / (abs(g[k] * clip) + 1e-8)
         assert np.log(step["gains"][k]) == pytest.approx(want, abs=1e-12), k
+
+
+def test_central_differences_against_closed_forms():
+    """``tune.central_differences`` on L = Σ c_k (θ_k − a_k)² + b θ_x³ (distinct
+    c, a, b): the central difference ``2 c (θ − a) + 3 b θ² + b σ²`` where
+    both sides are finite; where one side is not, the one-sided difference
+    from the other (``2 c (θ − a) ∓ c σ`` for a quadratic); NaN where
+    neither is; the loss and terms are those at θ."""
+    c, a = {"x": 1.5, "y": 0.7, "z": 2.3, "w": 0.9}, {"x": -0.4, "y": 0.25, "z": 1.1, "w": -0.6}
+    b, sigma = 0.35, 0.1
+
+    def f(th):
+        x, y, z, w = (float(th[k]) for k in "xyzw")
+        bad = y < 0.0 or not 0.85 < z < 0.95 or w > 0.55  # y's lower probe, both of z's, w's upper one are outside
+        loss = sum(c[k] * (float(th[k]) - a[k]) ** 2 for k in "xyzw") + b * x**3
+        return (float("nan") if bad else loss), {"x": x}
+
+    theta = {"x": jnp.asarray(0.3), "y": jnp.asarray(0.05), "z": jnp.asarray(0.9), "w": jnp.asarray(0.5)}
+    (value, terms), g = tune.central_differences(f, theta, sigma)
+    assert value == pytest.approx(f(theta)[0], rel=1e-15) and terms == {"x": 0.3}
+    assert float(g["x"]) == pytest.approx(2 * c["x"] * (0.3 - a["x"]) + 3 * b * 0.09 + b * sigma**2, rel=1e-12)
+    assert float(g["y"]) == pytest.approx(2 * c["y"] * (0.05 - a["y"]) + c["y"] * sigma, rel=1e-12)  # (L(θ + σ) − L(θ)) / σ
+    assert float(g["w"]) == pytest.approx(2 * c["w"] * (0.5 - a["w"]) - c["w"] * sigma, rel=1e-12)  # (L(θ) − L(θ − σ)) / σ
+    assert np.isnan(float(g["z"]))
+    theta["y"] = jnp.asarray(0.15)  # both of y's probes finite: the central difference again
+    assert float(tune.central_differences(f, theta, sigma)[1]["y"]) == pytest.approx(2 * c["y"] * (0.15 - a["y"]), rel=1e-12)
+
+
+def test_central_differences_probe_on_the_same_scenarios_and_keys(monkeypatch):
+    """``make_central``: every one of its ``2 len(tune) + 1`` forward calls
+    gets the step's scenarios and, for a sampled scenario, the same keys
+    (so both sides of a difference see the same noise and losses)."""
+    calls = []
+
+    def forward(th, states, *keys):
+        calls.append((states, keys))
+        return jnp.asarray(sum(float(v) ** 2 for v in th.values())), {}
+
+    monkeypatch.setattr(tune, "make_forward", lambda cfg: forward)
+    cfg = gentle_cfg(optimizer={"steps": 1, "batch": 2, "gradient": "central", "smoothing": 0.1})
+    theta = {k: jnp.asarray(0.1 * i) for i, k in enumerate(cfg.tune)}
+    for keys in (None, "KEYS"):
+        calls.clear()
+        _, g = tune.make_central(cfg)(theta, "STATES", keys)
+        assert len(calls) == 2 * len(cfg.tune) + 1
+        assert all(c == ("STATES", () if keys is None else ("KEYS",)) for c in calls)
+        assert [float(g[k]) for k in cfg.tune] == pytest.approx([0.2 * i for i in range(len(cfg.tune))], abs=1e-12)
 
 
 def test_an_equal_configuration_gets_the_same_program():
