@@ -123,8 +123,9 @@ class ColumnField:
     hand_vjp: bool = False
 
     #: RK4's stages in a loop, for one team and for a batch: faster to
-    #: compile, as fast or faster to run (benchmarks/RESULTS.md, "RK4's
-    #: stages in a loop").
+    #: compile, as fast or faster to run forward (benchmarks/RESULTS.md, "RK4's
+    #: stages in a loop"); the batch's reverse-mode gradient runs 7-15 % slower
+    #: in the loop but compiles 30 % faster (RESULTS.md, "Session 14").
     unroll_rk4 = False
 
     def to_y(self, state):
