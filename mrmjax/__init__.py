@@ -14,19 +14,24 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from mrmjax import robots  # noqa: E402
-from mrmjax._controller import (  # noqa: E402
-    filtered_velocity_law, forward_dynamics, measured_velocity_law, modified_reference_acceleration, reference_velocity)
+from mrmjax import laws  # noqa: E402
+from mrmjax.laws.filtered import filtered_velocity_law, modified_reference_acceleration  # noqa: E402
+from mrmjax.laws.measured import measured_velocity_law, reference_velocity  # noqa: E402
 from mrmjax._graph import (  # noqa: E402
     Graph, GraphError, SwitchingGraph, complete, consensus_error, from_edges, h_matrix, lambda_min_h, laplacian, make_graph,
     min_real_eig_h, paper_graph, path, random_connected, ring, star, validate)
 from mrmjax._integrate import RK4, Adaptive, rk4_step, spectral_radius  # noqa: E402
 from mrmjax._leader import Circle, Helix, LeaderFunction, Lissajous, Waypoints, leader_from_config, observer_bounds, paper_circle, waypoints  # noqa: E402
 from mrmjax._linalg import sr_inverse  # noqa: E402
-from mrmjax._observer import observer, sign  # noqa: E402
+from mrmjax.laws.observer import observer, sign  # noqa: E402
 from mrmjax._rollout import Health, Solution, default_save, rollout, rollout_batch, simulate  # noqa: E402
 from mrmjax._sampled import Sampling, SamplingError, sampling  # noqa: E402
 from mrmjax._scenario import BUILTIN, EMBEDDED, Scenario, ScenarioError, load_scenario, parse_scenario, read_config  # noqa: E402
 from mrmjax._field import evaluate, system_for, vector_field  # noqa: E402
-from mrmjax._system import CONTROLLERS, GAIN_NAMES, Aux, Gains, Params, State, initial_state, measure  # noqa: E402
+from mrmjax._system import CONTROLLERS, Aux, Params, State, forward_dynamics, initial_state, measure  # noqa: E402
+from mrmjax.laws import Gains, Law  # noqa: E402
+
+#: Every gain of the paper's laws (a law's own: ``params.law.gain_names``).
+GAIN_NAMES = tuple(dict.fromkeys(g for name in CONTROLLERS for g in laws.resolve(name).gain_names))
 
 __version__ = "0.1.0"

@@ -187,6 +187,6 @@ def animate_run(sc, data: dict, out, *, fps: float = 25.0, dpi: int = 80) -> dic
     p = sc.params
     idx = frame_indices(data["t"], fps)
     pts = arm_points(p.robot, data["q"][idx], p.a_k, p.base)
-    law = {"c29": "controller (29)", "c43": "controller (43)", "observer": "observer only"}[p.controller]
+    law = p.law.label if p.law.drives else f"{p.law.label} only"
     return render(out, data["t"][idx], data["X"][idx], data["X0"][idx], pts, fps=fps,
                   title=f"{sc.name}: {law}, {p.n_agents} agents", dpi=dpi)

@@ -22,6 +22,8 @@ def is_int(v) -> bool:
 
 NUM, INT, STR, BOOL, LIST, ANY = "number", "integer", "string", "boolean", "array", "any"
 RANGE, INTS = "range", "ints"
+#: A table of named numbers whose names another check knows (a law's gains).
+NUMBERS = "numbers"
 
 KINDS: dict[str, tuple[Callable, str]] = {
     NUM: (is_number, "a number"),
@@ -34,10 +36,13 @@ KINDS: dict[str, tuple[Callable, str]] = {
             "a number (fixed) or [low, high] (drawn uniformly)"),
     INTS: (lambda v: is_int(v) or (isinstance(v, list) and len(v) > 0 and all(map(is_int, v))),
            "an integer or a list of integers"),
+    NUMBERS: (lambda v: isinstance(v, dict) and all(map(is_number, v.values())), "a table of numbers (name = value)"),
 }
 
 
 def _numbers(v):
+    if isinstance(v, dict):
+        v = list(v.values())
     if isinstance(v, list):
         for x in v:
             yield from _numbers(x)
@@ -57,6 +62,15 @@ def check_keys(cfg: dict, schema: dict, error: type[Exception], prefix: str = ""
             if not isinstance(value, dict):
                 raise error(f"{path!r} must be a table ([{path}]), got {type(value).__name__}")
             check_keys(value, kind, error, path + ".")
+            continue
+        if kind == NUMBERS:  # each entry its own number, named in errors
+            if not isinstance(value, dict):
+                raise error(f"{path!r} must be a table ([{path}]) of numbers, got {type(value).__name__}")
+            for k, v in value.items():
+                if not is_number(v):
+                    raise error(f"'{path}.{k}' must be a number, got {v!r}")
+                if not math.isfinite(v):
+                    raise error(f"'{path}.{k}' = {v} is not finite (NaN or inf); give a finite number")
             continue
         ok, want = KINDS[kind]
         if not ok(value):

@@ -40,12 +40,13 @@ def observer_figures(name: str, data: dict, out: pathlib.Path, graph_label: str,
     return files
 
 
-def controller_figures(name: str, data: dict, out: pathlib.Path, controller: str, first_fig: int) -> list[str]:
-    """Figs. 8-12 (controller 29) or 13-17 (controller 43): end-effector paths
-    (in 3-D for a 3-D task), the tracking error per axis, the torque per joint."""
+def controller_figures(name: str, data: dict, out: pathlib.Path, label: str, first_fig: int) -> list[str]:
+    """Figs. 8-12 (controller 29) or 13-17 (controller 43), the same for any
+    law (``label``, :attr:`mrmjax.laws.Law.label`, titles them): end-effector
+    paths (in 3-D for a 3-D task), the tracking error per axis, the torque per joint."""
     plt, t, files = _plt(), data["t"], []
     n, n_x = data["X"].shape[1], data["X"].shape[2]
-    law = "(29)" if controller == "c29" else "(43)"
+    law = label
 
     if n_x == 3:
         fig = plt.figure(figsize=(6, 5.5))
@@ -57,10 +58,10 @@ def controller_figures(name: str, data: dict, out: pathlib.Path, controller: str
         ax.plot(*data["X"][:1, i].T, "o", ms=4, color=ax.lines[-1].get_color())
     ax.plot(*data["X0"].T, "k--", lw=1.2, label="desired")
     if n_x == 3:
-        ax.set(xlabel="X [m]", ylabel="Y [m]", zlabel="Z [m]", title=f"Fig. {first_fig}: tracking by controller {law}")
+        ax.set(xlabel="X [m]", ylabel="Y [m]", zlabel="Z [m]", title=f"Fig. {first_fig}: tracking by {law}")
         ax.set_box_aspect(np.ptp(np.concatenate([data["X"].reshape(-1, 3), data["X0"]]), axis=0) + 1e-9)
     else:
-        ax.set(xlabel="X [m]", ylabel="Y [m]", aspect="equal", title=f"Fig. {first_fig}: tracking by controller {law}")
+        ax.set(xlabel="X [m]", ylabel="Y [m]", aspect="equal", title=f"Fig. {first_fig}: tracking by {law}")
     ax.legend(fontsize=7)
     files.append(_save(fig, out / f"fig{first_fig:02d}_{name}_paths.png"))
 
@@ -70,7 +71,7 @@ def controller_figures(name: str, data: dict, out: pathlib.Path, controller: str
             ax.plot(t, data["X"][:, i, axis] - data["X0"][:, axis], lw=1, label=f"agent {i + 1}")
         ax.axhline(0, color="k", lw=0.5)
         ax.set(xlabel="t [s]", ylabel=f"{label}$_i - ${label}$_0$ [m]",
-               title=f"Fig. {first_fig + 1 + axis}: {label}-axis tracking error, controller {law}")
+               title=f"Fig. {first_fig + 1 + axis}: {label}-axis tracking error, {law}")
         ax.legend(fontsize=7)
         files.append(_save(fig, out / f"fig{first_fig + 1 + axis:02d}_{name}_error_{label.lower()}.png"))
 
@@ -84,7 +85,7 @@ def controller_figures(name: str, data: dict, out: pathlib.Path, controller: str
             ax.set_ylim(-lim, lim)
         number = first_fig + 1 + n_x + joint
         ax.set(xlabel="t [s]", ylabel=f"$\\tau_{joint + 1}$ [N·m]",
-               title=f"Fig. {number}: torque of joint {joint + 1}, controller {law} (axis fits t ≥ 1 s)")
+               title=f"Fig. {number}: torque of joint {joint + 1}, {law} (axis fits t ≥ 1 s)")
         ax.legend(fontsize=7)
         files.append(_save(fig, out / f"fig{number:02d}_{name}_torque_{joint + 1}.png"))
     return files

@@ -117,7 +117,7 @@ def simulation_flags(m: dict) -> list[Flag]:
            ("integrator stalled", "bad") if m.get("stalled") else ("integrator did not stall", "ok"),
            (f"damping active (min |det Ĵ| = {fmt(m['min_det_jhat'])})", "warn") if m["damping_active"]
            else ("damping never active", "ok")]
-    if m["controller"] != "observer":
+    if m.get("drives", m["controller"] != "observer"):
         st = m["settle_time_1e-2"]
         out.append((f"settled below 1e-2 m at {fmt(st)} s", "ok") if st is not None
                    else ("not settled below 1e-2 m", "warn"))
@@ -130,7 +130,7 @@ def simulation_page(out: pathlib.Path, metrics: dict) -> pathlib.Path:
     out = pathlib.Path(out)
     sections = []
     for name, m in metrics.items():
-        what = "tracking_error" if m["controller"] != "observer" else "observer_error"
+        what = "tracking_error" if m.get("drives", m["controller"] != "observer") else "observer_error"
         label = "max_i ‖X_i − X0‖ [m]" if what == "tracking_error" else "max_i ‖v̂_i − Ẋ0‖ [m/s]"
         rows = [[label] + [m[what][k] for k in _TIMES]]
         if what == "tracking_error":

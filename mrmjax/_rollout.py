@@ -429,7 +429,7 @@ def _spectral(fields, located, params, state0, n_int, save_every, opts: Adaptive
     middle of a save interval): the :class:`~mrmjax._system.Field` (on the
     State) integrated there. With ``located`` every step is a
     :func:`located_dp5_step` (it ends at the observer's first sign switch,
-    from ``field.observer_switching``), else a :func:`dp5_step`."""
+    from ``field.switching_alone``), else a :func:`dp5_step`."""
     _, field0 = fields(jnp.asarray(0.0, dtype))
     horizon = n_int * save_every
     c = jnp.asarray(STABILITY_LIMIT, dtype)
@@ -454,13 +454,13 @@ def _spectral(fields, located, params, state0, n_int, save_every, opts: Adaptive
                 return y1, e, aux, h, pending
             return step
         gain = field.switching_gain(state0) if switched_graph else gain0  # ∂σ̈/∂sgn depends on the graph only
-        return lambda y, t, h, mode: located_dp5_step(field.rates, field.observer_switching, gain, y, t, h, mode,
+        return lambda y, t, h, mode: located_dp5_step(field.rates, field.switching_alone, gain, y, t, h, mode,
                                                       max(opts.h_switch_min, h_floor), h_floor, field.unroll)
 
     def fresh_mode(field, y, t):
         # Where some v̄ is exactly 0, hold the sign it moves towards: that of σ̇ (which does not
         # depend on the signs), or where σ̇ = 0 too, of σ̈ with sgn(0) = 0 (Simulation 1 (b), agent 4).
-        s0, s1, s2 = field.observer_switching(y, t, None)
+        s0, s1, s2 = field.switching_alone(y, t, None)
         towards = lambda a, b, c: jnp.where(a == 0, jnp.where(b != 0, jnp.sign(b), jnp.sign(c)), jnp.nan)
         return jax.tree.map(towards, s0, s1, s2), jax.tree.map(lambda a: jnp.zeros(a.shape, bool), s0)
 

@@ -5,13 +5,14 @@ At each sample ``t_k = k T_s`` every agent reads its sensors (noisy,
 quantized), takes the latest message it has received from each neighbour,
 evaluates the same right-hand sides as the continuous field at those values
 (:meth:`mrmjax._system.StateField.rates` with :class:`~mrmjax._system.Readings`),
-advances its own states (``v̂, ξ, â_d, â_k, z, W, q̇_mr``) by one forward-Euler
-step of ``T_s`` (an exact step of the linear filters ``z, W`` optionally) and
-holds ``τ`` until ``t_{k+1}``; the plant (1) integrates with fixed RK4
-sub-steps in between. Messages travel through a ring buffer in the scan's
-carry (:class:`Comms`). The rollout knows no robot or controller: it asks the
-field (:func:`mrmjax._field.system_for`) for the rates and
-:func:`mrmjax._system.messages` for what is broadcast.
+advances its law's state by the law's sampled update (forward Euler over
+``T_s`` by default: :meth:`mrmjax.laws.Law.sampled_update`) and holds ``τ``
+until ``t_{k+1}``; the plant (1) integrates with fixed RK4 sub-steps in
+between. Messages travel through a ring buffer in the scan's carry
+(:class:`Comms`). The rollout knows no robot or law: it asks the field
+(:func:`mrmjax._field.system_for`) for the rates and
+:func:`mrmjax._system.messages` for what is broadcast, so every law runs
+sampled, delayed and lossy alike.
 """
 
 from __future__ import annotations
@@ -25,18 +26,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrmjax._controller import forward_dynamics, saturate
 from mrmjax._field import system_for
 from mrmjax._integrate import rk4_step
 from mrmjax._linalg import max_last
-from mrmjax._system import Params, Readings, State, measure, messages, records
+from mrmjax._system import Params, Readings, State, forward_dynamics, measure, messages, records, saturate
+from mrmjax.laws import CONTROLLERS, Law, LawError, resolve
 from mrmjax.robots.team import per_agent
 
-#: The states each agent advances at a sample (the rest, ``q, q̇``, is the plant).
-CONTROLLER_STATES = ("vhat", "xi", "ahat_d", "ahat_k", "z", "W", "qd_mr")
-#: The sensed signals with their noise keys, and which controllers read them.
-SIGNALS = {"noise_q": ("q", ("c29", "c43")), "noise_dq": ("q̇", ("c29", "c43")), "noise_X": ("X", ("c29", "c43")),
-           "noise_dX": ("Ẋ", ("c29",))}
+#: The sensed signals' noise keys: ``key: (the law's name of the signal in
+#: :attr:`mrmjax.laws.Law.reads`, how messages print it)``.
+SIGNALS = {"noise_q": ("q", "q"), "noise_dq": ("qd", "q̇"), "noise_X": ("X", "X"), "noise_dX": ("Xd", "Ẋ"),
+           "quantization_q": ("q", "q")}
 FILTER_UPDATES = ("euler", "exact")
 
 
@@ -138,7 +138,7 @@ def _drawn(bounds, n: int, name: str, *, integer: bool, seed: int) -> np.ndarray
     return np.where(np.eye(n, dtype=bool), 0, draw).astype(np.float64)
 
 
-def sampling(n_agents: int, controller: str, control_period: float, *, substeps: int = 4,
+def sampling(n_agents: int, controller: str | Law, control_period: float, *, substeps: int = 4,
              filter_update: str = "euler", noise_q=None, noise_dq=None, noise_X=None, noise_dX=None,
              quantization_q=None, seed: int = 0, delay=None, loss=None, leader_delay=None,
              dtype=jnp.float64) -> Sampling:
@@ -149,21 +149,25 @@ def sampling(n_agents: int, controller: str, control_period: float, *, substeps:
     noise, noise on a signal the controller does not read, a delay that is
     not a whole number of samples ≥ 0, a loss outside [0, 1]. ``delay`` and
     ``loss``: a number, an N×N matrix (row ``i``, column ``j``: ``i ← j``),
-    or ``[low, high]``, one value per edge drawn once from ``seed``."""
+    or ``[low, high]``, one value per edge drawn once from ``seed``.
+    ``controller``: the law (or a scenario's name for it, :func:`mrmjax.laws.resolve`)."""
     if not (isinstance(control_period, (int, float)) and not isinstance(control_period, bool)
             and math.isfinite(control_period) and control_period > 0):
         raise SamplingError(f"implementation.control_period = {control_period!r} must be a number of seconds > 0 "
                             "(omit it for the continuous model)")
-    if controller not in ("observer", "c29", "c43"):
-        raise SamplingError(f"controller {controller!r} is unknown")
+    try:
+        law = resolve(controller)
+    except LawError as err:
+        raise SamplingError(str(err)) from None
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise SamplingError(f"implementation.substeps = {substeps!r} must be an integer ≥ 1 (plant RK4 sub-steps "
                             "per sample)")
     if filter_update not in FILTER_UPDATES:
         raise SamplingError(f"implementation.filter_update = {filter_update!r}; use 'euler' (default) or 'exact'")
-    if filter_update == "exact" and controller != "c43":
-        raise SamplingError(f"implementation.filter_update = 'exact' applies to controller c43 (the only one with "
-                            f"the filters z, W), not {controller}; drop it")
+    if filter_update == "exact" and not law.exact_filters:
+        with_filters = ", ".join(k for k in CONTROLLERS if resolve(k).exact_filters)
+        raise SamplingError(f"implementation.filter_update = 'exact' applies to controller {with_filters} (a law "
+                            f"with linear filters), not {law.name}; drop it")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
         raise SamplingError(f"implementation.seed = {seed!r} must be an integer in [0, 2^32)")
     as_ = lambda x: jnp.asarray(x, dtype)
@@ -176,10 +180,12 @@ def sampling(n_agents: int, controller: str, control_period: float, *, substeps:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
             raise SamplingError(f"implementation.{name} = {value!r} must be a number ≥ 0 "
                                 f"({'an encoder step in rad' if name == 'quantization_q' else 'a standard deviation'})")
-        signal, readers = SIGNALS.get(name, ("q", ("c29", "c43")))
-        if controller not in readers:
-            reads = "the observer alone reads no sensor" if controller == "observer" else "it reads q, q̇ and X only"
-            raise SamplingError(f"implementation.{name}: controller {controller} does not read {signal} ({reads}); "
+        signal, shown = SIGNALS[name]
+        if signal not in law.reads:
+            reads = ", ".join(SIGNALS[f"noise_{k}"][1] for k in ("q", "dq", "X", "dX") if SIGNALS[f"noise_{k}"][0]
+                              in law.reads)
+            what = f"it reads {reads}" if reads else f"the {law.name} alone reads no sensor"
+            raise SamplingError(f"implementation.{name}: controller {law.name} does not read {shown} ({what}); "
                                 "drop the key")
         noise[name] = as_(value)
     d = None if delay is None else _per_edge(delay, n_agents, "delay", integer=True, seed=seed)
@@ -325,17 +331,13 @@ def controller_update(params: Params, state: State, comms: Comms, k, t):
     leader = None
     if smp.leader_delay is not None:  # each agent's X0, Ẋ0 as sent at t_{k − d_i}
         sent_at = jnp.maximum(k - smp.leader_delay, 0).astype(state.q.dtype) * smp.sample_period(state.q.dtype)
-        lead = jax.vmap(lambda t_: params.leader.derivatives(t_, 1))(sent_at)
-        leader = (lead[:, 0], lead[:, 1])
+        order = 2 if params.law.informed else 1
+        lead = jax.vmap(lambda t_: params.leader.derivatives(t_, order))(sent_at)
+        leader = tuple(lead[:, i] for i in range(order + 1))
     rates, aux = system_for(params).state.rates(sensed, t, None, Readings(x, xdot, heard, leader))
     h = smp.sample_period(state.q.dtype)
-    steps = dict.fromkeys(CONTROLLER_STATES, h)
-    if smp.filter_update == "exact":  # z, W: dz/dt = λ1 (X − z) with X held, exactly: z + (1 − e^{−λ1 h})/λ1 ż
-        lam = params.gains.lambda1
-        safe = jnp.where(lam > 0, lam, 1.0)
-        steps["z"] = steps["W"] = jnp.where(lam > 0, -jnp.expm1(-safe * h) / safe, h)
-    new = {name: getattr(state, name) + steps[name] * getattr(rates, name) for name in CONTROLLER_STATES}
-    return state.replace(**new), comms, aux
+    new = params.law.sampled_update(params.gains, state.law, rates.law, h, smp.filter_update == "exact")
+    return state.replace(law=new), comms, aux
 
 
 def plant_steps(params: Params, q, qd, tau_applied, h, n: int):
@@ -402,7 +404,7 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
         record = lambda p, s, t, tau: save(p, s, t, tau=tau)
     else:
         record = lambda p, s, t, tau: save(p, s, t)
-    plant = params.controller != "observer"
+    plant = params.law.drives
 
     p0 = in_force(params, jnp.asarray(0.0, dtype))
     s0, x0, xd0 = sense(p0, state0, jnp.asarray(0, jnp.int32))

@@ -24,7 +24,8 @@ from mrmjax._graph import Graph, GraphError, SwitchingGraph, from_edges, validat
 from mrmjax._integrate import RK4, Adaptive
 from mrmjax._leader import LeaderError, leader_from_config
 from mrmjax._sampled import SamplingError, grid as _sample_grid, sampling as _sampling
-from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
+from mrmjax._system import Params, State, initial_state
+from mrmjax.laws import CONTROLLERS, LawError, check_gains, resolve
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
 #: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model, spatial3 a
@@ -39,14 +40,12 @@ DEFAULTS: dict[str, Any] = {
     "leader": {"kind": "circle", "center": [1.0, 1.0], "radius": 0.5, "omega": 1.0, "phase": 0.0},
     "robot": {"model": "planar2", "gravity": False, "g": 9.81, "l1": 1.0, "l2": 1.2, "m1": 1.0, "m2": 1.0,
               "lg1": 0.5, "lg2": 0.6, "base": [0.0, 0.0]},
-    "gains": {"k1": 2.0, "k2": 8.0, "k3": 5.0, "k4": 5.0, "k5": 10.0, "k6": 10.0, "alpha": 20.0,
-              "gamma1": 3.0, "gamma2": 0.05, "gamma3": 1.0, "gamma4": 1.0, "lambda1": 10.0},
     "singularity": {"w0": 0.5, "mu0": 0.3},
     "observer": {"sign_eps": 0.0},
     "integrator": {"method": "adaptive"},
 }
 
-from mrmjax._config import ANY, BOOL as _BOOL, INT as _INT, LIST as _LIST, NUM as _NUM, STR as _STR
+from mrmjax._config import ANY, BOOL as _BOOL, INT as _INT, LIST as _LIST, NUM as _NUM, NUMBERS as _NUMBERS, STR as _STR
 from mrmjax._config import check_keys, merge as _merge
 
 SCHEMA: dict[str, Any] = {
@@ -65,7 +64,7 @@ SCHEMA: dict[str, Any] = {
               "parameters": _STR, "base_map": _LIST, "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL,
               # a mixed team: [[robot.group]] tables, each a robot table with agents, ahat_k, ahat_d
               "group": _LIST},
-    "gains": {k: _NUM for k in GAIN_NAMES},
+    "gains": _NUMBERS,  # the law's own gain names (mrmjax.laws.Law.gain_names), checked against the law
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
     "implementation": {"tau_max": ANY, "control_period": _NUM, "substeps": _INT, "filter_update": _STR,
@@ -172,6 +171,13 @@ def _overlay(base: dict, over: dict) -> dict:
         base.pop("robot", None)
     if _kind(over) is not None and _kind(over) != (_kind(base) or "circle"):
         base.pop("leader", None)
+    if "controller" in over and over["controller"] != base.get("controller", DEFAULTS["controller"]) and "gains" in base:
+        # Another law: the gains inherited are those of the law extended; keep only the new law's.
+        try:
+            names = resolve(over["controller"]).gain_names
+        except LawError:
+            names = ()
+        base["gains"] = {k: v for k, v in base["gains"].items() if k in names}
     if "initial" in base and "initial" in over:
         base["initial"] = {k: v for k, v in base["initial"].items()
                            if not {k + "_error", k.removesuffix("_error")} & set(over["initial"]) - {k}}
@@ -237,6 +243,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     controller = cfg["controller"]
     if controller not in CONTROLLERS:
         raise ScenarioError(f"controller = {controller!r} is unknown; choose one of {', '.join(CONTROLLERS)}")
+    sign_eps = _positive(cfg["observer"]["sign_eps"], "observer.sign_eps", strict=False)
+    law = resolve(controller, sign_eps=sign_eps)
     horizon = _positive(cfg["horizon"], "horizon", strict=True)
     save_every = _positive(cfg["save_every"], "save_every", strict=True)
     n_save = round(horizon / save_every)
@@ -258,7 +266,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     r = cfg["robot"]
     init = cfg.get("initial", {})
     if "group" in r:
-        robot, a_k, a_d, estimates = _mixed_team(r, n, controller, init)
+        robot, a_k, a_d, estimates = _mixed_team(r, n, law, init)
     else:
         robot, a_k, a_d = _robot_rows(r, n, "robot")
         estimates = None
@@ -278,14 +286,17 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     except LeaderError as err:
         raise ScenarioError(f"{err} (a {robot.n_x}-D task)") from None
 
-    # Gains, damping, observer.
-    gains = {k: _positive(v, f"gains.{k}", strict=False) for k, v in cfg["gains"].items()}
+    # The law's gains, damping.
+    gains = {k: _positive(v, f"gains.{k}", strict=False) for k, v in cfg.get("gains", {}).items()}
+    try:
+        check_gains(law, gains)
+    except LawError as err:
+        raise ScenarioError(str(err)) from None
     w0 = _positive(cfg["singularity"]["w0"], "singularity.w0", strict=True)
     mu0 = _positive(cfg["singularity"]["mu0"], "singularity.mu0", strict=True)
-    sign_eps = _positive(cfg["observer"]["sign_eps"], "observer.sign_eps", strict=False)
 
     # Initial state.
-    need = ("vhat",) if controller == "observer" else ("q", "qd", "vhat")
+    need = ("q", "qd", "vhat") if law.drives else ("vhat",)
     for key in need:
         if key not in init:
             width = robot.n_x if key == "vhat" else robot.n_q
@@ -300,8 +311,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
                                 "its own ahat_k, ahat_d")
         ahat_k, ahat_d = estimates
     else:
-        ahat_k = _estimate(init, "ahat_k", a_k, controller)
-        ahat_d = _estimate(init, "ahat_d", a_d, controller)
+        ahat_k = _estimate(init, "ahat_k", a_k, law)
+        ahat_d = _estimate(init, "ahat_d", a_d, law)
 
     integrator = _integrator(cfg["integrator"])
     if cfg["integrator"].get("locate_switches", False) and sign_eps > 0:
@@ -318,22 +329,22 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
             raise ScenarioError(f"implementation.tau_max must be > 0 (a limit per joint: a scalar, {robot.n_q} values, "
                                 f"or one row of {robot.n_q} per agent), got {tm!r}")
 
-    smp = _implementation(cfg.get("implementation", {}), n, controller, horizon, save_every, dtype)
+    smp = _implementation(cfg.get("implementation", {}), n, law, horizon, save_every, dtype)
 
     as_ = lambda x: jnp.asarray(x, dtype)
     params = Params(
         graph=Graph(as_(a), as_(b)) if times is None else SwitchingGraph(as_(a), as_(b), as_(times)),
-        gains=Gains(**{k: as_(v) for k, v in gains.items()}),
+        gains=law.gains(gains, dtype),
         leader=leader,
         a_k=as_(a_k), a_d=as_(a_d), base=as_(base), w0=as_(w0), mu0=as_(mu0),
-        robot=robot, controller=controller, sign_eps=sign_eps, tau_max=None if tau_max is None else as_(tau_max),
+        robot=robot, law=law, tau_max=None if tau_max is None else as_(tau_max),
         sampling=smp)
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)
 
 
-def _implementation(imp: dict, n: int, controller: str, horizon: float, save_every: float, dtype):
+def _implementation(imp: dict, n: int, law, horizon: float, save_every: float, dtype):
     """The :class:`~mrmjax._sampled.Sampling` of ``[implementation]``, or None
     (no ``control_period``: the continuous model)."""
     keys = sorted(set(imp) - {"tau_max", "control_period"})
@@ -343,14 +354,14 @@ def _implementation(imp: dict, n: int, controller: str, horizon: float, save_eve
                                 "implementation.control_period (seconds), or drop the key")
         return None
     try:
-        smp = _sampling(n, controller, imp["control_period"], **{k: imp[k] for k in keys}, dtype=dtype)
+        smp = _sampling(n, law, imp["control_period"], **{k: imp[k] for k in keys}, dtype=dtype)
         _sample_grid(horizon, save_every, smp.period, smp.substeps)
     except SamplingError as err:
         raise ScenarioError(str(err)) from None
     return smp
 
 
-def _estimate(init: dict, key: str, truth: np.ndarray, controller: str) -> np.ndarray:
+def _estimate(init: dict, key: str, truth: np.ndarray, law) -> np.ndarray:
     """``initial.<key>`` (a vector shared by every agent, or one row per agent),
     or from ``initial.<key>_error``, relative errors ``e`` with ``â = a (1 + e)``
     (a number for every entry, or one entry per agent: a number or a vector)."""
@@ -369,7 +380,7 @@ def _estimate(init: dict, key: str, truth: np.ndarray, controller: str) -> np.nd
         if np.any(e <= -1):
             raise ScenarioError(f"initial.{err_key}: a relative error ≤ −1 flips or zeroes the estimate; keep it > −1")
         return truth * (1.0 + e)
-    if key not in init and controller != "observer":
+    if key not in init and key in law.initial:
         raise ScenarioError(f"initial.{key} is missing: the controller's initial estimate (one vector shared "
                             f"by every agent, or one row per agent), or {err_key} (relative errors from the truth); "
                             f"the paper's are ahat_k = [1.1, 0.9], ahat_d = [4.0, 0.5, 0.5]")
@@ -508,7 +519,7 @@ def _robot_rows(r: dict, n: int, where: str):
     return robot, a_k, a_d
 
 
-def _mixed_team(r: dict, n: int, controller: str, init: dict):
+def _mixed_team(r: dict, n: int, law, init: dict):
     """``(MixedTeam, a_k, a_d, (ahat_k, ahat_d))`` from ``[[robot.group]]``
     tables: every agent in exactly one group, one task dimension; the arrays
     are as wide as the widest model, zero-padded."""
@@ -545,7 +556,7 @@ def _mixed_team(r: dict, n: int, controller: str, init: dict):
                                 f"robot.group[1] has n_x = {models[0].n_x}, {where} has n_x = {robot.n_x}")
         est = []
         for key, width, true in (("ahat_k", robot.n_k, a_k), ("ahat_d", robot.n_d, a_d)):
-            if key not in grp and controller != "observer":
+            if key not in grp and key in law.initial:
                 raise ScenarioError(f"{where}.{key} is missing: this model's initial estimate, {width} numbers "
                                     f"(shared by its agents) or one row per agent")
             est.append(_array(grp.get(key, true), (len(ids), width), f"{where}.{key}", broadcast_from=(width,)))

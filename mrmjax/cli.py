@@ -11,9 +11,8 @@ import time
 
 import numpy as np
 
-#: Paper figure numbers: observer figures of Simulation 1, controller figures.
-PAPER_FIGURES = {"sim1a": ("observer", 3, "a"), "sim1b": ("observer", 5, "b"), "sim2": ("c29", 8, None),
-                 "sim3": ("c43", 13, None)}
+#: The paper's scenarios' first figure numbers and (Simulation 1) graphs.
+PAPER_FIGURES = {"sim1a": (3, "a"), "sim1b": (5, "b"), "sim2": (8, None), "sim3": (13, None)}
 #: The scenarios ``reproduce`` also animates (``NAME.gif``).
 ANIMATED = ("sim2", "sim3")
 
@@ -63,25 +62,27 @@ def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", hori
                         health_damping_active=np.asarray(h.damping_active), health_nonfinite=np.asarray(h.nonfinite),
                         health_peak_torque=np.asarray(h.peak_torque))
     (out / f"{sc.name}.scenario.json").write_text(json.dumps(_config_json(sc), indent=1) + "\n")
-    m = scenario_metrics(data["t"], data, h, sc.horizon, plant=sc.params.controller != "observer")
+    law = sc.params.law
+    m = scenario_metrics(data["t"], data, h, sc.horizon, plant=law.drives)
     m["wall_s"] = round(wall, 3)
-    m["controller"] = sc.params.controller
+    m["controller"] = law.name
+    m["law"] = law.label
+    m["drives"] = law.drives
     if sc.params.tau_max is not None:  # [implementation] tau_max: the fraction of the horizon saturated, per agent
         m["saturated_fraction"] = [round(float(v), 6) for v in np.asarray(h.saturated)]
     if figures:
-        kind, first, graph = PAPER_FIGURES.get(sc.name, (sc.params.controller, None, None))
-        if sc.params.controller == "observer":
+        first, graph = PAPER_FIGURES.get(sc.name, (None, None))
+        if not law.drives:
             m["figures"] = _plots.observer_figures(sc.name, data, out, graph or sc.name, first or 3)
         else:
-            m["figures"] = _plots.controller_figures(sc.name, data, out, sc.params.controller,
-                                                     first or (8 if sc.params.controller == "c29" else 13))
+            m["figures"] = _plots.controller_figures(sc.name, data, out, law.label, first or 8)
     if fps:
         from mrmjax._animate import animate_run
 
         m["animation"] = pathlib.Path(animate_run(sc, data, out / f"{sc.name}.gif", fps=fps)["file"]).name
     if not quiet:
-        e = m["tracking_error"]["end"] if sc.params.controller != "observer" else m["observer_error"]["end"]
-        what = "tracking" if sc.params.controller != "observer" else "observer"
+        e = m["tracking_error"]["end"] if law.drives else m["observer_error"]["end"]
+        what = "tracking" if law.drives else "observer"
         shown = "nan" if e is None else f"{e:.3g}"
         print(f"{sc.name:>6}: {sc.horizon:g} s in {wall:.1f} s (compile included), {m['accepted_steps']} steps, "
               f"{what} error at end {shown}, non-finite {m['nonfinite']}, damping active {m['damping_active']}")

@@ -16,6 +16,8 @@ def tracking_error(ys: dict) -> np.ndarray:
 
 def observer_error(ys: dict) -> np.ndarray:
     """``max_i ‖v̂_i − Ẋ0‖`` per sample, shape (T,)."""
+    if "vhat" not in ys:  # a law that does not estimate the leader's velocity
+        return np.full(np.shape(ys["Xd0"])[:1], np.nan)
     return np.max(np.linalg.norm(np.asarray(ys["vhat"]) - np.asarray(ys["Xd0"])[:, None], axis=-1), axis=-1)
 
 
@@ -58,7 +60,7 @@ def scenario_metrics(ts, ys: dict, health, horizon: float, *, plant: bool = True
         "peak_torque": finite(max(np.nanmax(tau), np.max(np.asarray(health.peak_torque)))),
         "peak_torque_sampled": finite(np.nanmax(tau)),
         "peak_torque_after_1s": finite(np.nanmax(tau[after])) if after.any() else None,
-        "min_det_jhat": float(np.min(np.asarray(health.min_w))),
+        "min_det_jhat": finite(np.min(np.asarray(health.min_w))),  # None: a law without Ĵ
         "damping_active": bool(np.any(np.asarray(health.damping_active))),
         "nonfinite": bool(health.nonfinite),
         "stalled": bool(health.stalled),

@@ -52,7 +52,8 @@ from mrmjax._graph import is_symmetric
 from mrmjax._integrate import RK4
 from mrmjax._sampled import SamplingError, grid
 from mrmjax._scenario import Scenario, ScenarioError
-from mrmjax._system import GAIN_NAMES, Gains, initial_state, measure
+from mrmjax._system import initial_state, measure
+from mrmjax.laws import Gains
 from mrmjax.quantity import settle_time
 
 _N = NUM
@@ -144,10 +145,7 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
     if "scenario" not in raw:
         raise TuneError("'scenario' is missing: the base scenario (embedded name or path) to tune around")
     if "tune" not in raw or not raw["tune"]:
-        raise TuneError(f"'tune' is missing or empty: list the gains to tune, from {', '.join(GAIN_NAMES)}")
-    unknown = [g for g in raw["tune"] if g not in GAIN_NAMES]
-    if unknown:
-        raise TuneError(f"tune: {unknown[0]!r} is not a gain; choose from {', '.join(GAIN_NAMES)}")
+        raise TuneError("'tune' is missing or empty: list the gains to tune (the scenario's law's gain names)")
     cfg = _merge(DEFAULTS, raw)
     scen = cfg["scenario"]
     if not isinstance(source, dict) and scen not in mrmjax.BUILTIN and not os.path.isabs(scen):
@@ -157,8 +155,13 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
         base = mrmjax.load_scenario(scen, overrides={"observer": {"sign_eps": float(cfg["sign_eps"])}})
     except ScenarioError as err:
         raise TuneError(f"scenario: {err}") from None
-    if base.params.controller == "observer":
-        raise TuneError("scenario: tuning needs a controller (c29 or c43), not an observer-only scenario")
+    law = base.params.law
+    if not law.drives:
+        raise TuneError(f"scenario: tuning needs a controller, a law that commands a torque (c29, c43, ...), not "
+                        f"{law.name} alone")
+    unknown = [g for g in raw["tune"] if g not in law.gain_names]
+    if unknown:
+        raise TuneError(f"tune: {unknown[0]!r} is not a gain of {law.name}; choose from {', '.join(law.gain_names)}")
     smp = base.params.sampling
     if smp is not None:  # the sample grid of the training and evaluation horizons, before anything compiles
         for key, horizon in (("horizon", cfg["horizon"]), ("evaluation.horizon", cfg["evaluation"]["horizon"])):
@@ -170,6 +173,9 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
     if cfg["sign_eps"] <= 0:
         raise TuneError("sign_eps must be > 0: the exact sgn has no useful gradient")
     graph = base.params.graph
+    if cfg["objective"]["lemma3"] > 0 and not {"k1", "k2", "k3"} <= set(law.gain_names):
+        raise TuneError(f"objective.lemma3 penalises Lemma 3's conditions on the observer (8)'s k1, k2, k3, which "
+                        f"{law.name} does not have: set objective.lemma3 = 0")
     if cfg["objective"]["lemma3"] > 0 and (hasattr(graph, "times") or not is_symmetric(graph.adjacency)):
         raise TuneError("objective.lemma3 penalises Lemma 3's k1 < 4 k2 λmin(H), which holds for one fixed undirected "
                         "graph only; the scenario's graph is " + ("switching" if hasattr(graph, "times") else "directed")

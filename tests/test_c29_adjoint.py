@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mrmjax import _c29_adjoint as adjoint
-from mrmjax import _closed_form as closed_form
+from mrmjax.laws import _c29_planar_adjoint as adjoint
+from mrmjax.laws import _c29_planar as closed_form
 
 N, B = 4, 3
 

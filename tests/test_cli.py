@@ -85,7 +85,7 @@ def test_check_spatial3_and_its_arms(capsys):
 
     for i, q in enumerate(np.asarray(sc.state0.q)):
         t = dh(q[0], 0, 0, np.pi / 2) @ dh(q[1], 0, 0.4318, 0) @ dh(q[2], 0.15005, 0.0203, -np.pi / 2)
-        np.testing.assert_allclose(sc.state0.z[i], (t @ [0, 0, 0.4318, 1])[:3], atol=1e-14)
+        np.testing.assert_allclose(mrmjax.measure(p, sc.state0)[0][i], (t @ [0, 0, 0.4318, 1])[:3], atol=1e-14)
     assert p.robot.n_x == 3 and p.robot.n_d == 15 and p.robot.gravity == (0.0, 0.0, -9.81)
     np.testing.assert_allclose(p.a_k[0], [0.4318, 0.0203, 0.15005, 0.4318])
     np.testing.assert_allclose(sc.state0.ahat_k, p.a_k * (1 + np.array([0.10, -0.10, 0.15, -0.05]))[:, None])

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import mrmjax
-from mrmjax import _closed_form as closed_form
+from mrmjax.laws import _c29_planar as closed_form
 from mrmjax._system import evaluate_generic
 
-LEAVES = ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k", "z", "W", "qd_mr")
+LEAVES = ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k")  # the observer (8)'s and (29)'s state, the plant's
 
 
 def _shaken(sc, scale=0.3, seed=0):
@@ -22,9 +22,10 @@ def _shaken(sc, scale=0.3, seed=0):
 
 
 def _assert_same_field(p, s, t, rtol=1e-12):
-    assert closed_form.applies(p)
+    assert (mrmjax.laws.implementation(p) is not None)
     d1, a1 = jax.jit(mrmjax.evaluate)(p, s, jnp.asarray(t))
     d2, a2 = jax.jit(evaluate_generic)(p, s, jnp.asarray(t))
+    assert set(d1.fields) == set(d2.fields) == set(LEAVES)
     for k in LEAVES:
         ref = np.asarray(getattr(d2, k))
         np.testing.assert_allclose(getattr(d1, k), ref, rtol=rtol, atol=rtol * max(1.0, np.abs(ref).max()), err_msg=k)
@@ -76,8 +77,8 @@ def test_field_with_a_general_leader():
 
 
 def test_other_configurations_take_the_generic_path(sim3):
-    assert not closed_form.applies(sim3.params)
-    assert not closed_form.applies(sim3.params.replace(controller="observer"))
+    assert mrmjax.laws.implementation(sim3.params) is None
+    assert mrmjax.laws.implementation(sim3.params.replace(controller="observer")) is None
 
 
 def test_gradients_equal_the_generic_pipeline(sim2):
@@ -159,9 +160,9 @@ def test_rollout_batch_equals_the_generic_rollout(monkeypatch):
     # A new function object for each jit: jit caches traces by function identity.
     got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
     assert calls, "the hot path was not taken"
-    monkeypatch.setattr(closed_form, "applies", lambda params: False)
     calls.clear()
-    ref = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
+    generic = sc.params.replace(implementation="generic")
+    ref = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(generic, states)
     assert not calls, "the generic path took the hot path"
     assert not np.any(np.asarray(ref.health.nonfinite)) and float(jnp.max(ref.health.peak_torque)) < 1e6
     assert np.all(np.asarray(got.health.damping_active)[:, 3])  # agent 4 starts singular

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import mrmjax
-from mrmjax._controller import kinematic_update_measured
+from mrmjax.laws.measured import kinematic_update_measured
 
 
 def _signals(sc, t=0.0):
@@ -192,6 +192,7 @@ def test_each_gain_reaches_only_its_laws(name):
 
     grads = jax.grad(probe)(sc.params.gains)
     assert float(jnp.min(jnp.abs(mrmjax.evaluate(sc.params, state, jnp.asarray(0.3))[1].w))) > 1e-2
-    for k in mrmjax.GAIN_NAMES:
+    assert sorted(grads) == sorted(USED[name])  # the law's gains are the ones it uses, each reaching the field
+    for k in grads:
         g = float(getattr(grads, k))
-        assert np.isfinite(g) and (g != 0.0) == (k in USED[name]), (k, g)
+        assert np.isfinite(g) and g != 0.0, (k, g)

@@ -121,7 +121,7 @@ def test_directed_cycle_h_and_its_eigenvalues():
 def test_directed_consensus_uses_row_i(sim2):
     """Σ_j A_ij (z_i − z_j) + b_i (z_i − z0): row i of A is what agent i hears,
     in the generic term and in the closed-form path's (one team and a batch)."""
-    from mrmjax._closed_form import _layout
+    from mrmjax.laws._c29_planar import _layout
 
     rng = np.random.default_rng(4)
     a = _directed_cycle(4) * np.array([1.0, 2.0, 3.0, 4.0])[:, None]  # distinct in-weights

@@ -73,11 +73,10 @@ def test_grad_every_gain_c29():
     # One program (the value and the gradient) for the gradient and the central differences.
     value_and_grad = jax.jit(jax.value_and_grad(cost))
     grads = value_and_grad(g0)[1]
-    for k in mrmjax.GAIN_NAMES:
-        assert np.isfinite(float(getattr(grads, k))), k
     used = ["k1", "k2", "k3", "k4", "alpha", "gamma1", "gamma2"]
-    for k in mrmjax.GAIN_NAMES:  # the gains the controller uses, and only those, reach the cost
-        assert (float(getattr(grads, k)) != 0.0) == (k in used), (k, float(getattr(grads, k)))
+    assert sorted(g0) == sorted(used)  # the law's gains are the ones it uses, each reaching the cost
+    for k in g0:
+        assert np.isfinite(float(getattr(grads, k))) and float(getattr(grads, k)) != 0.0, (k, float(getattr(grads, k)))
     f = lambda g: value_and_grad(g)[0]
     for k in ("alpha", "k4"):
         d = 1e-4 * float(getattr(g0, k))

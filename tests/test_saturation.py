@@ -44,7 +44,9 @@ def test_plant_receives_the_clipped_torque(name, field):
     np.testing.assert_allclose(d1.qd, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
     moved = np.abs(np.asarray(d1.qd) - np.asarray(d0.qd)).max(-1)
     assert np.all(moved[:3] > 1e-3 * np.abs(expected).max()) and moved[3] == 0
-    for k in ("vhat", "xi", "ahat_d", "ahat_k", "z", "W", "qd_mr"):
+    law_fields = set(d1.fields) - {"q", "qd"}  # the law's own rates: (29)'s, or (43)'s with its filters
+    assert law_fields >= {"vhat", "xi", "ahat_d", "ahat_k"} and ({"z", "W", "qd_mr"} <= law_fields) == (name == "sim3")
+    for k in law_fields:
         np.testing.assert_array_equal(getattr(d1, k), getattr(d0, k), err_msg=k)
     if field is mrmjax.evaluate and name == "sim2":
         for x, y in zip(jax.tree.leaves(run(p, s, t)), jax.tree.leaves((d0, a0))):

@@ -444,9 +444,9 @@ def test_planar2_generic_field_equals_sim2():
     """The embedded planar2_generic (DH arm, θ1..θ3 through its base map) has
     sim2's parameters and vector field: at t = 0 (agent 4 singular, damped) and
     at a random state, through the generic path (closed form not applicable)."""
-    from mrmjax import _closed_form
+    import mrmjax.laws
     gen, ref = mrmjax.load_scenario("planar2_generic"), mrmjax.load_scenario("sim2")
-    assert not _closed_form.applies(gen.params) and _closed_form.applies(ref.params)
+    assert mrmjax.laws.implementation(gen.params) is None and mrmjax.laws.implementation(ref.params) is not None
     np.testing.assert_allclose(gen.params.a_d, ref.params.a_d, rtol=1e-15)
     np.testing.assert_allclose(gen.params.a_k, ref.params.a_k, rtol=1e-15)
     field = lambda p, y, t: mrmjax.evaluate(p, y, t)[0]
@@ -513,15 +513,14 @@ def test_spatial_team_generic_field_is_finite():
     nothing in the pipeline assumes a 2-D task. A DH arm of point masses, whose
     program compiles in 6 s of CPU here against arm3.urdf's 15 s (the suite's
     budget); arm3 itself is checked against Pinocchio and MuJoCo above."""
-    from mrmjax._system import Gains, Params, evaluate_generic, initial_state
+    from mrmjax._system import Params, evaluate_generic, initial_state
     n = 3
     arm3 = from_dh([dict(alpha=np.pi / 2, d=0.4, mass=1.0), dict(a=0.5, mass=1.2), dict(a=0.35, mass=0.7)])
     ak, ad = arm3.nominal_params()
     lead = mrmjax.LeaderFunction(lambda t: jnp.array([0.5 + 0.1 * jnp.cos(t), 0.1 * jnp.sin(t), 0.6 + 0.05 * t]))
-    gains = Gains(**{k: jnp.asarray(v) for k, v in mrmjax.load_scenario("sim2").config["gains"].items()
-                     if k in mrmjax.GAIN_NAMES})
+    gains = mrmjax.load_scenario("sim2").params.gains
     params = Params(graph=mrmjax.make_graph(mrmjax.ring(n), [1.0, 0.0, 0.0]), gains=gains, leader=lead, a_k=jnp.tile(ak, (n, 1)), a_d=jnp.tile(ad, (n, 1)),
-                    base=jnp.zeros((n, 3)), w0=jnp.asarray(1e-3), mu0=jnp.asarray(1e-2), robot=arm3, controller="c29")
+                    base=jnp.zeros((n, 3)), w0=jnp.asarray(1e-3), mu0=jnp.asarray(1e-2), robot=arm3, law=mrmjax.laws.resolve("c29"))
     q = jnp.asarray(rng.uniform(-1, 1, (n, 3)))
     y = initial_state(params, q, jnp.zeros((n, 3)), jnp.zeros((n, 3)), 1.1 * params.a_k, 0.8 * params.a_d)
     d, aux = jax.jit(evaluate_generic)(params, y, jnp.asarray(0.0))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import mrmjax
-from mrmjax import _closed_form as closed_form
+from mrmjax.laws import _c29_planar as closed_form
 from mrmjax._integrate import _first_crossing, rk4_step, switched_rk4_step
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import mrmjax
-from mrmjax._controller import measured_velocity_law
+from mrmjax.laws.measured import measured_velocity_law
 from mrmjax._graph import consensus_error
 
 DATA = pathlib.Path(__file__).parent / "data"
@@ -191,7 +191,7 @@ def test_a_batch_of_mixed_teams_equals_each_team_alone(teams, field):
     ts = jnp.asarray([0.4, 0.9, 1.3])  # one time per member, as a located step's split times are
     y = f.to_y(stack(ss))
     dy, aux, sw = jax.jit(lambda y_: (lambda d_, a_: (d_, a_, f.switching(y_, d_, ts)))(*f.rates(y_, ts)))(y)
-    assert dy.W is None  # controller (29) does not integrate (43)'s filters
+    assert set(dy.fields) == {"q", "qd", "vhat", "xi", "ahat_d", "ahat_k"}  # (29)'s state: no (43) filters
     d = f.to_state(dy, stack(ss))
     for k in range(3):
         ref, ref_aux = field(ps[k], ss[k], ts[k])

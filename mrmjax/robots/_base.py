@@ -67,3 +67,15 @@ class Robot(Protocol):
         self, q: jax.Array, qd: jax.Array, qd_r: jax.Array, qdd_r: jax.Array
     ) -> jax.Array:
         """Eq. (3): ``M qdd_r + C(q, qd) qd_r + G = Y_d(q, qd, qd_r, qdd_r) a_d``."""
+
+
+def forward_dynamics(robot, q, qd, tau, a_d):
+    """The plant, Eq. (1) with the TRUE parameters: ``q̈ = M⁻¹ (τ − C q̇ − G)``
+    (the model's own ``forward_dynamics`` where it has one, e.g.
+    :meth:`~mrmjax.robots.SerialArm.forward_dynamics`, the same to round-off)."""
+    from mrmjax._linalg import matvec, solve
+
+    if hasattr(robot, "forward_dynamics"):
+        return robot.forward_dynamics(q, qd, tau, a_d)
+    rhs = tau - matvec(robot.coriolis(q, qd, a_d), qd) - robot.gravity_torque(q, a_d)
+    return solve(robot.inertia(q, a_d), rhs)

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrmjax.robots._base import Robot
+from mrmjax.robots._base import Robot, forward_dynamics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,8 +79,6 @@ class Padded:
         return self._pad(self.robot.dynamic_regressor(q, qd, qd_r, qdd_r), self.n_d)
 
     def forward_dynamics(self, q, qd, tau, a_d):
-        from mrmjax._controller import forward_dynamics
-
         return forward_dynamics(self.robot, q, qd, tau, self._d(a_d))
 
 

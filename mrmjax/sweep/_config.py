@@ -21,7 +21,10 @@ from typing import Any
 
 from mrmjax._config import ANY as _ANY, BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGE as _RANGE, STR as _STR
 from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge
-from mrmjax._system import CONTROLLERS, GAIN_NAMES
+from mrmjax.laws import CONTROLLERS, LawError, resolve
+
+#: Every gain of the laws a sweep file may name (each sweep keeps its own law's).
+GAIN_NAMES = tuple(dict.fromkeys(g for name in CONTROLLERS for g in resolve(name).gain_names))
 
 FAMILIES = ("random", "geometric", "ring", "path", "star", "complete")
 
@@ -183,9 +186,12 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     _require(cfg["device_batch"] >= 1 and cfg["chunk_size"] % cfg["device_batch"] == 0,
              f"device_batch = {cfg['device_batch']} must be ≥ 1 and divide chunk_size = {cfg['chunk_size']}")
     _require(cfg["seed"] >= 0, f"seed = {cfg['seed']} must be ≥ 0")
-    _require(cfg["controller"] in ("c29", "c43"),
-             f"controller = {cfg['controller']!r}: a sweep runs a closed loop; choose 'c29' or 'c43' "
-             f"(known controllers: {', '.join(CONTROLLERS)})")
+    try:
+        law = resolve(cfg["controller"])
+    except LawError as err:
+        raise SweepError(str(err)) from None
+    _require(law.drives, f"controller = {cfg['controller']!r}: a sweep runs a closed loop; choose a law that "
+             f"commands a torque (known: {', '.join(k for k in CONTROLLERS if resolve(k).drives)})")
     for key in ("horizon", "save_every", "settle_threshold", "diverged_error"):
         _require(cfg[key] > 0, f"{key} = {cfg[key]} must be > 0")
     n_save = round(cfg["horizon"] / cfg["save_every"])
@@ -258,7 +264,12 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     _require(ini["max_tries"] >= 1, f"initial.max_tries = {ini['max_tries']} must be ≥ 1")
 
     gains = {}
+    foreign = [k for k in raw.get("gains", {}) if k not in law.gain_names]
+    _require(not foreign, f"gains.{foreign[0] if foreign else ''}: {law.name} has no such gain; its gains are "
+             f"{', '.join(law.gain_names)}")
     for k, v in cfg["gains"].items():
+        if k not in law.gain_names:  # a default of another law
+            continue
         lo, hi = (v, v) if _is_num(v) else tuple(v)
         _require(lo >= 0 and hi >= 0, f"gains.{k} = {v} is negative; gains must be ≥ 0")
         _require(lo <= hi, f"gains.{k} = {v}: low must be ≤ high")

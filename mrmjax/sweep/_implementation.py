@@ -27,6 +27,7 @@ import numpy as np
 
 from mrmjax._config import is_int as _is_int, is_number as _is_num
 from mrmjax._sampled import FILTER_UPDATES, NOISES, SIGNALS, Sampling
+from mrmjax.laws import CONTROLLERS, resolve
 from mrmjax.sweep._config import SweepError
 
 #: The drawn keys, in the order they take their uniforms; ``True``: whole numbers of samples.
@@ -133,9 +134,11 @@ def parse(cfg: dict, raw: dict) -> dict:
     filt = table.get("filter_update", "euler")
     if filt not in FILTER_UPDATES:
         raise SweepError(f"implementation.filter_update = {filt!r}; use 'euler' (default) or 'exact'")
-    if filt == "exact" and cfg["controller"] != "c43":
-        raise SweepError(f"implementation.filter_update = 'exact' applies to controller c43 (the filters z, W), "
-                         f"not {cfg['controller']}; drop it")
+    law = resolve(cfg["controller"])
+    if filt == "exact" and not law.exact_filters:
+        with_filters = ", ".join(k for k in CONTROLLERS if resolve(k).exact_filters)
+        raise SweepError(f"implementation.filter_update = 'exact' applies to controller {with_filters} (a law with "
+                         f"linear filters), not {law.name}; drop it")
     period = table["control_period"]
     p = _dist("control_period", period, integer=False, low=h * (1 - 1e-9), high=math.inf,
               what=f"seconds ≥ plant_step = {h}")
@@ -149,9 +152,9 @@ def parse(cfg: dict, raw: dict) -> dict:
             continue
         integer = DRAWN[key]
         if key.startswith("noise_") or key == "quantization_q":
-            signal, readers = SIGNALS.get(key, ("q", ("c29", "c43")))
-            if cfg["controller"] not in readers:
-                raise SweepError(f"implementation.{key}: controller {cfg['controller']} does not read {signal}; "
+            signal, shown = SIGNALS[key]
+            if signal not in law.reads:
+                raise SweepError(f"implementation.{key}: controller {cfg['controller']} does not read {shown}; "
                                  "drop the key")
         dists[key] = _dist(key, table[key], integer=integer, low=0.0, high=1.0 if key == "loss" else math.inf,
                            what={"delay": "whole samples ≥ 0", "leader_delay": "whole samples ≥ 0",

@@ -37,7 +37,8 @@ from mrmjax._integrate import RK4, segments
 from mrmjax._leader import Circle
 from mrmjax._rollout import default_save, rollout, rollout_batch
 from mrmjax._field import evaluate
-from mrmjax._system import Gains, Params, initial_state, measure
+from mrmjax._system import Params, initial_state, measure
+from mrmjax.laws import Gains, resolve
 from mrmjax.robots import PlanarTwoLink
 from mrmjax.sweep._config import SweepSpec
 from mrmjax.sweep._implementation import sampling_of
@@ -112,7 +113,7 @@ def params_of(spec: SweepSpec, d: Draw) -> Params:
     return Params(
         graph=graph, gains=gains, leader=leader,
         a_k=d.a_k, a_d=d.a_d, base=jnp.zeros((n, robot.n_x)), w0=f(sing["w0"]), mu0=f(sing["mu0"]),
-        robot=robot, controller=spec["controller"], sign_eps=float(spec["observer"]["sign_eps"]), sampling=sampling)
+        robot=robot, law=resolve(spec["controller"], sign_eps=float(spec["observer"]["sign_eps"])), sampling=sampling)
 
 
 def summarize_batch(spec: SweepSpec, ds: Draw) -> dict:

@@ -1,9 +1,11 @@
-"""The network vector field of controller (29) for planar two-link arms, in
-closed form on structure-of-arrays components (the hot path).
+"""The network vector field of the observer (8) feeding controller (29) on
+planar two-link arms, in closed form on structure-of-arrays components: a
+registered implementation of that law on that robot.
 
-:func:`mrmjax._field.system_for` chooses this instead of the generic pipeline
-when the robot is :class:`~mrmjax.robots.PlanarTwoLink` and the controller is
-``"c29"`` (:func:`c29_system`). It is the same vector field, term for term (tests compare the two
+:func:`mrmjax.laws.implementation` chooses it instead of the generic pipeline
+when the robot is :class:`~mrmjax.robots.PlanarTwoLink` and the law is
+:class:`~mrmjax.laws.DistributedObserver` feeding
+:class:`~mrmjax.laws.MeasuredVelocity` (:func:`c29_system`). It is the same vector field, term for term (tests compare the two
 to round-off, and their gradients): every 2×2 product, the singularity-robust
 inverse, its exact time derivative (what ``jax.jvp`` gives the generic path)
 by the product and quotient rules, and the plant's solve by Cramer's rule.
@@ -24,17 +26,10 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from mrmjax import _c29_adjoint as adjoint
 from mrmjax._integrate import fusion_barrier  # noqa: F401  (re-exported: the barrier the hot path relies on)
-from mrmjax._observer import frozen_sign, switching_rates
 from mrmjax._system import Aux, Params, StateField, System
-
-
-def applies(params) -> bool:
-    """Whether :func:`c29_rates` covers ``params`` (controller (29), planar arms)."""
-    from mrmjax.robots.planar2 import PlanarTwoLink
-
-    return params.controller == "c29" and isinstance(params.robot, PlanarTwoLink)
+from mrmjax.laws import _c29_planar_adjoint as adjoint
+from mrmjax.laws.observer import frozen_sign, switching_rates
 
 
 #: The state leaves controller (29) integrates (``z, W, qd_mr`` are constant under it).
@@ -122,10 +117,8 @@ class ColumnField:
     batch_params: bool = False
     hand_vjp: bool = False
 
-    #: RK4's stages in a loop, for one team and for a batch: faster to
-    #: compile, as fast or faster to run forward (benchmarks/RESULTS.md, "RK4's
-    #: stages in a loop"); the batch's reverse-mode gradient runs 7-15 % slower
-    #: in the loop but compiles 30 % faster (RESULTS.md, "Session 14").
+    #: RK4's stages in a loop, for one team and for a batch (benchmarks/RESULTS.md,
+    #: "RK4's stages in a loop").
     unroll_rk4 = False
 
     def to_y(self, state):
@@ -149,27 +142,17 @@ class ColumnField:
         return y["q", 0].shape
 
 
-#: Whether the batched fixed-step field (what :func:`mrmjax.rollout_batch` and
-#: the tuner's gradient integrate) takes :mod:`mrmjax._c29_adjoint`'s
-#: hand-written VJP: the whole gradient 3.6× the forward instead of 5.5× at
-#: batch 64, 9.9× instead of 11.3× at 16 (``benchmarks/hand_vjp_ab.py``,
-#: ``benchmarks/RESULTS.md``). It has no forward mode: ``jax.jvp`` or
-#: ``jax.jacfwd`` through such a rollout needs ``HAND_VJP = False``. The
-#: one-team and adaptive fields keep JAX's derivative (the adaptive step's
-#: stiffness estimate takes ``jax.jvp`` of the field). Read when a rollout is
-#: traced: set it before jitting (a program traced with it keeps it).
-HAND_VJP = True
-
-
-def c29_system(params):
+def c29_system(params, hand_vjp: bool = True):
     """The :class:`~mrmjax._system.System` of controller (29) on planar arms:
     :func:`c29_field` on the State (adaptive steps, the Dormand-Prince stages
-    in a loop: Simulation 2's 20 s, one core, the least of three runs each,
-    compiled 7.1 -> 5.4 s and ran 5.0 -> 4.0 s of CPU under the test suite's
-    XLA settings, 24 -> 22 s and 3.8 -> 2.9 s under XLA's defaults, least of two), columns
-    for fixed steps, batch-minor columns for a batch."""
+    in a loop), columns for fixed steps, batch-minor columns for a batch.
+    ``hand_vjp``: the batch's field takes :mod:`mrmjax.laws._c29_planar_adjoint`'s
+    hand-written reverse-mode derivative (faster gradients, benchmarks/RESULTS.md;
+    no forward mode: ``Params.implementation = "jax_vjp"`` for ``jax.jvp``
+    through a batch). The one-team and adaptive fields keep JAX's derivative
+    (the adaptive step's stiffness estimate takes ``jax.jvp`` of the field)."""
     return System(state=StateField(params, c29_field, unroll=False), fixed=ColumnField(params),
-                  batched=lambda batch_params: ColumnField(params, True, batch_params, HAND_VJP))
+                  batched=lambda batch_params: ColumnField(params, True, batch_params, hand_vjp))
 
 
 def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readings=None, hand_vjp: bool = False):

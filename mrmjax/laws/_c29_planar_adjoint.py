@@ -1,8 +1,8 @@
 """Controller (29)/(30) and the plant on columns, from what the measurement
-and the observer give them, with a hand-written reverse-mode derivative
-(issue 14 item 3): :func:`control_and_plant`.
+and the observer give them, with a hand-written reverse-mode derivative:
+:func:`control_and_plant`.
 
-It is the element-wise part of :func:`mrmjax._closed_form.c29_rates`: the
+It is the element-wise part of :func:`mrmjax.laws._c29_planar.c29_rates`: the
 kinematic adaptation, the estimated Jacobian and its time derivative, the
 singularity-robust inverse ``Ĵᵀ (Ĵ Ĵᵀ + μ² I)⁻¹`` and its exact time derivative,
 ``q̇_r`` and ``q̈_r``, the torque and the dynamic adaptation, and the plant's
@@ -16,7 +16,7 @@ solve's cotangents ``f̄ = M⁻¹ q̈̄``, ``M̄ = −f̄ q̈ᵀ``; each gain's 
 summed over the agents and the batch once per call; fusion barriers where
 the backward pass shares a cotangent among many consumers). It has no forward-mode
 rule (``custom_vjp``), so it serves only the batched fixed-step field
-(:class:`mrmjax._closed_form.ColumnField` with ``hand_vjp``), never a ``jax.jvp``.
+(:class:`mrmjax.laws._c29_planar.ColumnField` with ``hand_vjp``), never a ``jax.jvp``.
 """
 
 from __future__ import annotations

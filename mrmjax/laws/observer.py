@@ -1,11 +1,16 @@
-"""Distributed velocity observer, Eqs. (8)-(9) (spec section 3)."""
+"""Distributed velocity observer, Eqs. (8)-(9) (spec section 3), and the
+law :class:`DistributedObserver` built from them."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
+
+from mrmjax.laws._base import Law, Out
 
 
 def sign(x: jax.Array, eps: float = 0.0) -> jax.Array:
@@ -63,3 +68,60 @@ def observer(vhat: jax.Array, xi: jax.Array, vbar: jax.Array, k1, k2, k3, sign_e
     dvhat = -(k1 + 1.0) * vhat - xi
     dxi = k2 * vbar + k3 * frozen_sign(vbar, sign_eps, signs)
     return dvhat, dxi
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ObserverState:
+    """The observer's state per agent: ``vhat`` (its estimate of ``Ẋ0``) and
+    ``xi`` (its integral term, ``ξ(0) = 0``), each ``(n_x, ...)``."""
+
+    vhat: jax.Array
+    xi: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class DistributedObserver(Law):
+    """The distributed velocity observer (8)-(9) (spec section 3), as a law:
+    it broadcasts ``v̂``, hands ``v̂`` and ``dv̂/dt`` to the controller it feeds,
+    and declares ``v̄ = ē^v̂`` its switching function. Run alone, the plant is
+    frozen (the paper's Simulation 1).
+
+    ``sign_eps``: 0 for the exact ``sgn``; > 0 for ``tanh(v̄/ε)`` (static; for
+    gradients, never the default)."""
+
+    sign_eps: float = 0.0
+
+    name: ClassVar[str] = "observer"
+    label: ClassVar[str] = "observer (8)"
+    gain_names: ClassVar[tuple] = ("k1", "k2", "k3")
+    default_gains: ClassVar[dict] = {"k1": 2.0, "k2": 8.0, "k3": 5.0}
+    messages: ClassVar[dict] = {"vhat": 1}
+    reads: ClassVar[tuple] = ()
+    drives: ClassVar[bool] = False
+    provides: ClassVar[tuple] = ("v", "dv")
+    initial: ClassVar[tuple] = ("vhat",)
+    records: ClassVar[tuple] = ("vhat",)
+    unchecked: ClassVar[tuple] = ("vhat", "xi")
+    switched: ClassVar[str] = "vhat"
+
+    def init(self, model, gains, given, inputs, shared):
+        vhat = given["vhat"]
+        return ObserverState(vhat=vhat, xi=jnp.zeros_like(vhat))
+
+    def message_values(self, model, gains, inputs, state):
+        return {"vhat": state.vhat}
+
+    def rates(self, model, gains, inputs, state, shared):
+        dvhat, dxi = observer(state.vhat, state.xi, inputs.sums["vhat"], gains.k1, gains.k2, gains.k3,
+                              self.sign_eps, inputs.signs)
+        return Out(rates=ObserverState(vhat=dvhat, xi=dxi), outputs={"v": state.vhat, "dv": dvhat})
+
+    def switching_rates(self, gains, state, rates):
+        return state.vhat, rates.vhat, -(gains.k1 + 1.0) * rates.vhat - rates.xi
+
+    def sign_coefficient(self, gains):
+        return -gains.k3
+
+    def smooth(self):
+        return self.sign_eps > 0.0

@@ -1,0 +1,63 @@
+"""Distributed laws (spec section 12): the protocol (:class:`Law`), the
+paper's observer (8) and controllers (26)-(30) and (40)-(44) written through
+it, and the names scenarios use for them.
+
+A law of your own is a subclass of :class:`Law` in any file
+(docs/laws.md); :func:`resolve` turns a scenario's ``controller`` (and
+``observer``) into the law the network runs, :func:`implementation` picks a
+registered fast implementation of a law on a robot where one exists.
+"""
+
+from __future__ import annotations
+
+from mrmjax._linalg import matvec, sr_solve, tmatvec
+from mrmjax.laws._base import Composite, Gains, Inputs, Law, LawError, Out, Shared, check_gains, field_dict, with_fields
+from mrmjax.laws.filtered import FilteredVelocity
+from mrmjax.laws.measured import MeasuredVelocity
+from mrmjax.laws.observer import DistributedObserver
+
+#: The controllers a scenario names, each fed by the observer unless it is one.
+CONTROLLERS = {"observer": None, "c29": MeasuredVelocity, "c43": FilteredVelocity}
+#: The estimators a scenario's ``observer`` names.
+OBSERVERS = {"observer": DistributedObserver}
+#: How :class:`~mrmjax.Params` chooses among a law's implementations.
+IMPLEMENTATIONS = ("auto", "generic", "jax_vjp")
+
+
+def resolve(controller: str | Law = "c29", *, sign_eps: float = 0.0) -> Law:
+    """The law a scenario's ``controller`` names: ``"observer"`` (the observer
+    (8) alone, the plant frozen), ``"c29"`` or ``"c43"`` (each fed by the
+    observer (8), whose ``sgn`` is smoothed with ``sign_eps > 0``), or a
+    :class:`Law` itself (returned as it is)."""
+    if isinstance(controller, Law):
+        return controller
+    if controller not in CONTROLLERS:
+        raise LawError(f"controller = {controller!r} is unknown; choose one of {', '.join(CONTROLLERS)}")
+    observer = DistributedObserver(sign_eps=float(sign_eps))
+    ctl = CONTROLLERS[controller]
+    return observer if ctl is None else Composite(observer, ctl(), alias=controller)
+
+
+def implementation(params, batched: bool = False):
+    """The registered fast :class:`~mrmjax._system.System` of ``params`` (its
+    law on its robot), or None for the generic pipeline. The one place that
+    looks at a law and a robot together: the observer (8) feeding controller
+    (29) on planar two-link arms has a closed form
+    (:mod:`mrmjax.laws._c29_planar`), whose batched field takes a hand-written
+    reverse-mode derivative unless ``params.implementation`` is
+    ``"jax_vjp"`` (for ``jax.jvp`` through a batch); ``"generic"`` turns it off."""
+    from mrmjax.laws import _c29_planar
+    from mrmjax.robots.planar2 import PlanarTwoLink
+
+    law = params.law
+    if params.implementation == "generic" or not isinstance(params.robot, PlanarTwoLink):
+        return None
+    if not (isinstance(law, Composite) and type(law.estimator) is DistributedObserver
+            and type(law.controller) is MeasuredVelocity):
+        return None
+    return _c29_planar.c29_system(params, hand_vjp=params.implementation == "auto")
+
+
+__all__ = ["CONTROLLERS", "Composite", "DistributedObserver", "FilteredVelocity", "Gains", "IMPLEMENTATIONS", "Inputs",
+           "Law", "LawError", "MeasuredVelocity", "OBSERVERS", "Out", "Shared", "check_gains", "field_dict",
+           "implementation", "matvec", "resolve", "sr_solve", "tmatvec", "with_fields"]
