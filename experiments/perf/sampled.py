@@ -5,7 +5,7 @@ continuous model with RK4 at 2.5e-4 s (8,000 steps), one team, float64.
 Compile time apart from run time; CPU seconds (``time.process_time``) and wall
 seconds, median of 3 runs after ``block_until_ready``.
 
-    PYTHONPATH=. python benchmarks/sampled.py
+    PYTHONPATH=. python experiments/perf/sampled.py
 """
 
 import json

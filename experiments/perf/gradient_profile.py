@@ -1,7 +1,9 @@
-"""Where the reverse-mode gradient's time goes (issue 14, item 1); writes
-``benchmarks/gradient_profile.json``.
+"""Where the reverse-mode gradient's time goes; writes
+``experiments/perf/gradient_profile.json`` (the measurement behind
+``benchmarks/RESULTS.md``, "Where the gradient's time goes"). It uses the
+benchmarks' helpers (``benchmarks/_common.py``).
 
-    PYTHONPATH=. python benchmarks/gradient_profile.py [--batch 64] [--horizon 1.0]
+    PYTHONPATH=. python experiments/perf/gradient_profile.py [--batch 64] [--horizon 1.0]
 
 The cost is ``_measure.gradient_cost``'s (``make bench-quick``): mean squared
 tracking error of a batch of perturbed Simulation 2 teams after the stiff
@@ -32,7 +34,8 @@ import pathlib
 import sys
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1] / "benchmarks"))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -41,7 +44,7 @@ import mrmjax  # noqa: E402
 from mrmjax import _closed_form as cf  # noqa: E402
 from mrmjax._integrate import fusion_barrier, rk4_step  # noqa: E402
 from mrmjax._rollout import checkpoint_schedule  # noqa: E402
-from _common import HERE, machine, perturbed, tracking_cost, warm_state, write_json  # noqa: E402
+from _common import machine, perturbed, tracking_cost, warm_state, write_json  # noqa: E402
 
 #: The schedules compared: (name, RK4 keyword arguments). The budgets force
 #: the plan named (horizon 1 s, batch 64; ``plan`` in the output says which).
