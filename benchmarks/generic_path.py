@@ -1,5 +1,5 @@
 """The generic (autodiff-regressor) path against the closed form: compile time
-and RK4 throughput of a batch of teams, per embedded scenario (issue 11 item 7).
+and RK4 throughput of a batch of teams, per embedded scenario.
 
 For each scenario and dtype: one RK4 rollout of ``--steps`` steps of 25 µs from t = 0 over
 a batch of ``--batch`` perturbed teams (``mrmjax.rollout_batch``: the closed

@@ -1,4 +1,4 @@
-"""The headline figures on whatever accelerator JAX finds (issue 14, item 7),
+"""The headline figures on whatever accelerator JAX finds,
 in under 8 minutes; writes ``benchmarks/gpu.json``. Run it through
 ``benchmarks/gpu.sh`` on the lent machine (nothing to install there: its
 image has JAX with CUDA, NumPy, SciPy, optax and matplotlib).

@@ -1,9 +1,9 @@
 """Where the fixed-step rollout spends its time, and what the hot path
 (``mrmjax/_closed_form.py``) buys over the generic pipeline, measured side by
-side in one run (issue 5, item 7).
+side in one run.
 
     PYTHONPATH=. python benchmarks/profile_hot_path.py [--batch 4096] [--out benchmarks/profile.json]
-    PYTHONPATH=. python benchmarks/profile_hot_path.py --hlo-only   # item 2 only, one RK4 step (~1 min)
+    PYTHONPATH=. python benchmarks/profile_hot_path.py --hlo-only   # part 2 only, one RK4 step (~1 min)
 
 1. **Stages** of the generic pipeline ``evaluate_generic`` (controller (29))
    timed apart on a batch: leader + observer, measurement (FK, Jacobian),

@@ -1,4 +1,4 @@
-"""Headline figures only (issue 5, ``make bench-quick``), in under 3 minutes on
+"""Headline figures only (``make bench-quick``), in under 3 minutes on
 a 2-core CPU; writes ``benchmarks/quick.json``.
 
     PYTHONPATH=. python benchmarks/quick.py [--out benchmarks/quick.json]
@@ -92,7 +92,7 @@ def main(argv=None) -> dict:
             f"{r['compile_s_grad']:.1f} s")
 
     res["wall_s"] = time.perf_counter() - t_start
-    # The headline figures at the top level as well, as issue 5 names them.
+    # The headline figures at the top level as well, under their own names.
     out = dict(fig, **res)
     write_json(args.out, out)
     log(f"wrote {args.out}")

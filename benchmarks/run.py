@@ -1,4 +1,4 @@
-"""The full benchmark suite (issue 5, ``make bench``): writes
+"""The full benchmark suite (``make bench``): writes
 ``benchmarks/results.json``, ``benchmarks/RESULTS.md`` and plots under
 ``benchmarks/``.
 

@@ -1,6 +1,6 @@
-"""Issue 12's sweep acceptance: a 512-scenario sweep over control period ×
+"""The sampled sweep's acceptance check: a 512-scenario sweep over control period ×
 delay × loss (``experiments/sweeps/implementation.toml``) runs within 2× of
-today's continuous sweep's throughput (``experiments/sweeps/small.toml``),
+the continuous sweep's throughput (``experiments/sweeps/small.toml``),
 per plant sub-step (a continuous RK4 step, or a sampled run's plant RK4
 sub-step), both in this process, one after the other, on the same device.
 
