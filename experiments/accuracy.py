@@ -1,4 +1,4 @@
-"""Accuracy of the default integrator on the paper's scenarios (issue 2).
+"""Accuracy of the default integrator on the paper's scenarios.
 
 For each scenario: the default adaptive run against the same run with a 4×
 tighter tolerance and step cap (``Adaptive.refined(4)``), max over the horizon

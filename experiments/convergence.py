@@ -1,4 +1,4 @@
-"""Convergence of the paper's four scenarios, per time window (issue 13, item 2).
+"""Convergence of the paper's four scenarios, per time window.
 
 The observer's solution is unique before 3 s and after 10 s and not between
 (spec section 11). So every run is compared per window, 0-3 s, 3-10 s and

@@ -1,4 +1,4 @@
-"""float32 against float64 on the paper's scenarios (issue 2).
+"""float32 against float64 on the paper's scenarios.
 
 Runs each scenario with the default integrator in both precisions and reports
 max |ΔX| (|Δv̂| for Simulation 1) over the horizon, the end value, and health.

@@ -1,5 +1,5 @@
 """What happens to the paper's controllers when they run as firmware does
-(issue 12, item 7; spec section 10; docs/implementation.md).
+(spec section 10; docs/implementation.md).
 
     python experiments/implementation/run.py [--quick] [--out DIR]
 

@@ -1,4 +1,4 @@
-"""Issue 12 item 7(c): gains tuned for continuous time against gains tuned for
+"""``run.py``'s part ``tuned``: gains tuned for continuous time against gains tuned for
 the 1 kHz noisy, delayed, lossy controller, on held-out 1 kHz noisy runs.
 
     python experiments/implementation/tuned_gains.py [--out DIR] [--quick] [--skip-tuning]

@@ -1,5 +1,5 @@
 """Peak memory of one reverse-mode gradient of the tuning loss against the
-horizon (issue 4), from XLA's memory analysis of the compiled program, with
+horizon, from XLA's memory analysis of the compiled program, with
 and without checkpointing.
 
     python experiments/tune/grad_memory.py [--batch 64] [--horizons 2 5 10 20]
