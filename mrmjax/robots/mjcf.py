@@ -3,10 +3,12 @@
 Read: nested ``<body pos quat|euler|axisangle>`` and ``<frame>`` under
 ``<worldbody>``, one ``hinge`` ``<joint axis>`` (at the body origin) per moving
 body, ``<inertial pos quat|euler|axisangle mass diaginertia|fullinertia>``,
-``<compiler angle eulerseq>``. Bodies without a joint are welded to their
-parent and merged. Not read (each a clear error naming the file): ``<default>``
-classes, ``<include>``, joints off the body origin, ``slide``/``ball``/``free``
-joints, several joints in one body, inertias left to be inferred from geoms.
+``<compiler angle eulerseq>``. Bodies without a joint, and bodies whose
+``hinge`` or ``slide`` joint is locked (:mod:`mrmjax.robots._locked`), are
+welded to their parent and merged. Not read (each a clear error naming the
+file): ``<default>`` classes, ``<include>``, moving joints off the body
+origin, moving ``slide`` and ``ball``/``free`` joints, several joints in one
+body, inertias left to be inferred from geoms.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import pathlib
 
 import numpy as np
 
+from mrmjax.robots._locked import branch_error, check_locked
 from mrmjax.robots.serial import ModelError, SerialArm, build, check_inertia, inertial_params
 from mrmjax.robots.urdf import read_root, transform_inertial
 
@@ -69,11 +72,17 @@ def _orientation(el, where, degrees: bool, seq: str) -> np.ndarray:
 
 
 def from_mjcf(path, base_body: str, tip_body: str | None, tool=(0.0, 0.0, 0.0), gravity=None, *,
-              parameters: str = "base", base_map=None, known_zeros: bool = False) -> SerialArm:
+              locked=None, payload: bool = True, allow_outside_limits: bool = False, parameters: str = "base",
+              base_map=None, known_zeros: bool = False) -> SerialArm:
     """A serial arm from the MJCF chain ``base_body`` (``"world"`` for the
     worldbody) → ``tip_body``; ``tool`` in ``tip_body``'s frame; ``gravity``
     defaults to the file's ``<option gravity>`` (MuJoCo's ``0 0 -9.81``).
-    ``parameters``, ``base_map``, ``known_zeros``: see :func:`mrmjax.robots.serial.build`."""
+    ``locked``: ``{joint name: value}``, hinge joints held at an angle (radians,
+    as MuJoCo's ``qpos``), slide joints at a position, within their ``range``
+    unless ``allow_outside_limits``; their bodies are welded, and those off the
+    chain kept as payload unless ``payload=False`` (see
+    :func:`mrmjax.robots.from_urdf`). ``parameters``, ``base_map``,
+    ``known_zeros``: see :func:`mrmjax.robots.serial.build`."""
     path = pathlib.Path(path)
     root = read_root(path, "MJCF", "mujoco")
     for tag in ("include", "default"):
@@ -100,6 +109,8 @@ def from_mjcf(path, base_body: str, tip_body: str | None, tool=(0.0, 0.0, 0.0), 
                 if name is None:
                     continue
                 bodies[name] = child
+    locked = check_locked(locked, _joint_table(world, degrees, str(path)), str(path),
+                          allow_outside_limits=allow_outside_limits)
     for name in (base_body, tip_body):
         if name is not None and name not in bodies:
             raise ModelError(f"{path}: body {name!r} is not in the file; its bodies are {', '.join(sorted(bodies))}")
@@ -119,12 +130,33 @@ def from_mjcf(path, base_body: str, tip_body: str | None, tool=(0.0, 0.0, 0.0), 
             return None
         j = joints[0]
         kind = j.get("type", "hinge")
+        if j.get("name") in locked:
+            return j
         if kind != "hinge":
-            raise ModelError(f"{where}: joint {j.get('name')!r} is of type {kind!r}; only hinge joints are supported")
+            lock = f"; lock it with locked={{{j.get('name')!r}: 0.0}}" if kind == "slide" else ""
+            raise ModelError(f"{where}: joint {j.get('name')!r} is of type {kind!r}; only hinge joints move in a "
+                             f"chain{lock}")
         if np.any(_vec(j, "pos", 3, where, (0, 0, 0))):
             raise ModelError(f"{where}: joint {j.get('name')!r} is off the body origin (pos ≠ 0); move the body "
                              "frame onto the joint")
         return j
+
+    def held_pose(el):
+        """``(R, t, joint)``: ``el``'s frame in its parent's (``x_parent = R x + t``),
+        with a locked joint at its value, and the element's moving joint (or None)."""
+        rot, t = pose(el)
+        j = joint_of(el) if el.tag == "body" else None
+        if j is None or j.get("name") not in locked:
+            return rot, t, j
+        where = f"{path}: joint {j.get('name')!r}"
+        axis = _vec(j, "axis", 3, where, (0, 0, 1))
+        if np.linalg.norm(axis) == 0:
+            raise ModelError(f"{where} has a zero axis")
+        axis, value = axis / np.linalg.norm(axis), locked[j.get("name")]
+        if j.get("type", "hinge") == "slide":
+            return rot, t + rot @ axis * value, None
+        r_j, at = _axis_angle(axis, value), _vec(j, "pos", 3, where, (0, 0, 0))  # about the joint's position
+        return rot @ r_j, t + rot @ (at - r_j @ at), None
 
     def inertial(body):
         where = f"{path}: body {body.get('name')!r}"
@@ -166,15 +198,22 @@ def from_mjcf(path, base_body: str, tip_body: str | None, tool=(0.0, 0.0, 0.0), 
     on_chain = set(map(id, chain_els))
 
     def welded(el, rot, t):
-        """π of the bodies welded to ``el`` off the chain, in the frame x = rot x_el + t."""
+        """π of the bodies welded (or held by locked joints) to ``el`` off the chain,
+        in the frame x = rot x_el + t."""
         pi = np.zeros(10)
         for c in el:
             if c.tag not in ("body", "frame") or id(c) in on_chain:
                 continue
-            if c.tag == "body" and joint_of(c) is not None:
-                raise ModelError(f"{path}: body {c.get('name')!r} moves and branches off the chain; "
-                                 "a serial arm has no moving side branches")
-            r_c, t_c = pose(c)
+            r_c, t_c, moving = held_pose(c)
+            if moving is not None and moving.get("name") is None:
+                raise ModelError(f"{path}: body {c.get('name')!r} moves and branches off the chain; a serial arm "
+                                 "has no moving side branches: name its joint and lock it with locked={name: 0.0}, "
+                                 "or cut it from the file")
+            if moving is not None:
+                raise branch_error(str(path), moving.get("name"), moving.get("type", "hinge"),
+                                   f"{base_body!r} → {tip_body!r}")
+            if not payload and c.tag == "body" and c.find("joint") is not None:
+                continue  # held by a locked joint: left out
             r2, t2 = rot @ r_c, rot @ t_c + t
             own = inertial(c) if c.tag == "body" else None
             if own is not None:
@@ -184,10 +223,9 @@ def from_mjcf(path, base_body: str, tip_body: str | None, tool=(0.0, 0.0, 0.0), 
 
     chain, links, rot_acc, t_acc = [], [], None, None
     for el in chain_els:
-        r_e, t_e = pose(el)
+        r_e, t_e, j = held_pose(el)
         label = el.get("name") or el.tag
         chain.append(("fixed", r_e, t_e, label))
-        j = joint_of(el) if el.tag == "body" else None
         if j is not None:
             chain += [("joint", _vec(j, "axis", 3, f"{path}: joint {j.get('name')!r}", (0, 0, 1)), 0.0, label),
                       ("body",)]
@@ -203,9 +241,32 @@ def from_mjcf(path, base_body: str, tip_body: str | None, tool=(0.0, 0.0, 0.0), 
             links[-1] = links[-1] + (transform_inertial(own, rot_acc, t_acc) if own is not None else 0.0) \
                 + welded(el, rot_acc, t_acc)
     if not links:
-        raise ModelError(f"{path}: no hinge joint between {base_body!r} and {tip_body!r}")
+        raise ModelError(f"{path}: no moving hinge joint between {base_body!r} and {tip_body!r}")
     return build(path.name, chain, links, tool, gravity, parameters=parameters, base_map=base_map,
                  known_zeros=known_zeros, where=str(path))
+
+
+def _joint_table(world, degrees: bool, where: str) -> dict:
+    """Every named joint under ``world`` as ``{name: (kind, lower, upper)}`` in
+    :func:`mrmjax.robots._locked.check_locked`'s terms (hinge: revolute,
+    slide: prismatic; the limits from ``range`` unless ``limited="false"``)."""
+    kinds = {"hinge": "revolute", "slide": "prismatic"}
+    table = {}
+    for j in world.iter("joint"):
+        if j.get("name") is None:
+            continue
+        kind = kinds.get(j.get("type", "hinge"), j.get("type"))
+        lower = upper = None
+        if j.get("range") is not None and j.get("limited", "auto") != "false" and kind in kinds.values():
+            lower, upper = _vec(j, "range", 2, f"{where}: joint {j.get('name')!r}")
+            if kind == "revolute" and degrees:
+                lower, upper = np.deg2rad(lower), np.deg2rad(upper)
+            lower, upper = float(lower), float(upper)
+        table[j.get("name")] = (kind, lower, upper)
+    for j in world.iter("freejoint"):
+        if j.get("name") is not None:
+            table[j.get("name")] = ("free", None, None)
+    return table
 
 
 def _owner(parent, el):

@@ -1,9 +1,12 @@
 """URDF serial chains (stdlib ``xml.etree``), checked at load time.
 
-The chain runs from ``base_link`` down to ``tip_link``. Fixed joints are
-merged: on the chain they become known rotations with translation parameters,
-and the inertias of fixed links (on the chain or hanging off it) are added to
-the moving link they hang from. Every error names the file.
+The chain runs from ``base_link`` down to ``tip_link``. Fixed and locked
+joints (:mod:`mrmjax.robots._locked`) are merged: on the chain they become
+known rotations with translation parameters, and the inertias of the links
+they hold (on the chain or hanging off it) are added to the moving link they
+hang from. Only ``<link>``/``<joint>`` kinematics and ``<inertial>`` are read
+(meshes, ``package://`` references and the rest are ignored). Every error
+names the file.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from mrmjax.robots._locked import branch_error, check_locked
 from mrmjax.robots.serial import ModelError, SerialArm, build, check_inertia, inertial_params
 
 _MOVING = ("revolute", "continuous")
@@ -64,6 +68,8 @@ def _link_inertia(link, where) -> np.ndarray:
         xx, xy, xz, yy, yz, zz = (float(i_el.get(k, 0.0)) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"))
     except (TypeError, ValueError):
         raise ModelError(f"{where}: <mass> and <inertia> attributes must be numbers") from None
+    if mass == 0.0 and not any((xx, xy, xz, yy, yz, zz)):
+        return np.zeros(10)  # a massless frame (a tool or flange link); a moving link without mass is refused later
     i_c = rot @ np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]) @ rot.T
     check_inertia(mass, i_c, where, allow_point_mass=False)
     return inertial_params(mass, com, i_c)
@@ -94,15 +100,46 @@ def read_root(path: pathlib.Path, kind: str, tag: str) -> ET.Element:
     return root
 
 
+def _axis(el, where) -> np.ndarray:
+    """A joint's unit axis (URDF's default ``1 0 0``)."""
+    a = el.find("axis")
+    axis = _floats(a.get("xyz") if a is not None else None, 3, f"{where} axis", (1, 0, 0))
+    if np.linalg.norm(axis) == 0:
+        raise ModelError(f"{where} has a zero axis")
+    return axis / np.linalg.norm(axis)
+
+
+def axis_rotation(axis, angle) -> np.ndarray:
+    """The rotation by ``angle`` about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def _limits(el, kind):
+    """``(lower, upper)`` of a revolute or prismatic joint's ``<limit>``; ``None`` where absent."""
+    lim = el.find("limit")
+    if kind not in ("revolute", "prismatic") or lim is None:
+        return None, None
+    return tuple(float(lim.get(k)) if lim.get(k) is not None else None for k in ("lower", "upper"))
+
+
 def from_urdf(path, base_link: str, tip_link: str | None, tool=(0.0, 0.0, 0.0), gravity=(0.0, 0.0, -9.81), *,
-              armature: bool = False, friction: bool = False, parameters: str = "base", base_map=None,
-              known_zeros: bool = False) -> SerialArm:
+              locked=None, payload: bool = True, allow_outside_limits: bool = False, armature: bool = False,
+              friction: bool = False, parameters: str = "base", base_map=None, known_zeros: bool = False) -> SerialArm:
     """A serial arm from the URDF chain ``base_link`` → ``tip_link``.
 
     ``tool`` is the task point in ``tip_link``'s frame; ``gravity`` the vector in
     ``base_link``'s frame. ``tip_link = None`` takes the only leaf below
     ``base_link`` (an error where the tree branches). Joints on the chain must be
-    ``revolute``/``continuous`` (moving) or ``fixed``. ``friction``: viscous
+    ``revolute``/``continuous`` (moving), ``fixed``, or locked.
+
+    ``locked``: ``{joint name: value}``, joints held at an angle (revolute,
+    continuous) or a position (prismatic), in the chain or beyond it; within
+    the joint's ``<limit>`` unless ``allow_outside_limits``. A locked joint in
+    the chain is a known fixed transform; the links hanging from the chain by
+    fixed or locked joints are payload, their inertia lumped into the moving
+    link that carries them (Pinocchio's ``buildReducedModel``); ``payload =
+    False`` leaves out those held by locked joints. ``friction``: viscous
     friction from ``<dynamics damping=...>``; ``armature``: rotor inertias (0:
     URDF has no tag for them). ``parameters``, ``base_map``, ``known_zeros``:
     what ``a_d`` is (:func:`mrmjax.robots.serial.build`).
@@ -126,6 +163,8 @@ def from_urdf(path, base_link: str, tip_link: str | None, tool=(0.0, 0.0, 0.0), 
         joints[name] = el
         parent_of[c] = name
         children.setdefault(p, []).append(name)
+    locked = check_locked(locked, {n: (el.get("type"), *_limits(el, el.get("type"))) for n, el in joints.items()},
+                          str(path), allow_outside_limits=allow_outside_limits)
     for ln in (base_link, tip_link):
         if ln is not None and ln not in links:
             raise ModelError(f"{path}: link {ln!r} is not in the file; its links are {', '.join(sorted(links))}")
@@ -147,53 +186,63 @@ def from_urdf(path, base_link: str, tip_link: str | None, tool=(0.0, 0.0, 0.0), 
 
     def kind(jn):
         t = joints[jn].get("type")
+        if jn in locked:
+            return "locked"
         if t in _MOVING or t == "fixed":
             return t
         if t == "prismatic":
-            raise ModelError(f"{path}: joint {jn!r} is prismatic; only revolute/continuous joints are supported "
-                             "(the kinematic parameterisation assumes rotations)")
+            raise ModelError(f"{path}: joint {jn!r} is prismatic; only revolute/continuous joints move in a chain "
+                             f"(the kinematic parameterisation assumes rotations): lock it with "
+                             f"locked={{{jn!r}: 0.0}}")
         raise ModelError(f"{path}: joint {jn!r} is of type {t!r}; a serial chain needs revolute, continuous or "
                          "fixed joints (floating and planar joints are not actuated chains)")
 
+    def held(jn):
+        """``(R, t)`` of a fixed or locked joint: ``x_parent = R x_child + t``."""
+        rot, t = _origin(joints[jn], f"{path}: joint {jn!r}")
+        if jn not in locked:
+            return rot, t
+        axis = _axis(joints[jn], f"{path}: joint {jn!r}")
+        if joints[jn].get("type") == "prismatic":
+            return rot, t + rot @ axis * locked[jn]
+        return rot @ axis_rotation(axis, locked[jn]), t
+
     def fixed_subtree(link, rot, t, skip):
-        """``π`` of ``link`` and every link hanging from it by fixed joints
-        (except along ``skip``), in the frame where ``x = rot x_link + t``."""
+        """``π`` of ``link`` and every link hanging from it by fixed or locked
+        joints (except along ``skip``), in the frame where ``x = rot x_link + t``."""
         pi = transform_inertial(_link_inertia(links[link], f"{path}: link {link!r}"), rot, t)
         for jn in children.get(link, []):
             if jn == skip:
                 continue
-            if joints[jn].get("type") != "fixed":
-                raise ModelError(f"{path}: joint {jn!r} ({joints[jn].get('type')}) branches off the chain "
-                                 f"{base_link!r} → {tip_link!r}; a serial arm has no moving side branches")
-            r_j, t_j = _origin(joints[jn], f"{path}: joint {jn!r}")
+            if joints[jn].get("type") != "fixed" and jn not in locked:
+                raise branch_error(str(path), jn, joints[jn].get("type"), f"{base_link!r} → {tip_link!r}")
+            if jn in locked and not payload:
+                continue
+            r_j, t_j = held(jn)
             pi = pi + fixed_subtree(joints[jn].find("child").get("link"), rot @ r_j, rot @ t_j + t, None)
         return pi
 
+    kinds = [kind(jn) for jn in path_joints]  # the chain's own errors first
     chain, bodies, damping, movers = [], [], [], []
     rot_acc, t_acc = None, None  # current link's frame in its body's frame
-    for i, jn in enumerate(path_joints):
-        k = kind(jn)
+    for i, (jn, k) in enumerate(zip(path_joints, kinds)):
         el = joints[jn]
-        r_j, t_j = _origin(el, f"{path}: joint {jn!r}")
+        r_j, t_j = held(jn)
         chain.append(("fixed", r_j, t_j, jn))
         child = el.find("child").get("link")
         nxt = path_joints[i + 1] if i + 1 < len(path_joints) else None
         if k in _MOVING:
-            axis = _floats(el.find("axis").get("xyz") if el.find("axis") is not None else None, 3,
-                           f"{path}: joint {jn!r} axis", (1, 0, 0))
-            if np.linalg.norm(axis) == 0:
-                raise ModelError(f"{path}: joint {jn!r} has a zero axis")
-            chain += [("joint", axis, 0.0, jn), ("body",)]
+            chain += [("joint", _axis(el, f"{path}: joint {jn!r}"), 0.0, jn), ("body",)]
             dyn = el.find("dynamics")
             damping.append(float(dyn.get("damping", 0.0)) if dyn is not None else 0.0)
             rot_acc, t_acc = np.eye(3), np.zeros(3)
             movers.append(jn)
             bodies.append(fixed_subtree(child, rot_acc, t_acc, nxt))
-        elif bodies:  # a fixed link after a moving one: merged into that body
+        elif bodies:  # a fixed or locked link after a moving one: merged into that body
             t_acc, rot_acc = rot_acc @ t_j + t_acc, rot_acc @ r_j
             bodies[-1] = bodies[-1] + fixed_subtree(child, rot_acc, t_acc, nxt)
     if not bodies:
-        raise ModelError(f"{path}: no revolute joint between {base_link!r} and {tip_link!r}")
+        raise ModelError(f"{path}: no moving revolute joint between {base_link!r} and {tip_link!r}")
     for jn, pi in zip(movers, bodies):
         if pi[0] <= 0:
             raise ModelError(f"{path}: the links moved by joint {jn!r} have no mass; give them an <inertial>")
