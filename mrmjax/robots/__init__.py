@@ -2,7 +2,9 @@
 :class:`mrmjax.robots.Robot`; :func:`get` looks one up by its scenario name.
 
 Any serial arm with revolute joints: :func:`from_dh` (a DH table) and
-:func:`from_urdf` (a URDF chain), :func:`from_mjcf` (an MJCF chain, a subset) build a :class:`SerialArm` (spec section 9);
+:func:`from_urdf` (a URDF chain), :func:`from_mjcf` (an MJCF chain, a subset) build a :class:`SerialArm` (spec section 9),
+with the description's other joints locked at given values (``locked=``);
+:func:`robot_data_file` finds example-robot-data's descriptions (the UR arms, the Panda, ...);
 a :class:`MixedTeam` mixes models of one task dimension in one team.
 """
 
@@ -11,6 +13,7 @@ from mrmjax.robots.planar2 import PlanarTwoLink
 from mrmjax.robots.serial import ModelError, SerialArm, base_parameters, from_dh
 from mrmjax.robots.urdf import from_urdf
 from mrmjax.robots.mjcf import from_mjcf
+from mrmjax.robots._robot_data import robot_data_file
 from mrmjax.robots.team import MixedTeam
 
 MODELS = {"planar2": PlanarTwoLink}
@@ -24,4 +27,4 @@ def get(name: str, **options) -> Robot:
 
 
 __all__ = ["Robot", "PlanarTwoLink", "SerialArm", "MixedTeam", "ModelError", "MODELS", "base_parameters", "from_dh", "from_mjcf", "from_urdf",
-           "get"]
+           "get", "robot_data_file"]
