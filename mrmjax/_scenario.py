@@ -25,6 +25,7 @@ from mrmjax._integrate import RK4, Adaptive
 from mrmjax._leader import LeaderError, leader_from_config
 from mrmjax._sampled import SamplingError, grid as _sample_grid, sampling as _sampling
 from mrmjax._system import CONTROLLERS, GAIN_NAMES, Gains, Params, State, initial_state
+from mrmjax.robots import _robot_data
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
 #: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model, spatial3 a
@@ -60,9 +61,10 @@ SCHEMA: dict[str, Any] = {
                "closed": _BOOL},
     "robot": {"model": _STR, "gravity": ANY, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
               "lg1": ANY, "lg2": ANY, "base": _LIST,
-              # serial arms (model = "dh" or "urdf"), spec section 9
+              # serial arms (model = "dh", "urdf" or "mjcf"), spec section 9; locked: {joint name = value}
               "convention": _STR, "table": _LIST, "file": _STR, "base_link": _STR, "tip_link": _STR, "tool": _LIST,
               "parameters": _STR, "base_map": _LIST, "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL,
+              "locked": ANY, "payload": _BOOL, "allow_outside_limits": _BOOL,
               # a mixed team: [[robot.group]] tables, each a robot table with agents, ahat_k, ahat_d
               "group": _LIST},
     "gains": {k: _NUM for k in GAIN_NAMES},
@@ -140,7 +142,8 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
         _check_keys(grp, GROUP_SCHEMA, f"robot.group[{i + 1}].")
         tables.append(grp)
     for tab in tables:
-        if "file" in tab and not isinstance(source, dict):  # a robot file is relative to the scenario file
+        # a robot file is relative to the scenario file; robot-data:... names a file of example-robot-data
+        if "file" in tab and not isinstance(source, dict) and not tab["file"].startswith(_robot_data.PREFIX):
             tab["file"] = str(pathlib.Path(where).parent / tab["file"]) if where not in EMBEDDED else str(
                 importlib.resources.files("mrmjax.scenarios").joinpath(tab["file"]))
     parent = cfg.pop("extends", None)
@@ -568,17 +571,21 @@ def _mixed_team(r: dict, n: int, controller: str, init: dict):
 
 SERIAL_MODELS = ("dh", "urdf", "mjcf")
 _COMMON = ("model", "tool", "gravity", "g", "base", "parameters", "base_map", "known_zeros", "armature", "friction")
-SERIAL_KEYS = {"dh": _COMMON + ("convention", "table"), "urdf": _COMMON + ("file", "base_link", "tip_link"),
-               "mjcf": tuple(k for k in _COMMON if k not in ("armature", "friction")) + ("file", "base_link", "tip_link")}
+_FILE = ("file", "base_link", "tip_link", "locked", "payload", "allow_outside_limits")
+SERIAL_KEYS = {"dh": _COMMON + ("convention", "table"), "urdf": _COMMON + _FILE,
+               "mjcf": tuple(k for k in _COMMON if k not in ("armature", "friction")) + _FILE}
 
 
 def serial_robot(r: dict) -> robots.SerialArm:
     """A :class:`~mrmjax.robots.SerialArm` from a ``[robot]`` table with
-    ``model = "dh"`` (``table``, ``convention``) or ``"urdf"`` (``file``, relative
-    to the scenario file, ``base_link``, ``tip_link``); both take ``tool``,
-    ``gravity`` (false, true for ``[0, 0, -g]``, or a 3-vector), ``parameters``
-    (``"base"``/``"full"``), ``base_map`` (rows of ``K``: numbers, or tables of
-    parameter name to coefficient), ``known_zeros``, ``armature``, ``friction``."""
+    ``model = "dh"`` (``table``, ``convention``) or ``"urdf"``/``"mjcf"``
+    (``file``, relative to the scenario file or ``"robot-data:RELATIVE"`` in
+    example-robot-data, ``base_link``, ``tip_link``, ``locked`` (a table of
+    joint name to value), ``payload``, ``allow_outside_limits``); all take
+    ``tool``, ``gravity`` (false, true for ``[0, 0, -g]``, or a 3-vector),
+    ``parameters`` (``"base"``/``"full"``), ``base_map`` (rows of ``K``: numbers,
+    or tables of parameter name to coefficient), ``known_zeros``, ``armature``,
+    ``friction``."""
     model = r["model"]
     allowed = SERIAL_KEYS[model]
     extra = sorted(set(r) - set(allowed))
@@ -605,11 +612,20 @@ def serial_robot(r: dict) -> robots.SerialArm:
         for key in ("file", "base_link", "tip_link"):
             if key not in r:
                 raise ScenarioError(f"robot.{key} is missing: model = {model!r} needs file (relative to the scenario "
-                                    "file), base_link and tip_link (body names for MJCF)")
+                                    "file, or robot-data:RELATIVE in example-robot-data), base_link and tip_link "
+                                    "(body names for MJCF)")
+        locked = r.get("locked", {})
+        if not (isinstance(locked, dict) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                 for v in locked.values())):
+            raise ScenarioError(f"robot.locked must be a table of joint name = value (radians, or metres for a "
+                                f"prismatic joint), e.g. locked = {{ wrist_1_joint = 0.3 }}; got {locked!r}")
+        kw |= dict(locked=locked, payload=r.get("payload", True),
+                   allow_outside_limits=r.get("allow_outside_limits", False))
+        file = _robot_data.resolve(r["file"])
         if model == "mjcf":
             kw = {k: v for k, v in kw.items() if k not in ("armature", "friction")}
-            return robots.from_mjcf(r["file"], r["base_link"], r["tip_link"], **kw)
-        return robots.from_urdf(r["file"], r["base_link"], r["tip_link"], **kw)
+            return robots.from_mjcf(file, r["base_link"], r["tip_link"], **kw)
+        return robots.from_urdf(file, r["base_link"], r["tip_link"], **kw)
     except robots.ModelError as err:
         raise ScenarioError(f"robot: {err}") from None
 
