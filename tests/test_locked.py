@@ -58,7 +58,7 @@ def _reduced(pin, file, locked):
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_against_pinocchios_reduced_model(name, arms):
-    """π per moving link (the held links lumped in), then at 3 random states the
+    """π per moving link (the held links lumped in), then at 4 random states the
     task point X, M, C(q, q̇) q̇_r, G, Y_d a_d and the Slotine–Li regressor (spec
     section 9) of the reduced chain, each to 1e-9 relative; the base set's size
     is the rank of the reduced model's stacked regressor."""
@@ -70,11 +70,11 @@ def test_against_pinocchios_reduced_model(name, arms):
     assert arm.n_q == model.nv == 3
     pin_pi = np.concatenate([model.inertias[i].toDynamicParameters() for i in range(1, model.njoints)])
     assert rel(arm.pi_nominal, _pin_order(pin_pi)) < 1e-12
-    q, v, qr, qrr = (rng.normal(size=(3, 3)) for _ in range(4))
+    q, v, qr, qrr = (rng.normal(size=(4, 3)) for _ in range(4))  # test_serial's batch: its kernels serve both
     out = evaluate(arm, *(jnp.asarray(x) for x in (q, v, qr, qrr)), keys=("X", "M", "C", "G", "Y", "Ypi"))
     a_d = np.asarray(arm.nominal_params()[1])
     worst, rows = 0.0, []
-    for b in range(3):
+    for b in range(4):
         pq, z = _pin_q(model, q[b]), np.zeros(3)
         m = pin.crba(model, data, pq)
         m = np.triu(m) + np.triu(m, 1).T
