@@ -115,12 +115,15 @@ def axis_rotation(axis, angle) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
-def _limits(el, kind):
+def _limits(el, kind, where):
     """``(lower, upper)`` of a revolute or prismatic joint's ``<limit>``; ``None`` where absent."""
     lim = el.find("limit")
     if kind not in ("revolute", "prismatic") or lim is None:
         return None, None
-    return tuple(float(lim.get(k)) if lim.get(k) is not None else None for k in ("lower", "upper"))
+    try:
+        return tuple(float(lim.get(k)) if lim.get(k) is not None else None for k in ("lower", "upper"))
+    except ValueError:
+        raise ModelError(f"{where}: <limit lower=... upper=...> must be numbers") from None
 
 
 def from_urdf(path, base_link: str, tip_link: str | None, tool=(0.0, 0.0, 0.0), gravity=(0.0, 0.0, -9.81), *,
@@ -163,8 +166,10 @@ def from_urdf(path, base_link: str, tip_link: str | None, tool=(0.0, 0.0, 0.0), 
         joints[name] = el
         parent_of[c] = name
         children.setdefault(p, []).append(name)
-    locked = check_locked(locked, {n: (el.get("type"), *_limits(el, el.get("type"))) for n, el in joints.items()},
-                          str(path), allow_outside_limits=allow_outside_limits)
+    if locked:
+        table = {n: (el.get("type"), *_limits(el, el.get("type"), f"{path}: joint {n!r}")) for n, el in joints.items()}
+        locked = check_locked(locked, table, str(path), allow_outside_limits=allow_outside_limits)
+    locked = locked or {}
     for ln in (base_link, tip_link):
         if ln is not None and ln not in links:
             raise ModelError(f"{path}: link {ln!r} is not in the file; its links are {', '.join(sorted(links))}")
