@@ -110,7 +110,7 @@ def from_mjcf(path, base_body: str, tip_body: str | None, tool=(0.0, 0.0, 0.0), 
                     continue
                 bodies[name] = child
     locked = check_locked(locked, _joint_table(world, degrees, str(path)), str(path),
-                          allow_outside_limits=allow_outside_limits)
+                          allow_outside_limits=allow_outside_limits) if locked else {}
     for name in (base_body, tip_body):
         if name is not None and name not in bodies:
             raise ModelError(f"{path}: body {name!r} is not in the file; its bodies are {', '.join(sorted(bodies))}")
