@@ -45,6 +45,11 @@ def _numbers(v):
         yield v
 
 
+def _finite(x) -> bool:
+    """A float that is not NaN or inf, or an int (of any size: TOML's may exceed a float's range)."""
+    return isinstance(x, int) or math.isfinite(x)
+
+
 def check_keys(cfg: dict, schema: dict, error: type[Exception], prefix: str = "") -> None:
     """Raise ``error`` for an unknown key, a value of the wrong kind, or a
     non-finite number anywhere in a value."""
@@ -61,7 +66,7 @@ def check_keys(cfg: dict, schema: dict, error: type[Exception], prefix: str = ""
         ok, want = KINDS[kind]
         if not ok(value):
             raise error(f"{path!r} must be {want}, got {value!r}")
-        if any(not math.isfinite(x) for x in _numbers(value)):
+        if any(not _finite(x) for x in _numbers(value)):
             raise error(f"{path!r} = {value} is not finite (NaN or inf); give finite numbers")
 
 

@@ -206,7 +206,13 @@ def observer_bounds(leader, k1: float, horizon: float, *, n_grid: int = 4001) ->
 
 # -- from a scenario's [leader] table --------------------------------------------------
 class LeaderError(ValueError):
-    """A ``[leader]`` table that does not describe a trajectory."""
+    """A ``[leader]`` table that does not describe a trajectory; ``dimension``:
+    the error is about a point's dimension (the task's ``n_x``), which a
+    caller may name."""
+
+    def __init__(self, message: str, *, dimension: bool = False):
+        super().__init__(message)
+        self.dimension = dimension
 
 
 #: The keys of each ``[leader]`` kind (besides ``kind``).
@@ -218,14 +224,14 @@ LEADER_KEYS = {
 }
 
 
-def _vec(value, shape, key):
+def _vec(value, shape, key, *, dimension: bool = False):
     try:
         arr = np.asarray(value, float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         arr = None
     if arr is None or arr.shape != shape:
         got = "" if arr is None else f", got shape {arr.shape}"
-        raise LeaderError(f"leader.{key} must be numbers of shape {shape}{got}")
+        raise LeaderError(f"leader.{key} must be numbers of shape {shape}{got}", dimension=dimension)
     if not np.all(np.isfinite(arr)):
         raise LeaderError(f"leader.{key} contains NaN or inf")
     return arr
@@ -238,7 +244,7 @@ def _plane_axes(lead: dict, n_x: int, kind: str):
     if "axes" in lead and "normal" in lead:
         raise LeaderError("leader: give one of axes (two in-plane directions) or normal, not both")
     if "axes" in lead:
-        axes = _vec(lead["axes"], (2, n_x), "axes")
+        axes = _vec(lead["axes"], (2, n_x), "axes", dimension=True)
         gram = axes @ axes.T
         if not np.allclose(gram, np.eye(2), atol=1e-9):
             raise LeaderError(f"leader.axes must be two orthonormal rows (unit length, perpendicular); their "
@@ -291,7 +297,7 @@ def leader_from_config(lead: dict, n_x: int, *, horizon: float, dtype=jnp.float6
     if kind in ("circle", "helix"):
         if kind == "helix" and n_x != 3:
             raise LeaderError(f"leader.kind = 'helix' needs a 3-D task; this task is {n_x}-D")
-        center = _vec(lead["center"], (n_x,), "center")
+        center = _vec(lead["center"], (n_x,), "center", dimension=True)
         scalars = {k: _vec(lead.get(k, 0.0), (), k) for k in ("radius", "omega", "phase")}
         if scalars["radius"] < 0:
             raise LeaderError(f"leader.radius = {float(scalars['radius'])} must be ≥ 0")
@@ -300,15 +306,19 @@ def leader_from_config(lead: dict, n_x: int, *, horizon: float, dtype=jnp.float6
                         None if axes is None else as_(axes))
         return circle if kind == "circle" else Helix(circle, as_(_vec(lead["rise"], (), "rise")))
     if kind == "lissajous":
-        vals = {k: _vec(lead.get(k, [0.0] * n_x), (n_x,), k) for k in ("amplitude", "omega", "phase", "offset")}
+        vals = {k: _vec(lead.get(k, [0.0] * n_x), (n_x,), k, dimension=True)
+                for k in ("amplitude", "omega", "phase", "offset")}
         return Lissajous(*(as_(vals[k]) for k in ("amplitude", "omega", "phase", "offset")))
     closed = lead.get("closed", True)
     if not isinstance(closed, bool):
         raise LeaderError(f"leader.closed must be true or false, got {closed!r}")
-    pts = np.asarray(lead["points"], float) if isinstance(lead["points"], list) else None
+    try:
+        pts = np.asarray(lead["points"], float) if isinstance(lead["points"], list) else None
+    except (TypeError, ValueError, OverflowError):
+        pts = None
     if pts is None or pts.ndim != 2 or pts.shape[1] != n_x:
         raise LeaderError(f"leader.points must be a list of {n_x}-D points (shape (n, {n_x})), got "
-                          f"{None if pts is None else pts.shape}")
+                          f"{None if pts is None else pts.shape}", dimension=True)
     pts = _vec(pts, pts.shape, "points")
     n = len(pts)
     if n < 2:
@@ -320,9 +330,13 @@ def leader_from_config(lead: dict, n_x: int, *, horizon: float, dtype=jnp.float6
     if "times" not in lead and not closed:
         raise LeaderError(f"leader.times is missing: an open path needs one time per waypoint ({n})")
     if "times" in lead:
-        times = _vec(lead["times"], (n + closed,), "times") if isinstance(lead["times"], list) else None
-        if times is None:
-            raise LeaderError("leader.times must be a list of numbers")
+        want = (f"{n + 1} increasing times (s), one per point plus one for the return to the first point "
+                "(closed = true)" if closed else f"{n} increasing times (s), one per point (closed = false)")
+        if not isinstance(lead["times"], list):
+            raise LeaderError(f"leader.times must hold {want}; got {lead['times']!r}")
+        if len(lead["times"]) != n + closed:
+            raise LeaderError(f"leader.times must hold {want}; got {len(lead['times'])}")
+        times = _vec(lead["times"], (n + closed,), "times")
     else:
         period = float(_vec(lead["period"], (), "period"))
         if not period > 0:

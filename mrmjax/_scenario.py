@@ -212,14 +212,21 @@ def _positive(value: float, path: str, *, strict: bool) -> float:
 
 
 # -- building ------------------------------------------------------------------------
-def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, overrides: dict | None = None) -> Scenario:
+def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, overrides: dict | None = None,
+                   memory_budget=None) -> Scenario:
     """Validate a scenario and build its parameters and initial state.
 
     Args:
       source: an embedded name (``"sim2"``), a TOML path, or a dict.
       dtype: ``jnp.float64`` (default; needs ``jax_enable_x64``) or ``jnp.float32``.
       overrides: a dict merged over the file (same layout), checked the same way.
+      memory_budget: what a simulation of it may hold (bytes, ``"2GiB"``,
+        ``math.inf`` for no check); default ``$MRMJAX_MEMORY_BUDGET``, else
+        half the available memory (:mod:`mrmjax._budget`). Above it,
+        :class:`~mrmjax._budget.BudgetError` before anything compiles.
     """
+    from mrmjax import _budget
+
     cfg = read_config(source)
     if overrides:
         _check_keys(overrides, SCHEMA, "")
@@ -252,7 +259,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     n = g["n_agents"]
     if n < 2:
         raise ScenarioError(f"graph.n_agents = {n}: a team needs at least 2 agents")
-    a, b, times = _graphs(g, n, horizon, save_every)
+    budget = _budget.memory_budget(memory_budget)
+    _budget.check_team(n, budget, np.dtype(dtype).itemsize)
 
     # Robot, true parameters per agent.
     r = cfg["robot"]
@@ -275,8 +283,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     # Leader.
     try:
         leader = leader_from_config(cfg["leader"], robot.n_x, horizon=horizon, dtype=dtype)
-    except LeaderError as err:
-        raise ScenarioError(f"{err} (a {robot.n_x}-D task)") from None
+    except LeaderError as err:  # the task's dimension where the error is about a point's
+        raise ScenarioError(f"{err} (a {robot.n_x}-D task)" if err.dimension else str(err)) from None
 
     # Gains, damping, observer.
     gains = {k: _positive(v, f"gains.{k}", strict=False) for k, v in cfg["gains"].items()}
@@ -318,7 +326,12 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
             raise ScenarioError(f"implementation.tau_max must be > 0 (a limit per joint: a scalar, {robot.n_q} values, "
                                 f"or one row of {robot.n_q} per agent), got {tm!r}")
 
-    smp = _implementation(cfg.get("implementation", {}), n, controller, horizon, save_every, dtype)
+    smp = _implementation(cfg.get("implementation", {}), n, controller, horizon, save_every, dtype, robot.n_x)
+    _budget.check(_budget.scenario_estimate(
+        n=n, robot=robot, controller=controller, itemsize=np.dtype(dtype).itemsize, horizon=horizon,
+        save_every=save_every, integrator=integrator, tau_max=tau_max is not None, sampling=smp,
+        switches=_budget.switch_bound(g, horizon, save_every), budget=budget), budget)
+    a, b, times = _graphs(g, n, horizon, save_every)  # after the estimate: a switching sequence grows with the horizon
 
     as_ = lambda x: jnp.asarray(x, dtype)
     params = Params(
@@ -333,7 +346,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
                     integrator=integrator, params=params, state0=state0, config=cfg)
 
 
-def _implementation(imp: dict, n: int, controller: str, horizon: float, save_every: float, dtype):
+def _implementation(imp: dict, n: int, controller: str, horizon: float, save_every: float, dtype, n_x: int = 2):
     """The :class:`~mrmjax._sampled.Sampling` of ``[implementation]``, or None
     (no ``control_period``: the continuous model)."""
     keys = sorted(set(imp) - {"tau_max", "control_period"})
@@ -342,12 +355,47 @@ def _implementation(imp: dict, n: int, controller: str, horizon: float, save_eve
             raise ScenarioError(f"implementation.{keys[0]} applies to a sampled controller: give "
                                 "implementation.control_period (seconds), or drop the key")
         return None
+    _check_counts(imp, n, n_x, controller, horizon, np.dtype(dtype).itemsize)
     try:
         smp = _sampling(n, controller, imp["control_period"], **{k: imp[k] for k in keys}, dtype=dtype)
         _sample_grid(horizon, save_every, smp.period, smp.substeps)
     except SamplingError as err:
         raise ScenarioError(str(err)) from None
     return smp
+
+
+def _largest(value):
+    """The largest number in a nested list of numbers (None where there is none)."""
+    if isinstance(value, list):
+        found = [x for x in map(_largest, value) if x is not None]
+        return max(found) if found else None
+    return value if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _check_counts(imp: dict, n: int, n_x: int, controller: str, horizon: float, itemsize: int) -> None:
+    """Before the settings are built: the control samples of the horizon fit
+    the sampled rollout's int32 counter, and no delay is longer than the
+    horizon (a message that never arrives; the ring buffer holds the longest
+    delay + 1 samples, so its size would follow the number typed)."""
+    from mrmjax._budget import CARRY_COPIES, INT32_MAX, BudgetError, format_bytes, ring_numbers
+
+    period = imp["control_period"]
+    if not (isinstance(period, (int, float)) and not isinstance(period, bool) and math.isfinite(period) and period > 0):
+        return  # mrmjax._sampled.sampling names the key
+    samples = horizon / period
+    if samples >= INT32_MAX:
+        raise BudgetError(f"implementation.control_period = {period:g} s: the horizon ({horizon:g} s) would take "
+                          f"{samples:.3g} control samples, more than the sampled rollout counts (2^31 − 1); raise "
+                          "implementation.control_period or shorten the horizon")
+    for key in ("delay", "leader_delay"):
+        longest = _largest(imp.get(key))
+        if longest is not None and longest > samples:
+            ring = ring_numbers(int(min(longest, 2**62)) + 1, n, n_x, controller) * itemsize * CARRY_COPIES
+            held = f" (its ring buffer would hold about {format_bytes(ring)})" if key == "delay" else ""
+            raise ScenarioError(f"implementation.{key} = {imp[key]!r}: {longest:g} samples is longer than the horizon "
+                                f"({horizon:g} s = {samples:.6g} samples of control_period {period:g} s){held}, so no "
+                                f"message would arrive before the end; give at most {math.floor(samples + 1e-9)} "
+                                "samples (a delay of s seconds is s / control_period samples)")
 
 
 def _estimate(init: dict, key: str, truth: np.ndarray, controller: str) -> np.ndarray:
@@ -429,6 +477,10 @@ def _graphs(g: dict, n: int, horizon: float, save_every: float):
         if "dwell" not in sw:
             raise ScenarioError("graph.switching.dwell is missing: the minimum time (s) between switches")
         dwell = _positive(sw["dwell"], "graph.switching.dwell", strict=True)
+        if dwell >= horizon:
+            raise ScenarioError(f"graph.switching.dwell = {dwell:g} s is not shorter than the horizon ({horizon:g} s): "
+                                "no switch would happen; give a dwell below the horizon, or one graph without "
+                                "graph.switching")
         order, times = _random_switching(len(graphs), dwell, sw.get("seed", 0), horizon, save_every)
     a = np.stack([graphs[k][0] for k in order])
     b = np.stack([graphs[k][1] for k in order])
@@ -443,7 +495,7 @@ def _random_switching(k: int, dwell: float, seed: int, horizon: float, save_ever
     rng = np.random.default_rng(seed)
     order, times, m, n_int = [int(rng.integers(k))], [], 0, round(horizon / save_every)
     while True:
-        m += math.ceil(rng.uniform(dwell, 2 * dwell) / save_every - 1e-9)
+        m += max(1, math.ceil(rng.uniform(dwell, 2 * dwell) / save_every - 1e-9))  # at least one save interval
         if m >= n_int:
             return order, times
         order.append((order[-1] + 1 + int(rng.integers(k - 1))) % k)

@@ -142,7 +142,7 @@ def test_waypoints_pass_through_with_continuous_fourth_derivative(name):
      r"leader.omega must be numbers of shape \(2,\)"),
     ({"kind": "waypoints", "points": [[0, 0, 0]], "period": 5.0}, 3, r"leader.points has 1 waypoint.*at least 2"),
     ({"kind": "waypoints", "points": [[0, 0], [1, 0], [0, 1]], "times": [0, 1, 2]}, 2,
-     r"leader.times must be numbers of shape \(4,\)"),
+     r"leader.times must hold 4 increasing times \(s\), one per point plus one for the return to the first point \(closed = true\); got 3"),
     ({"kind": "waypoints", "points": [[0, 0], [1, 0]], "times": [0, 2, 1]}, 2, r"strictly increasing"),
     ({"kind": "waypoints", "points": [[0, 0], [1, 0]], "times": [0, 2], "closed": False}, 2,
      r"leader.times spans \[0, 2\] s.*horizon \[0, 3\]"),
@@ -157,5 +157,13 @@ def test_scenario_leader_kinds_and_errors():
     (no leftover keys), and a bad one is a ScenarioError naming the key."""
     sc = mrmjax.load_scenario("sim2", overrides={"leader": _LEADERS["waypoints_open"] | {"times": [0.0, 10.0, 20.0]}})
     assert isinstance(sc.params.leader, mrmjax.Waypoints) and not sc.params.leader.closed
-    with pytest.raises(mrmjax.ScenarioError, match=r"leader.normal applies to a 3-D task.*2-D task"):
+    with pytest.raises(mrmjax.ScenarioError, match=r"leader.normal applies to a 3-D task; this task is 2-D"):
         mrmjax.load_scenario("sim2", overrides={"leader": {"normal": [0, 0, 1]}})
+    # The task's dimension is named where the error is about a point's, and only there.
+    with pytest.raises(mrmjax.ScenarioError, match=r"leader.center must be numbers of shape \(2,\), got shape \(3,\) "
+                       r"\(a 2-D task\)$"):
+        mrmjax.load_scenario("sim2", overrides={"leader": {"center": [1.0, 1.0, 0.0]}})
+    with pytest.raises(mrmjax.ScenarioError, match=r"leader.times must hold 4 increasing times .* got 3$") as err:
+        mrmjax.load_scenario("sim2", overrides={"leader": {"kind": "waypoints", "points": [[1, 1], [1.5, 1], [1, 1.5]],
+                                                           "times": [0.0, 1.0, 2.0]}})
+    assert "-D task" not in str(err.value)

@@ -388,7 +388,7 @@ def _check_serial(cfg: dict, raw: dict):
     try:
         leader = leader_from_config(cfg["leader"], robot.n_x, horizon=cfg["horizon"])
     except LeaderError as err:
-        raise SweepError(f"{err} (a {robot.n_x}-D task)") from None
+        raise SweepError(f"{err} (a {robot.n_x}-D task)" if err.dimension else str(err)) from None
     ini = cfg["initial"]
     _require("q" in ini, f"initial.q is missing: the posture ({robot.n_q} joint angles) the agents start around")
     _require(len(ini["q"]) == robot.n_q and all(map(_is_num, ini["q"])),
