@@ -1,5 +1,9 @@
 """The ``mrmjax`` command line: ``reproduce``, ``simulate``, ``animate``,
-``check``, ``sweep``, ``report``, ``tune``."""
+``check``, ``sweep``, ``report``, ``tune``.
+
+Every command fails alike (:mod:`mrmjax._exit`): one line on stderr starting
+with ``mrmjax:``, exit status 2 for bad input, 1 for a failed run, the
+traceback only with ``mrmjax --debug COMMAND ...``."""
 
 from __future__ import annotations
 
@@ -32,13 +36,14 @@ def simulate_scenario(sc) -> tuple[dict, object, float]:
     return {"t": np.asarray(sol.ts)} | {k: np.asarray(v) for k, v in sol.ys.items()}, sol.health, wall
 
 
-def _load(source, dtype_name: str = "float64", horizon: float | None = None):
+def _load(source, dtype_name: str = "float64", horizon: float | None = None, memory_budget=None):
     import jax.numpy as jnp
 
     import mrmjax
 
     dtype = {"float64": jnp.float64, "float32": jnp.float32}[dtype_name]
-    return mrmjax.load_scenario(source, dtype=dtype, overrides={"horizon": horizon} if horizon else None)
+    return mrmjax.load_scenario(source, dtype=dtype, overrides={"horizon": horizon} if horizon else None,
+                                memory_budget=memory_budget)
 
 
 def _config_json(sc) -> dict:
@@ -51,13 +56,15 @@ def _config_json(sc) -> dict:
 
 
 def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", horizon: float | None = None,
-                 figures: bool = True, quiet: bool = False, fps: float | None = None) -> tuple[str, dict]:
+                 figures: bool = True, quiet: bool = False, fps: float | None = None,
+                 memory_budget=None) -> tuple[str, dict]:
     """Simulate one scenario; write ``NAME.npz``, ``NAME.scenario.json``, its
-    figures (and ``NAME.gif`` at ``fps`` frames/s if given); return ``(NAME, metrics)``."""
+    figures (and ``NAME.gif`` at ``fps`` frames/s if given); return ``(NAME, metrics)``.
+    ``memory_budget``: as :func:`mrmjax.load_scenario`'s."""
     from mrmjax import _plots
     from mrmjax.quantity import scenario_metrics
 
-    sc = _load(source, dtype_name, horizon)
+    sc = _load(source, dtype_name, horizon, memory_budget)
     data, h, wall = simulate_scenario(sc)
     np.savez_compressed(out / f"{sc.name}.npz", **data, health_min_w=np.asarray(h.min_w),
                         health_damping_active=np.asarray(h.damping_active), health_nonfinite=np.asarray(h.nonfinite),
@@ -101,8 +108,8 @@ def cmd_reproduce(args) -> int:
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = dict(run_scenario(name, out, dtype_name=args.dtype, fps=args.fps if name in ANIMATED else None)
-                   for name in mrmjax.BUILTIN)
+    metrics = dict(run_scenario(name, out, dtype_name=args.dtype, fps=args.fps if name in ANIMATED else None,
+                                memory_budget=args.memory_budget) for name in mrmjax.BUILTIN)
     write_metrics(out, metrics)
     print(f"wrote {out}/metrics.json, index.html, {len(mrmjax.BUILTIN)} .npz files, "
           f"{sum(len(m.get('figures', [])) for m in metrics.values())} figures and "
@@ -113,7 +120,8 @@ def cmd_reproduce(args) -> int:
 def cmd_simulate(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name, m = run_scenario(args.scenario, out, dtype_name=args.dtype, horizon=args.horizon, figures=not args.no_figures)
+    name, m = run_scenario(args.scenario, out, dtype_name=args.dtype, horizon=args.horizon, figures=not args.no_figures,
+                           memory_budget=args.memory_budget)
     write_metrics(out, {name: m})
     return 0
 
@@ -143,27 +151,23 @@ def load_run(run_dir, name: str | None = None):
 def cmd_animate(args) -> int:
     from mrmjax._animate import AnimationError, animate_run, check_output
 
-    try:
-        out = check_output(args.out)
-        if args.fps <= 0:
-            raise AnimationError(f"--fps {args.fps}: frames per second must be > 0")
-        if pathlib.Path(args.source).is_dir():
-            if args.horizon is not None:
-                raise AnimationError("--horizon applies to a scenario, not to a run folder (it is already simulated)")
-            sc, data = load_run(args.source, args.name)
-        else:
-            sc = _load(args.source, horizon=args.horizon)
-            data, _, wall = simulate_scenario(sc)
-            print(f"simulated {sc.name} ({sc.horizon:g} s) in {wall:.1f} s (compile included)")
-        r = animate_run(sc, data, out, fps=args.fps, dpi=args.dpi)
-    except AnimationError as err:
-        print(f"mrmjax animate: {err}", file=sys.stderr)
-        return 2
+    out = check_output(args.out)
+    if args.fps <= 0:
+        raise AnimationError(f"--fps {args.fps}: frames per second must be > 0")
+    if pathlib.Path(args.source).is_dir():
+        if args.horizon is not None:
+            raise AnimationError("--horizon applies to a scenario, not to a run folder (it is already simulated)")
+        sc, data = load_run(args.source, args.name)
+    else:
+        sc = _load(args.source, horizon=args.horizon, memory_budget=args.memory_budget)
+        data, _, wall = simulate_scenario(sc)
+        print(f"simulated {sc.name} ({sc.horizon:g} s) in {wall:.1f} s (compile included)")
+    r = animate_run(sc, data, out, fps=args.fps, dpi=args.dpi)
     print(f"wrote {r['file']}: {r['frames']} frames at {args.fps:g}/s, rendered in {r['seconds']:.1f} s")
     return 0
 
 
-def check_report(source) -> tuple[list[str], bool]:
+def check_report(source, memory_budget=None) -> tuple[list[str], bool]:
     """Lemma 2 and Lemma 3's conditions with their numbers, for each graph the
     scenario uses; ``(lines, all_ok)``. A directed graph is outside the
     paper's theory: its lines say so and report ``min Re λ(H)``, and it is
@@ -172,7 +176,7 @@ def check_report(source) -> tuple[list[str], bool]:
     from mrmjax._graph import is_symmetric, min_real_eig_h, unreached
 
     # Load even an indefinite H, so that Lemma 2's failure is reported with its number.
-    sc = mrmjax.load_scenario(source, overrides={"graph": {"allow_indefinite_h": True}})
+    sc = mrmjax.load_scenario(source, overrides={"graph": {"allow_indefinite_h": True}}, memory_budget=memory_budget)
     p, g = sc.params, sc.params.gains
     k1, k2, k3 = float(g.k1), float(g.k2), float(g.k3)
     c1, c2 = mrmjax.observer_bounds(p.leader, k1, sc.horizon)
@@ -248,12 +252,12 @@ def _distinct_graphs(graph) -> list[tuple[np.ndarray, np.ndarray, float]]:
 
 
 def cmd_check(args) -> int:
-    lines, ok = check_report(args.scenario)
+    lines, ok = check_report(args.scenario, args.memory_budget)
     print("\n".join(lines))
     return 0 if ok else 1
 
 
-def _delegate(module: str, func: str, argv: list[str]) -> int:
+def _delegate(module: str, func: str, argv: list[str], debug: bool) -> int:
     import importlib
 
     try:
@@ -261,21 +265,42 @@ def _delegate(module: str, func: str, argv: list[str]) -> int:
     except ImportError as err:
         print(f"mrmjax: {module} is not available in this build ({err})", file=sys.stderr)
         return 2
-    return getattr(mod, func)(argv) or 0
+    return getattr(mod, func)(argv, debug=debug) or 0
+
+
+def add_budget_flag(parser) -> None:
+    """``--memory-budget SIZE`` (:func:`mrmjax._budget.memory_budget`)."""
+    parser.add_argument("--memory-budget", default=None, metavar="SIZE",
+                        help="refuse a run estimated to hold more, before compiling: bytes or a size such as 2GiB, "
+                             "500MB (default: $MRMJAX_MEMORY_BUDGET, else half the available memory)")
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    """``mrmjax [--debug] COMMAND ...``: the command's exit status (:mod:`mrmjax._exit`)."""
+    from mrmjax._exit import ArgumentParser, run
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = False
+    while argv and argv[0] == "--debug":
+        debug = True
+        argv.pop(0)
     if argv and argv[0] in ("sweep", "report"):
-        return _delegate("mrmjax.sweep", f"{argv[0]}_main", argv[1:])
+        return _delegate("mrmjax.sweep", f"{argv[0]}_main", argv[1:], debug)
     if argv and argv[0] == "tune":
-        return _delegate("mrmjax.tune", "tune_main", argv[1:])
-    ap = argparse.ArgumentParser(prog="mrmjax", description=__doc__)
+        return _delegate("mrmjax.tune", "tune_main", argv[1:], debug)
+    command = argv[0] if argv and not argv[0].startswith("-") else ""
+    return run(command, lambda: _main(argv, ArgumentParser), debug=debug)
+
+
+def _main(argv: list[str], parser_class) -> int:
+    ap = parser_class(prog="mrmjax", description=__doc__)
+    ap.add_argument("--debug", action="store_true", help="on an error, print the traceback (give it before COMMAND)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("reproduce", help="run the paper's four scenarios and write figures, metrics.json, .npz")
     r.add_argument("--out", default="out/reproduce")
     r.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     r.add_argument("--fps", type=float, default=25.0, help=f"frames per second of {', '.join(ANIMATED)}.gif")
+    add_budget_flag(r)
     r.set_defaults(fn=cmd_reproduce)
     s = sub.add_parser("simulate", help="simulate one scenario (embedded name or TOML file)")
     s.add_argument("scenario")
@@ -283,6 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--dtype", choices=("float64", "float32"), default="float64")
     s.add_argument("--horizon", type=float, default=None, help="override the scenario's horizon [s]")
     s.add_argument("--no-figures", action="store_true")
+    add_budget_flag(s)
     s.set_defaults(fn=cmd_simulate)
     a = sub.add_parser("animate", help="animate the team (arms, leader's path, trails) as a GIF or MP4")
     a.add_argument("source", metavar="RUN_DIR_OR_SCENARIO",
@@ -292,23 +318,19 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--horizon", type=float, default=None, help="override a scenario's horizon [s]")
     a.add_argument("--fps", type=float, default=25.0)
     a.add_argument("--dpi", type=int, default=80, help="resolution (the figure is 5.2 in square)")
+    add_budget_flag(a)
     a.set_defaults(fn=cmd_animate)
     c = sub.add_parser("check", help="Lemma 2 and Lemma 3's conditions for a scenario")
     c.add_argument("scenario")
+    add_budget_flag(c)
     c.set_defaults(fn=cmd_check)
     sub.add_parser("sweep", help="Monte Carlo sweep: mrmjax sweep SWEEP.toml --out DIR [--resume] [--cpu-devices N] "
-                   "[--coordinator HOST:PORT --num-processes N --process-id I]")
+                   "[--memory-budget SIZE] [--coordinator HOST:PORT --num-processes N --process-id I]")
     sub.add_parser("report", help="plots and summary of a sweep: mrmjax report DIR")
-    sub.add_parser("tune", help="gain tuning with optax: mrmjax tune TUNE.toml --out DIR [--resume]")
+    sub.add_parser("tune", help="gain tuning with optax: mrmjax tune TUNE.toml --out DIR [--resume] "
+                   "[--memory-budget SIZE]")
     args = ap.parse_args(argv)
-    from mrmjax._graph import GraphError
-    from mrmjax._scenario import ScenarioError
-
-    try:
-        return args.fn(args)
-    except (ScenarioError, GraphError) as err:
-        print(f"mrmjax: {err}", file=sys.stderr)
-        return 2
+    return args.fn(args)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ fixed draws), the held-out set with draws of its own seed.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import copy
 import dataclasses
@@ -47,6 +46,7 @@ import numpy as np
 import optax
 
 import mrmjax
+from mrmjax._budget import BudgetError
 from mrmjax._config import INT, LIST, NUM, STR, check_keys, is_number, merge as _merge
 from mrmjax._graph import is_symmetric
 from mrmjax._integrate import RK4
@@ -124,8 +124,10 @@ def _check(cfg: dict, schema: dict, prefix: str = "") -> None:
             raise TuneError(f"{prefix + k!r} = {v} must be ≥ 0")
 
 
-def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
-    """Read and validate a tuning file (eagerly, before anything compiles)."""
+def load_config(source: str | pathlib.Path | dict, *, memory_budget=None) -> TuneConfig:
+    """Read and validate a tuning file (eagerly, before anything compiles);
+    :class:`TuneBudgetError` when :func:`memory_estimate` is above
+    ``memory_budget`` (as :func:`mrmjax.load_scenario`'s)."""
     if isinstance(source, dict):
         raw, where = copy.deepcopy(source), "<dict>"
     else:
@@ -154,7 +156,8 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
         cand = pathlib.Path(source).parent / scen
         scen = str(cand) if cand.exists() else scen
     try:
-        base = mrmjax.load_scenario(scen, overrides={"observer": {"sign_eps": float(cfg["sign_eps"])}})
+        base = mrmjax.load_scenario(scen, overrides={"observer": {"sign_eps": float(cfg["sign_eps"])}},
+                                    memory_budget=math.inf)  # its own horizon is not run: memory_estimate below
     except ScenarioError as err:
         raise TuneError(f"scenario: {err}") from None
     if base.params.controller == "observer":
@@ -201,11 +204,68 @@ def load_config(source: str | pathlib.Path | dict) -> TuneConfig:
     sched = tuple((float(t), float(h)) for t, h in cfg["integrator"]["schedule"])
     integ = RK4(dt=float(cfg["integrator"]["dt"]), schedule=sched, checkpoint=True,
                 memory_budget=float(cfg["integrator"]["memory_budget"]))
-    return TuneConfig(base=base, source=str(scen), tune=tuple(raw["tune"]), horizon=float(cfg["horizon"]),
-                      save_every=float(cfg["save_every"]),
-                      sign_eps=float(cfg["sign_eps"]), integrator=integ, objective=cfg["objective"],
-                      distribution=cfg["distribution"], optimizer=cfg["optimizer"], validation=val,
-                      evaluation=cfg["evaluation"])
+    out = TuneConfig(base=base, source=str(scen), tune=tuple(raw["tune"]), horizon=float(cfg["horizon"]),
+                     save_every=float(cfg["save_every"]),
+                     sign_eps=float(cfg["sign_eps"]), integrator=integ, objective=cfg["objective"],
+                     distribution=cfg["distribution"], optimizer=cfg["optimizer"], validation=val,
+                     evaluation=cfg["evaluation"])
+    from mrmjax import _budget
+
+    _budget.check(memory_estimate(out), _budget.memory_budget(memory_budget), TuneBudgetError)
+    return out
+
+
+class TuneBudgetError(TuneError, BudgetError):
+    """A tuning run whose estimated memory (:func:`memory_estimate`) is above the budget."""
+
+
+#: A reverse-mode RK4 step's residuals over its input state (measured from
+#: :func:`mrmjax._rollout.checkpoint_schedule`: 21× for sim2's (29), 34× for (43)).
+RESIDUAL_FACTOR = 40
+
+
+def memory_estimate(cfg: TuneConfig):
+    """The :class:`~mrmjax._budget.Estimate` of a tuning run (shapes only):
+    a training batch's saved records (2 numbers a save, kept with their
+    cotangents: × 3 in reverse mode), its backward pass (the checkpoint plan
+    that ``[integrator] memory_budget`` picks, :mod:`mrmjax._checkpoint`, with
+    a step's residuals :data:`RESIDUAL_FACTOR` × its state; a sampled
+    controller's scan keeps every sample's), the validation and evaluation
+    batches' records and states."""
+    from mrmjax import _budget as B
+    from mrmjax._checkpoint import peak_bytes, plan_segments
+    from mrmjax._integrate import segments
+
+    p = cfg.base.params
+    rob, n, item = p.robot, p.n_agents, jnp.dtype(p.a_k.dtype).itemsize
+    state = B.state_numbers(n, rob.n_x, rob.n_q, rob.n_d, rob.n_k) * item
+    batch, reverse = int(cfg.optimizer["batch"]), cfg.optimizer["gradient"] == "reverse"
+    saves = lambda h: round(float(h) / cfg.save_every) + 1
+    rec = 2 * item
+    per_save = batch * rec * (3 if reverse else 1)
+    parts = [(f"training records {batch} × {saves(cfg.horizon):.4g} saves", float(saves(cfg.horizon)) * per_save, "")]
+    smp = p.sampling
+    if reverse and smp is None:
+        segs = [(m, k) for m, k, _ in segments(cfg.integrator, cfg.horizon, cfg.save_every)]
+        s_b, r_b = batch * state, batch * state * RESIDUAL_FACTOR
+        plans = plan_segments(segs, s_b, r_b, cfg.integrator.memory_budget * 2**20)
+        parts.append(("backward pass (checkpointed)", float(peak_bytes(segs, plans, s_b, r_b)),
+                      "shorten the horizon, a smaller optimizer.batch, or a larger integrator.dt"))
+    elif reverse:
+        samples = round(cfg.horizon / smp.period)
+        ring = B.ring_numbers(smp.buffer, n, rob.n_x, p.controller) * item
+        parts.append((f"backward pass ({samples:.3g} samples kept)",
+                      float(samples) * batch * (state * RESIDUAL_FACTOR + ring),
+                      "shorten the horizon, a smaller optimizer.batch, a shorter implementation.delay, or "
+                      "optimizer.gradient = \"central\""))
+    for key, count, horizon in (("validation", cfg.validation["n"], cfg.validation.get("horizon", cfg.horizon)),
+                                ("evaluation", cfg.evaluation["n"], cfg.evaluation["horizon"])):
+        parts.append((f"{key} records {count} × {saves(horizon):.4g} saves",
+                      float(count) * (saves(horizon) * rec * B.OUTPUT_COPIES + state * B.CARRY_COPIES),
+                      f"fewer {key}.n or a shorter {key}.horizon"))
+    parts[0] = (parts[0][0], parts[0][1], B.save_fix(cfg.horizon, cfg.save_every, per_save,
+                                                     sum(q[1] for q in parts[1:]), None) + ", or a smaller optimizer.batch")
+    return B.Estimate(f"tuning (batch {batch}, horizon {cfg.horizon:g} s, save_every {cfg.save_every:g} s)", tuple(parts))
 
 
 def _check_late_window(cfg: dict) -> None:
@@ -724,17 +784,26 @@ def _plots(out: pathlib.Path, history: list, paper: dict, tuned: dict, validatio
     return ["loss.png", "before_after.png"]
 
 
-def tune_main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="mrmjax tune")
+def tune_main(argv: list[str], *, debug: bool = False) -> int:
+    """``mrmjax tune TUNE.toml --out DIR [--resume] [--memory-budget SIZE]``;
+    its exit status, a failure reported as one line (:mod:`mrmjax._exit`)."""
+    from mrmjax._exit import run as run_command
+
+    return run_command("tune", lambda: _tune_main(argv), debug=debug)
+
+
+def _tune_main(argv: list[str]) -> int:
+    from mrmjax._exit import ArgumentParser
+
+    ap = ArgumentParser(prog="mrmjax tune")
     ap.add_argument("config")
     ap.add_argument("--out", required=True)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--memory-budget", default=None, metavar="SIZE",
+                    help="refuse a tuning run estimated to hold more, before compiling: bytes or a size such as "
+                         "2GiB (default: $MRMJAX_MEMORY_BUDGET, else half the available memory)")
     args = ap.parse_args(argv)
-    try:
-        cfg = load_config(args.config)
-    except TuneError as err:
-        print(f"mrmjax tune: {err}", file=sys.stderr)
-        return 2
+    cfg = load_config(args.config, memory_budget=args.memory_budget)
     run(cfg, pathlib.Path(args.out), resume=args.resume)
     return 0
 

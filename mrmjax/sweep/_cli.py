@@ -8,14 +8,13 @@ anything compiles. matplotlib is imported only by ``report``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import pathlib
-import sys
 
 import numpy as np
 
+from mrmjax._exit import ArgumentParser, run
 from mrmjax.sweep import _store
 from mrmjax.sweep._config import SweepError, parse_sweep
 from mrmjax.sweep._stats import healthy, summary
@@ -56,16 +55,21 @@ def _distributed_args(args) -> dict | None:
     return kw
 
 
-def sweep_main(argv: list[str]) -> int:
+def sweep_main(argv: list[str], *, debug: bool = False) -> int:
     """``mrmjax sweep SWEEP.toml --out DIR [--resume] [--quiet] [--cpu-devices N]
-    [--distributed] [--coordinator HOST:PORT] [--num-processes N] [--process-id I]``.
+    [--memory-budget SIZE] [--distributed] [--coordinator HOST:PORT] [--num-processes N] [--process-id I]``;
+    its exit status, a failure reported as one line (:mod:`mrmjax._exit`; ``debug``: with the traceback).
 
     With any of the last four (or ``MRMJAX_COORDINATOR``,
     ``MRMJAX_NUM_PROCESSES``, ``MRMJAX_PROCESS_ID``, ``MRMJAX_DISTRIBUTED=1``,
     or ``distributed = true`` in the file), ``jax.distributed.initialize`` is
     called first and the batch is sharded over every process's devices;
     process 0 reads and writes ``--out``, which the others never touch."""
-    ap = argparse.ArgumentParser(prog="mrmjax sweep", description="Run a Monte Carlo sweep of scenarios.")
+    return run("sweep", lambda: _sweep(argv), debug=debug)
+
+
+def _sweep(argv: list[str]) -> int:
+    ap = ArgumentParser(prog="mrmjax sweep", description="Run a Monte Carlo sweep of scenarios.")
     ap.add_argument("sweep", help="the sweep file (TOML)")
     ap.add_argument("--out", required=True, help="result directory (chunks, manifest.json, summary.json)")
     ap.add_argument("--resume", action="store_true", help="continue from the last complete chunk in --out")
@@ -79,34 +83,32 @@ def sweep_main(argv: list[str]) -> int:
     for flag, env, metavar, text in DISTRIBUTED_FLAGS:
         ap.add_argument(flag, default=None, metavar=metavar, type=int if metavar in ("N", "I") else str,
                         help=f"{text} (default: ${env})")
+    ap.add_argument("--memory-budget", default=None, metavar="SIZE",
+                    help="refuse a sweep estimated to hold more, before compiling: bytes or a size such as 2GiB "
+                         "(default: $MRMJAX_MEMORY_BUDGET, else half the available memory)")
     args = ap.parse_args(argv)
     if args.cpu_devices is not None and args.cpu_devices < 1:
-        print(f"mrmjax sweep: error: --cpu-devices must be >= 1, got {args.cpu_devices}", file=sys.stderr)
-        return 2
-    try:
-        dist = _distributed_args(args)
-        if args.cpu_devices is not None:
-            import jax
-            try:
-                jax.config.update("jax_num_cpu_devices", args.cpu_devices)  # before any device is touched
-            except RuntimeError as err:  # the backend was initialised by the caller (sweep_main from Python)
-                raise SweepError(f"--cpu-devices {args.cpu_devices}: {err}; pass it before JAX touches a device "
-                                 "(from the command line, or jax.config.update('jax_num_cpu_devices', N) first)") from None
-        spec = parse_sweep(args.sweep)
-        if dist is None and spec["distributed"]:
-            dist = {"coordinator_address": None, "num_processes": None, "process_id": None}
-        if dist is not None:
-            import jax
-            try:
-                jax.distributed.initialize(**dist)  # before any device is touched
-            except (RuntimeError, ValueError) as err:
-                raise SweepError(f"jax.distributed.initialize({', '.join(f'{k}={v!r}' for k, v in dist.items())}): "
-                                 f"{err}") from None
-        from mrmjax.sweep._run import run_sweep
-        body = run_sweep(spec, args.out, resume=args.resume, progress=not args.quiet)
-    except SweepError as err:
-        print(f"mrmjax sweep: error: {err}", file=sys.stderr)
-        return 2
+        raise SweepError(f"--cpu-devices must be >= 1, got {args.cpu_devices}")
+    dist = _distributed_args(args)
+    if args.cpu_devices is not None:
+        import jax
+        try:
+            jax.config.update("jax_num_cpu_devices", args.cpu_devices)  # before any device is touched
+        except RuntimeError as err:  # the backend was initialised by the caller (sweep_main from Python)
+            raise SweepError(f"--cpu-devices {args.cpu_devices}: {err}; pass it before JAX touches a device "
+                             "(from the command line, or jax.config.update('jax_num_cpu_devices', N) first)") from None
+    spec = parse_sweep(args.sweep, memory_budget=args.memory_budget, devices=args.cpu_devices or 1)
+    if dist is None and spec["distributed"]:
+        dist = {"coordinator_address": None, "num_processes": None, "process_id": None}
+    if dist is not None:
+        import jax
+        try:
+            jax.distributed.initialize(**dist)  # before any device is touched
+        except (RuntimeError, ValueError) as err:
+            raise SweepError(f"jax.distributed.initialize({', '.join(f'{k}={v!r}' for k, v in dist.items())}): "
+                             f"{err}") from None
+    from mrmjax.sweep._run import run_sweep
+    body = run_sweep(spec, args.out, resume=args.resume, progress=not args.quiet)
     if "n_complete" not in body:  # not process 0 of a multi-host run
         return 0
     write_index(pathlib.Path(args.out))
@@ -244,22 +246,23 @@ def plots(cols: dict, out: pathlib.Path, threshold: float, families: list[str]) 
     return written
 
 
-def report_main(argv: list[str]) -> int:
+def report_main(argv: list[str], *, debug: bool = False) -> int:
     """``mrmjax report DIR [--no-plots]``: DIR/summary.json, DIR/summary.md
-    (also printed), DIR/plots/*.png and DIR/index.html from the complete chunks in DIR."""
-    ap = argparse.ArgumentParser(prog="mrmjax report", description="Summarise and plot a sweep directory.")
+    (also printed), DIR/plots/*.png and DIR/index.html from the complete chunks in DIR;
+    its exit status, a failure reported as one line (:mod:`mrmjax._exit`)."""
+    return run("report", lambda: _report(argv), debug=debug)
+
+
+def _report(argv: list[str]) -> int:
+    ap = ArgumentParser(prog="mrmjax report", description="Summarise and plot a sweep directory.")
     ap.add_argument("dir", help="a directory written by `mrmjax sweep`")
     ap.add_argument("--no-plots", action="store_true", help="write the summary only")
     args = ap.parse_args(argv)
     out = pathlib.Path(args.dir)
-    try:
-        manifest = _store.read_manifest(out)
-        if manifest is None:
-            raise SweepError(f"{out} holds no sweep ({_store.MANIFEST} is missing)")
-        cols = _store.load_columns(out)
-    except SweepError as err:
-        print(f"mrmjax report: error: {err}", file=sys.stderr)
-        return 2
+    manifest = _store.read_manifest(out)
+    if manifest is None:
+        raise SweepError(f"{out} holds no sweep ({_store.MANIFEST} is missing)")
+    cols = _store.load_columns(out)
     body = summary(cols, manifest["n_scenarios"])
     old = out / "summary.json"
     if old.is_file():

@@ -21,6 +21,7 @@ from typing import Any
 
 from mrmjax._config import ANY as _ANY, BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGE as _RANGE, STR as _STR
 from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge
+from mrmjax._budget import BudgetError
 from mrmjax._system import CONTROLLERS, GAIN_NAMES
 
 FAMILIES = ("random", "geometric", "ring", "path", "star", "complete")
@@ -159,12 +160,16 @@ def read_sweep(source: str | pathlib.Path | dict) -> dict:
     return cfg
 
 
-def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
+def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, devices: int = 1) -> SweepSpec:
     """Validate a sweep file (path or dict) and return its :class:`SweepSpec`.
 
     Raises :class:`SweepError` for an unknown key, a wrong type, a negative
     gain, a team of fewer than 2 agents, an empty leader-access set, and every
-    other entry the runner could not honour.
+    other entry the runner could not honour; :class:`SweepBudgetError` (a
+    :class:`SweepError` and a :class:`~mrmjax._budget.BudgetError`) when a
+    chunk's estimated memory, ``device_batch`` scenarios on each of ``devices``
+    sharing this host's memory, is above ``memory_budget`` (as
+    :func:`mrmjax.load_scenario`'s; :func:`memory_estimate`).
     """
     raw = read_sweep(source)
     _require("n_scenarios" in raw, "n_scenarios is missing: how many scenarios to draw")
@@ -283,6 +288,8 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
         from mrmjax.sweep._implementation import parse as _parse_implementation
         impl = _parse_implementation(cfg, raw)
 
+    _check_memory(cfg, sizes, robot, impl, memory_budget, devices)
+
     # A key added after sweeps were run counts in the digest only when set
     # off its default, so those sweeps still resume.
     hashed = copy.deepcopy(cfg)
@@ -293,6 +300,85 @@ def parse_sweep(source: str | pathlib.Path | dict) -> SweepSpec:
     return SweepSpec(config=cfg, sizes=tuple(sizes), per_size=cfg["n_scenarios"] // len(sizes), gains=gains,
                      digest=hashlib.sha256(canon.encode()).hexdigest(), robot=robot, leader=leader,
                      implementation=impl)
+
+
+class SweepBudgetError(SweepError, BudgetError):
+    """A sweep whose estimated memory (:func:`memory_estimate`) is above the
+    budget, or whose counts are beyond what a run holds."""
+
+
+def memory_estimate(cfg: dict, sizes, robot, impl, devices: int = 1):
+    """The :class:`~mrmjax._budget.Estimate` of a sweep's largest team: the
+    batch in flight (``device_batch`` per device) times one scenario's saved
+    tracking records (3 N numbers a save, :func:`mrmjax.sweep.tracking_save`),
+    state, graph sequence and delay ring buffers; a saved trajectory
+    (``trajectories.indices``, one at a time, full records before decimation);
+    the step or tick index."""
+    from mrmjax import _budget as B
+
+    n = max(sizes)
+    n_x, n_q, n_d, n_k = (2, 2, 3, 2) if robot is None else (robot.n_x, robot.n_q, robot.n_d, robot.n_k)
+    batch = cfg["device_batch"] * max(1, devices)
+    horizon, save_every = float(cfg["horizon"]), float(cfg["save_every"])
+    saves = round(horizon / save_every) + 1
+    per_save = batch * 3 * n * 8 * B.OUTPUT_COPIES
+    parts = [(f"tracking records {batch} scenarios × {saves:.4g} saves × {3 * n * 8} B × {B.OUTPUT_COPIES}",
+              float(saves) * per_save, ""),
+             (f"states of {batch} scenarios", batch * B.state_numbers(n, n_x, n_q, n_d, n_k) * 8 * B.CARRY_COPIES,
+              "a smaller device_batch")]
+    chunks = math.ceil(cfg["n_scenarios"] / cfg["chunk_size"])
+    parts.append((f"chunk plan ({chunks:.3g} chunks)", float(chunks) * _CHUNK_ENTRY_BYTES,
+                  "fewer n_scenarios or a larger chunk_size"))
+    if cfg["trajectories"]["indices"]:
+        rec = B.record_numbers(n, n_x, n_q, n_d, n_k, False) * 8
+        parts.append((f"a saved trajectory {saves:.4g} saves × {B.format_bytes(rec)}", float(saves) * rec * 2,
+                      "raise save_every, shorten the horizon, or list no trajectories.indices"))
+    seq = cfg["graph"].get("sequence")
+    if seq:
+        parts.append((f"graph sequences of {seq['graphs']} graphs", float(batch) * seq["graphs"] * (n * n + n + 1) * 8,
+                      "fewer graph.sequence.graphs or a smaller device_batch"))
+    if impl is not None:
+        buffer = impl["dists"]["delay"].high + 1 if "delay" in impl["dists"] else 1
+        ring = B.ring_numbers(buffer, n, n_x, cfg["controller"]) * 8 * B.CARRY_COPIES
+        parts.append((f"delay ring buffers ({buffer} samples) of {batch} scenarios", float(batch) * ring,
+                      "a shorter implementation.delay or a smaller device_batch"))
+        ticks = horizon / impl["plant_step"]
+        parts.append((f"tick index ({ticks:.3g} plant steps)", ticks * 4, "raise implementation.plant_step"))
+    else:
+        dt = min([cfg["integrator"]["dt"]] + [h for _, h in cfg["integrator"]["schedule"]])
+        per = max(1, math.ceil(save_every / dt - 1e-9))
+        parts.append((f"RK4 step index ({per:.3g} steps per save)", float(per) * 8, "raise integrator.dt"))
+    parts[0] = (parts[0][0], parts[0][1], B.save_fix(horizon, save_every, per_save, sum(p[1] for p in parts[1:]),
+                                                     None) + ", or a smaller device_batch")
+    return B.Estimate(f"sweep (N = {n}, device_batch {cfg['device_batch']} × {max(1, devices)} devices)", tuple(parts))
+
+
+#: What one chunk's entry costs in the plan and the manifest (Python dicts and JSON), about.
+_CHUNK_ENTRY_BYTES = 1000
+
+
+def _check_memory(cfg: dict, sizes, robot, impl, memory_budget, devices: int) -> None:
+    """Counts a run cannot hold (a delay longer than the horizon, more plant
+    ticks than an int32 counts), then :func:`memory_estimate` within the budget."""
+    from mrmjax import _budget as B
+
+    error = SweepBudgetError
+    if impl is not None:
+        ticks = float(cfg["horizon"]) / impl["plant_step"]
+        B.check_count(ticks, B.INT32_MAX - 1, f"implementation.plant_step = {impl['plant_step']:g} s: the horizon "
+                      f"({cfg['horizon']:g} s) would take {ticks:.3g} plant steps, more than the sampled rollout "
+                      "counts (2^31 − 1); raise implementation.plant_step or shorten the horizon", error)
+        most = ticks / min(impl["dists"]["control_period"].values)  # samples of the shortest period
+        for key in ("delay", "leader_delay"):
+            if key in impl["dists"] and impl["dists"][key].high > most:
+                raise SweepError(f"implementation.{key}: {impl['dists'][key].high:g} samples is longer than the "
+                                 f"horizon ({most:.6g} samples at the shortest control period), so no message would "
+                                 f"arrive before the end; give at most {math.floor(most + 1e-9)} samples")
+    seq = cfg["graph"].get("sequence")
+    if seq and seq["dwell"][0] >= cfg["horizon"]:
+        raise SweepError(f"graph.sequence.dwell = {seq['dwell']}: the shortest dwell is not shorter than the horizon "
+                         f"({cfg['horizon']:g} s), so no switch would happen; give dwells below the horizon")
+    B.check(memory_estimate(cfg, sizes, robot, impl, devices), B.memory_budget(memory_budget), error)
 
 
 def _check_planar(cfg: dict) -> None:
