@@ -538,7 +538,13 @@ def _robot_rows(r: dict, n: int, where: str):
             robot = serial_robot(r)
         except ScenarioError as err:
             raise ScenarioError(str(err) if where == "robot" else f"{where}: {err}") from None
+        if robot.n_d < 1 or robot.n_k < 1:
+            raise ScenarioError(f"{where}: the model has no identifiable parameter (n_d = {robot.n_d}, n_k = "
+                                f"{robot.n_k}): check the sizes in {where}.table (or the robot file)")
         ak_nom, ad_nom = (np.asarray(x) for x in robot.nominal_params())
+        if not (np.all(np.isfinite(ak_nom)) and np.all(np.isfinite(ad_nom))):
+            raise ScenarioError(f"{where}: the model's parameters are not finite (NaN or inf): check the sizes in "
+                                f"{where}.table (or the robot file): lengths, masses and inertias of a real arm")
         return robot, np.stack([ak_nom] * n), np.stack([ad_nom] * n)
     extra = sorted(set(r) & set(SERIAL_KEYS["dh"] + SERIAL_KEYS["urdf"]) - {"model", "gravity", "g", "base"})
     if r["model"] == "planar2" and extra:
@@ -555,8 +561,12 @@ def _robot_rows(r: dict, n: int, where: str):
         if np.any(arr <= 0):
             raise ScenarioError(f"{where}.{key} must be > 0 for every agent, got {arr.tolist()}")
         body[key] = arr
-    a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
-    a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    with np.errstate(over="ignore", invalid="ignore"):
+        a_k = np.stack([np.asarray(robot.kinematic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+        a_d = np.stack([np.asarray(robot.dynamic_params({k: v[i] for k, v in body.items()})) for i in range(n)])
+    if not (np.all(np.isfinite(a_k)) and np.all(np.isfinite(a_d))):
+        raise ScenarioError(f"{where}: l1, l2, m1, m2, lg1, lg2 give parameters that are not finite (a product "
+                            "overflows): give the lengths (m) and masses (kg) of a real arm")
     return robot, a_k, a_d
 
 
@@ -648,6 +658,7 @@ def serial_robot(r: dict) -> robots.SerialArm:
               armature=r.get("armature", False), friction=r.get("friction", False))
     if kw["parameters"] not in ("base", "full"):
         raise ScenarioError(f"robot.parameters = {kw['parameters']!r}; use 'base' (minimal set, default) or 'full'")
+    _check_serial_numbers(r)
     try:
         if model == "dh":
             if "table" not in r:
@@ -664,6 +675,42 @@ def serial_robot(r: dict) -> robots.SerialArm:
         return robots.from_urdf(r["file"], r["base_link"], r["tip_link"], **kw)
     except robots.ModelError as err:
         raise ScenarioError(f"robot: {err}") from None
+    except np.linalg.LinAlgError as err:  # numbers so large that the base-parameter analysis overflows
+        raise ScenarioError(f"robot: the model's base parameters cannot be computed ({err}): check the sizes in "
+                            "robot.table (or the robot file): lengths, masses and inertias of a real arm") from None
+
+
+#: The numeric keys of a DH row (mrmjax.robots.from_dh), and those that hold vectors.
+_DH_NUMBERS, _DH_VECTORS = ("a", "alpha", "d", "theta", "mass", "armature", "damping"), ("com", "inertia")
+
+
+def _check_serial_numbers(r: dict) -> None:
+    """The numbers of a DH table and of ``base_map`` are numbers (the robot
+    model converts them with ``float``/``np.asarray`` and would raise
+    TypeError on a list, a string or a ragged row)."""
+    num = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+    for i, row in enumerate(r.get("table", []) if r["model"] == "dh" else []):
+        if not isinstance(row, dict):
+            continue  # the model names the row
+        for key in _DH_NUMBERS:
+            if key in row and not num(row[key]):
+                raise ScenarioError(f"robot.table[{i + 1}].{key} must be a number, got {row[key]!r}")
+        vec = lambda v, k: isinstance(v, list) and len(v) == k and all(map(num, v))
+        shapes = {"com": lambda v: vec(v, 3), "inertia": lambda v: vec(v, 6) or (
+            isinstance(v, list) and len(v) == 3 and all(vec(x, 3) for x in v))}
+        for key in _DH_VECTORS:
+            if key in row and not shapes[key](row[key]):
+                raise ScenarioError(f"robot.table[{i + 1}].{key} must be numbers ({'3' if key == 'com' else '6, or 3 × 3'}), "
+                                    f"got {row[key]!r}")
+    bm = r.get("base_map")
+    if bm is None:
+        return
+    rows_ok = isinstance(bm, list) and bm and (
+        all(isinstance(row, list) and row and all(map(num, row)) for row in bm) and len({len(row) for row in bm}) == 1
+        or all(isinstance(row, dict) and all(isinstance(k, str) and num(v) for k, v in row.items()) for row in bm))
+    if not rows_ok:
+        raise ScenarioError(f"robot.base_map must be rows of K: every row the same number of numbers, or every row a "
+                            f"table of parameter name to coefficient, got {bm!r}")
 
 
 def _integrator(c: dict) -> RK4 | Adaptive:

@@ -65,6 +65,7 @@ def run_scenario(source, out: pathlib.Path, *, dtype_name: str = "float64", hori
     from mrmjax.quantity import scenario_metrics
 
     sc = _load(source, dtype_name, horizon, memory_budget)
+    out.mkdir(parents=True, exist_ok=True)  # after the checks: bad input leaves nothing behind
     data, h, wall = simulate_scenario(sc)
     np.savez_compressed(out / f"{sc.name}.npz", **data, health_min_w=np.asarray(h.min_w),
                         health_damping_active=np.asarray(h.damping_active), health_nonfinite=np.asarray(h.nonfinite),
@@ -119,7 +120,6 @@ def cmd_reproduce(args) -> int:
 
 def cmd_simulate(args) -> int:
     out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     name, m = run_scenario(args.scenario, out, dtype_name=args.dtype, horizon=args.horizon, figures=not args.no_figures,
                            memory_budget=args.memory_budget)
     write_metrics(out, {name: m})

@@ -151,6 +151,8 @@ def load_config(source: str | pathlib.Path | dict, *, memory_budget=None) -> Tun
     if unknown:
         raise TuneError(f"tune: {unknown[0]!r} is not a gain; choose from {', '.join(GAIN_NAMES)}")
     cfg = _merge(DEFAULTS, raw)
+    if not cfg["save_every"] > 0:
+        raise TuneError(f"save_every = {cfg['save_every']} must be > 0 s (the interval of the saved samples the losses sum)")
     scen = cfg["scenario"]
     if not isinstance(source, dict) and scen not in mrmjax.BUILTIN and not os.path.isabs(scen):
         cand = pathlib.Path(source).parent / scen
@@ -201,6 +203,8 @@ def load_config(source: str | pathlib.Path | dict, *, memory_budget=None) -> Tun
     if val["seed"] == cfg["evaluation"]["seed"]:
         raise TuneError(f"validation.seed = evaluation.seed = {val['seed']}: the validation set, which picks the "
                         "gains, must not be the held-out set that judges them; give another seed")
+    _check_save_grid(cfg)
+    _check_steps(cfg["integrator"])
     sched = tuple((float(t), float(h)) for t, h in cfg["integrator"]["schedule"])
     integ = RK4(dt=float(cfg["integrator"]["dt"]), schedule=sched, checkpoint=True,
                 memory_budget=float(cfg["integrator"]["memory_budget"]))
@@ -266,6 +270,30 @@ def memory_estimate(cfg: TuneConfig):
     parts[0] = (parts[0][0], parts[0][1], B.save_fix(cfg.horizon, cfg.save_every, per_save,
                                                      sum(q[1] for q in parts[1:]), None) + ", or a smaller optimizer.batch")
     return B.Estimate(f"tuning (batch {batch}, horizon {cfg.horizon:g} s, save_every {cfg.save_every:g} s)", tuple(parts))
+
+
+def _check_steps(it: dict) -> None:
+    """``[integrator]``: ``dt`` > 0 and ``schedule`` pairs ``[t_end, dt]`` of
+    positive numbers in increasing ``t_end``."""
+    if not it["dt"] > 0:
+        raise TuneError(f"integrator.dt = {it['dt']} must be > 0 s (the RK4 step)")
+    sched = it["schedule"]
+    pairs = [p for p in sched if isinstance(p, list) and len(p) == 2 and all(map(is_number, p))]
+    if len(pairs) != len(sched) or not all(t > 0 and h > 0 for t, h in pairs):
+        raise TuneError(f"integrator.schedule must be [[t_end, dt], ...] with t_end, dt > 0 s, got {sched!r}")
+    if any(b[0] <= a[0] for a, b in zip(pairs, pairs[1:])):
+        raise TuneError(f"integrator.schedule must be in strictly increasing t_end, got {sched!r}")
+
+
+def _check_save_grid(cfg: dict) -> None:
+    """Every horizon (training, evaluation, validation) a whole multiple of
+    ``save_every``: the losses are trapezoids over the saved samples."""
+    save = cfg["save_every"]
+    for key, horizon in (("horizon", cfg["horizon"]), ("evaluation.horizon", cfg["evaluation"]["horizon"]),
+                         ("validation.horizon", cfg["validation"].get("horizon", cfg["horizon"]))):
+        n = round(horizon / save)
+        if n < 1 or abs(n * save - horizon) > 1e-9 * horizon:
+            raise TuneError(f"{key} = {horizon} must be a positive whole multiple of save_every = {save}")
 
 
 def _check_late_window(cfg: dict) -> None:

@@ -104,3 +104,48 @@ def test_check_directed_graph_says_no_guarantee(tmp_path, capsys):
     mre = (np.roots([1.0, -1.0, 0.0, 0.0, -1.0]) + 1).real.min()
     assert "[n/a] graph: directed, every agent reached" in out and f"min Re λ(H) = {mre:.6g}" in out
     assert "no guarantee" in out and "Lemma 2: H" not in out
+
+
+# -- how every command fails --------------------------------------------------------------
+def _one_line(err: str, command: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"mrmjax: {command}: "), err
+    return lines[0]
+
+
+def test_bad_input_is_one_line_and_status_2(tmp_path, capsys):
+    big = tmp_path / "big.toml"
+    big.write_text('extends = "sim2"\nhorizon = 1e9\n')
+    assert cli.main(["simulate", str(big), "--out", str(tmp_path / "o")]) == 2
+    assert "memory budget" in _one_line(capsys.readouterr().err, "simulate")
+    assert cli.main(["simulate", "sim2", "--out", str(tmp_path / "o"), "--memory-budget", "1KB"]) == 2
+    assert "above the memory budget of 1000 B (--memory-budget" in _one_line(capsys.readouterr().err, "simulate")
+    assert cli.main(["check", "sim2", "--memory-budget", "lots"]) == 2
+    assert "memory budget = 'lots' is not a memory size" in _one_line(capsys.readouterr().err, "check")
+    assert cli.main(["simulate", "sim2"]) == 2  # argparse's complaint, one line too
+    assert "the following arguments are required: --out" in _one_line(capsys.readouterr().err, "simulate")
+    assert cli.main(["--debug", "tune", str(big), "--out", str(tmp_path / "t")]) == 2
+    assert "unknown key 'extends'" in capsys.readouterr().err  # with --debug, the traceback first
+    assert cli.main(["tune", str(big), "--out", str(tmp_path / "t")]) == 2
+    _one_line(capsys.readouterr().err, "tune")
+    assert cli.main(["sweep", str(big), "--out", str(tmp_path / "s"), "--memory-budget", "1GB"]) == 2
+    assert "unknown key 'extends'" in _one_line(capsys.readouterr().err, "sweep")
+    assert cli.main(["report", str(tmp_path / "nothing")]) == 2
+    assert "holds no sweep" in _one_line(capsys.readouterr().err, "report")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "s").exists()
+
+
+def test_a_failed_run_is_one_line_and_status_1_with_the_traceback_on_debug(tmp_path, capsys, monkeypatch):
+    def boom(sc):
+        raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory\nwhile running")
+
+    monkeypatch.setattr(cli, "simulate_scenario", boom)
+    argv = ["simulate", "sim2", "--out", str(tmp_path), "--horizon", "0.05"]
+    assert cli.main(argv) == 1
+    line = _one_line(capsys.readouterr().err, "simulate")
+    assert line == ("mrmjax: simulate: failed: RuntimeError: RESOURCE_EXHAUSTED: Out of memory "
+                    "(mrmjax --debug ... shows the traceback)")
+    assert cli.main(["--debug"] + argv) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback") and "in boom" in err
+    assert err.strip().splitlines()[-1] == "mrmjax: simulate: failed: RuntimeError: RESOURCE_EXHAUSTED: Out of memory"
