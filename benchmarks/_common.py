@@ -210,8 +210,7 @@ def perturbed(state, batch: int, scale: float = 0.01, seed: int = 0):
             out[1:] += scale * rng.standard_normal(out[1:].shape)
         return jnp.asarray(out, a.dtype)
 
-    return state.replace(**{k: rep(getattr(state, k), k in ("q", "qd", "vhat"))
-                            for k in ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k", "z", "W", "qd_mr")})
+    return state.replace(**{k: rep(v, k in ("q", "qd", "vhat")) for k, v in state.fields.items()})
 
 
 def library_step(params, states, h, t=0.3):
@@ -219,16 +218,14 @@ def library_step(params, states, h, t=0.3):
     it: for controller (29) on planar arms the closed-form hot path on
     ``(N, B)`` columns with its fusion barriers; otherwise ``vmap`` of
     ``mrmjax.rk4_step`` on the generic pipeline."""
-    from mrmjax import _closed_form as lib_cf
-
     dtype = states.q.dtype
     t, h = jnp.asarray(t, dtype), jnp.asarray(h, dtype)
-    if lib_cf.applies(params):
-        cols = {k: jnp.moveaxis(v, 0, -1) for k, v in lib_cf.unpack(states).items()}
-        rates = lambda y, tt: lib_cf.c29_rates(params, y, tt)
-        return (lambda y, tt: mrmjax.rk4_step(rates, y, tt, h, lib_cf.fusion_barrier)[0]), (cols, t)
+    if mrmjax.laws.implementation(params) is not None:  # the registered closed form's batch-minor columns
+        field = mrmjax.system_for(params).batched(False)
+        rates = lambda y, tt: field.rates(y, tt)
+        return (lambda y, tt: mrmjax.rk4_step(rates, y, tt, h, mrmjax.fusion_barrier)[0]), (field.to_y(states), t)
     f = lambda y, tt: mrmjax.evaluate(params, y, tt)
-    return jax.vmap(lambda y, tt: mrmjax.rk4_step(f, y, tt, h, lib_cf.fusion_barrier)[0], in_axes=(0, None)), (states, t)
+    return jax.vmap(lambda y, tt: mrmjax.rk4_step(f, y, tt, h, mrmjax.fusion_barrier)[0], in_axes=(0, None)), (states, t)
 
 
 def shard_batch(params, states, devices: int):

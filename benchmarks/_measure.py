@@ -248,7 +248,7 @@ def gradient_cost(horizon: float = 1.0, batch: int = 16, dtype=jnp.float64, dt: 
     cost alone: times, their ratio, compile times, XLA's memory figures and,
     with ``checkpoint``, the checkpoint schedule (``memory_budget`` MiB, or
     None: the three levels)."""
-    from mrmjax._rollout import checkpoint_schedule
+    from mrmjax import checkpoint_schedule
 
     params, s = warm_state(4, "c29", dtype)
     states = perturbed(s, batch)

@@ -16,6 +16,7 @@ at the row. ``python benchmarks/generic_path.py [--batch 4096]`` writes
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import pathlib
 import sys
@@ -28,7 +29,6 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import _common as C  # noqa: E402
 
 import mrmjax  # noqa: E402
-from mrmjax import _closed_form as closed_form  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
 SCENARIOS = ("sim2", "sim2:generic", "planar2_generic", "spatial3", "mixed3")
@@ -38,13 +38,9 @@ def measure(name: str, dtype, batch: int, steps: int, repeats: int) -> dict:
     """One row; ``NAME:generic`` runs ``NAME`` through the generic pipeline
     even where the closed form applies (the paper's hand-derived arm)."""
     scenario, _, forced = name.partition(":")
-    if forced:
-        applies, closed_form.applies = closed_form.applies, lambda params: False
-        try:
-            return measure(scenario, dtype, batch, steps, repeats) | dict(scenario=name)
-        finally:
-            closed_form.applies = applies
-    sc = mrmjax.load_scenario(name, dtype=dtype)
+    sc = mrmjax.load_scenario(scenario, dtype=dtype)
+    if forced:  # Params.implementation = "generic": never the registered closed form
+        sc = dataclasses.replace(sc, params=sc.params.replace(implementation="generic"))
     states = C.perturbed(sc.state0, batch)
     h = 2.5e-5  # the stiff start's step: every member stays finite from t = 0
     integ = mrmjax.RK4(dt=h)
@@ -63,7 +59,7 @@ def measure(name: str, dtype, batch: int, steps: int, repeats: int) -> dict:
                 compile_s=round(compile_s, 2), seconds=tm, agent_steps_per_s=agent_steps / tm["median"],
                 cpu_s=min(cpu), agent_steps_per_cpu_s=agent_steps / min(cpu), load=os.getloadavg()[0],
                 flops_per_agent_step=None if flops is None else flops / agent_steps,
-                path="closed form" if closed_form.applies(sc.params) else "generic")
+                path="closed form" if mrmjax.laws.implementation(sc.params) is not None else "generic")
 
 
 def main(argv=None) -> dict:

@@ -113,9 +113,8 @@ def stages(batch: int = 4096, dtype=jnp.float32) -> dict:
     def plant_stage(st, tau):
         return jax.vmap(lambda q, qd, tau_, ad: mrmjax.forward_dynamics(robot, q, qd, tau_, ad))(st.q, st.qd, tau, params.a_d)
 
-    from mrmjax._system import evaluate_generic
-
-    f = lambda y, tt: evaluate_generic(params, y, tt)
+    generic = params.replace(implementation="generic")
+    f = lambda y, tt: mrmjax.evaluate(generic, y, tt)
     fast = lambda y, tt: mrmjax.evaluate(params, y, tt)  # the closed-form hot path for c29
     h = jnp.asarray(1e-3, dtype)
     pieces = {
@@ -141,13 +140,12 @@ def hlo_rk4_step(batch: int = 4096, dtype=jnp.float32) -> dict:
     path against the benchmark's closed form with and without fusion
     barriers: fusions, transcendentals kept in the optimised HLO against those
     the program asks for, flops per agent-step, and time."""
-    from mrmjax._system import evaluate_generic
-
     params, s = warm_state(4, "c29", dtype)
     st = perturbed(s, batch)
     t, h = jnp.asarray(0.3, dtype), jnp.asarray(1e-3, dtype)
     agents = batch * params.n_agents
-    f = lambda y, tt: evaluate_generic(params, y, tt)
+    generic = params.replace(implementation="generic")
+    f = lambda y, tt: mrmjax.evaluate(generic, y, tt)
     p = jax.tree.map(lambda a: jnp.asarray(a, dtype), cf.params_dict(params, jnp, agents_first=True))
     y = tuple(a.T for a in cf.from_state(st, jnp))
     fb = cf.fusion_barrier
@@ -193,16 +191,10 @@ def variants(batch: int = 4096, dtype=jnp.float32, steps: int = 100, dt: float =
     # Before the closed-form hot path: the generic pipeline (robot interface,
     # per-agent laws vmapped, (N, 2, 2) algebra; rollout_batch falls back to
     # vmap(rollout) for it), the same rollout otherwise.
-    from mrmjax import _closed_form as lib_cf
-
-    applies = lib_cf.applies
-    lib_cf.applies = lambda params: False
-    try:
-        compiled, c_s = compile_fn(batched_rollout(horizon, dt, horizon), params, st)
-    finally:
-        lib_cf.applies = applies
-    tm = time_call(compiled, params, st, repeats=repeats, min_total=0.0)
-    err = np.asarray(compiled(params, st).ys)[:, -1]
+    generic = params.replace(implementation="generic")
+    compiled, c_s = compile_fn(batched_rollout(horizon, dt, horizon), generic, st)
+    tm = time_call(compiled, generic, st, repeats=repeats, min_total=0.0)
+    err = np.asarray(compiled(generic, st).ys)[:, -1]
     res["generic pipeline (before the hot path)"] = dict(agent_steps_per_s=agents * steps / tm["median"], seconds=tm,
                                                          compile_s=c_s, max_abs_diff=float(np.max(np.abs(err - ref))))
 

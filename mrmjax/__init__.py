@@ -20,11 +20,12 @@ from mrmjax.laws.measured import measured_velocity_law, reference_velocity  # no
 from mrmjax._graph import (  # noqa: E402
     Graph, GraphError, SwitchingGraph, complete, consensus_error, from_edges, h_matrix, lambda_min_h, laplacian, make_graph,
     min_real_eig_h, paper_graph, path, random_connected, ring, star, validate)
-from mrmjax._integrate import RK4, Adaptive, rk4_step, spectral_radius  # noqa: E402
+from mrmjax._integrate import RK4, Adaptive, fusion_barrier, rk4_step, spectral_radius  # noqa: E402
 from mrmjax._leader import Circle, Helix, LeaderFunction, Lissajous, Waypoints, leader_from_config, observer_bounds, paper_circle, waypoints  # noqa: E402
 from mrmjax._linalg import sr_inverse  # noqa: E402
 from mrmjax.laws.observer import observer, sign  # noqa: E402
-from mrmjax._rollout import Health, Solution, default_save, rollout, rollout_batch, simulate  # noqa: E402
+from mrmjax._rollout import (Health, Solution, checkpoint_schedule, default_save, rollout, rollout_batch,  # noqa: E402
+                             simulate)
 from mrmjax._sampled import Sampling, SamplingError, sampling  # noqa: E402
 from mrmjax._scenario import BUILTIN, EMBEDDED, Scenario, ScenarioError, load_scenario, parse_scenario, read_config  # noqa: E402
 from mrmjax._field import evaluate, system_for, vector_field  # noqa: E402

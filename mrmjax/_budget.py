@@ -165,8 +165,10 @@ def record_numbers(n: int, n_x: int, n_q: int, n_d: int, n_k: int, tau_max: bool
 
 
 def state_numbers(n: int, n_x: int, n_q: int, n_d: int, n_k: int) -> int:
-    """The numbers of a :class:`mrmjax.State`: ``q, qd, qd_mr`` (n_q),
-    ``vhat, xi, z`` (n_x), ``ahat_d, ahat_k``, ``W`` (n_x × n_k), per agent."""
+    """A bound on the numbers of a :class:`mrmjax.State`: the plant's ``q, qd``
+    and the largest of the paper's laws' states, the observer (8) feeding
+    (43): ``qd_mr`` (n_q), ``vhat, xi, z`` (n_x), ``ahat_d, ahat_k``, ``W``
+    (n_x × n_k), per agent."""
     return n * (3 * n_q + 3 * n_x + n_d + n_k + n_x * n_k)
 
 

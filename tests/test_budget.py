@@ -74,7 +74,8 @@ def test_record_and_ring_sizes_are_what_the_rollout_holds():
     size = lambda tree: sum(math.prod(a.shape) for a in jax.tree.leaves(tree))
     rec = jax.eval_shape(lambda: records(p, s, jnp.zeros(()), s.q))
     assert size(rec) == _budget.record_numbers(4, r.n_x, r.n_q, r.n_d, r.n_k, tau_max=True) == 4 + 4 * 17
-    assert size(s) == _budget.state_numbers(4, r.n_x, r.n_q, r.n_d, r.n_k)
+    bound = _budget.state_numbers(4, r.n_x, r.n_q, r.n_d, r.n_k)  # the largest of the paper's laws' states: (43)'s
+    assert size(s) < bound and size(mrmjax.load_scenario("sim3").state0) == bound
 
     def comms():
         s0, x0, xd0 = sense(p, s, jnp.asarray(0, jnp.int32))

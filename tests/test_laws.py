@@ -147,3 +147,43 @@ def test_composition_checks_what_the_controller_needs():
         laws.Composite(PConsensus.__new__(type("Silent", (laws.Law,), {"drives": False})), laws.MeasuredVelocity())
     with pytest.raises(laws.LawError, match="commands a torque"):
         laws.Composite(PConsensus(), laws.MeasuredVelocity())
+
+
+# -- the paper's laws through the protocol against the field as written before it ------------------------
+LEGACY_CASES = [("sim1a", {}), ("sim2", {}), ("sim3", {}), ("spatial3", {}), ("spatial3", {"controller": "c43"}),
+                ("mixed3", {}), ("mixed3", {"controller": "c43"})]
+
+
+@pytest.mark.parametrize("name, over", LEGACY_CASES, ids=[n + ("-c43" if o else "") for n, o in LEGACY_CASES])
+@pytest.mark.parametrize("sampled", [False, True], ids=["continuous", "sampled"])
+def test_paper_laws_equal_the_field_written_before_the_protocol(name, over, sampled):
+    """Every rate and τ of the protocol's pipeline (messages, the network's
+    sums, each law's rates) equal the hand-wired field of
+    tests/_legacy_field.py to 1e-13, at a random state and time, for the planar
+    arm, a serial arm and a mixed team; sampled: with random sensed X, Ẋ,
+    received sums and a delayed leader. Eager (each program is used once)."""
+    from _legacy_field import _Fields, rates_minor
+    from mrmjax._minor import to_minor
+    from mrmjax._system import Readings, network_rates
+
+    sc = mrmjax.load_scenario(name, overrides=over or None)
+    p = sc.params.replace(implementation="generic")
+    rng = np.random.default_rng(17)
+    s = sc.state0.replace(**{k: v + 0.1 * rng.standard_normal(v.shape) for k, v in sc.state0.fields.items()})
+    t = jnp.asarray(0.37)
+    readings = None
+    if sampled:
+        n, n_x = s.vhat.shape
+        r = lambda: jnp.asarray(rng.standard_normal((n, n_x)))
+        readings = Readings(x=r(), xdot=r(), heard={m: r() for m in p.law.messages}, leader=(r(), r()))
+    with jax.disable_jit():
+        new, new_aux = network_rates(p, to_minor(s, False), t, None, readings)
+        fields = {"ahat_k": p.a_k, **s.fields}  # the old observer-only field read Ĵ's w at an ahat_k
+        old, (old_tau, old_w) = rates_minor(p, _Fields(**to_minor(fields, False)), t, None, readings)
+    assert set(new.fields) <= set(vars(old))
+    for k, v in new.fields.items():
+        ref = np.asarray(getattr(old, k))
+        np.testing.assert_allclose(v, ref, rtol=1e-13, atol=1e-13 * max(1.0, np.abs(ref).max()), err_msg=k)
+    np.testing.assert_allclose(new_aux.tau, old_tau, rtol=1e-13, atol=1e-13 * max(1.0, np.abs(old_tau).max()))
+    if p.law.drives:
+        np.testing.assert_allclose(new_aux.w, old_w, rtol=1e-13)
