@@ -7,11 +7,12 @@ The public surface::
     sol = mrmjax.simulate(sc.params, sc.state0, sc.horizon, integrator=sc.integrator)
 """
 
-import jax as _jax
-
-# float64 is the default for reproduction; float32 scenarios are built with
-# load_scenario(..., dtype=jnp.float32).
-_jax.config.update("jax_enable_x64", True)
+# Importing mrmjax changes no JAX setting. float64, the default for
+# reproduction, needs JAX's 64-bit mode: turn it on at the start of the program,
+#     jax.config.update("jax_enable_x64", True)
+# (or set JAX_ENABLE_X64=1); a float64 scenario is refused with that message
+# otherwise. float32 scenarios: load_scenario(..., dtype=jnp.float32). The
+# command line turns 64-bit mode on itself.
 
 from mrmjax import robots  # noqa: E402
 from mrmjax import laws  # noqa: E402

@@ -47,7 +47,7 @@ DEFAULTS: dict[str, Any] = {
 }
 
 from mrmjax._config import ANY, BOOL as _BOOL, INT as _INT, LIST as _LIST, NUM as _NUM, NUMBERS as _NUMBERS, STR as _STR
-from mrmjax._config import check_keys, merge as _merge
+from mrmjax._config import check_keys, merge as _merge, require_x64
 
 SCHEMA: dict[str, Any] = {
     "extends": _STR, "name": _STR, "description": _STR, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
@@ -236,6 +236,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     """
     from mrmjax import _budget
 
+    require_x64(dtype, ScenarioError, "load_scenario")
     cfg = read_config(source)
     if overrides:
         _check_keys(overrides, SCHEMA, "")
