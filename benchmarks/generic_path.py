@@ -28,6 +28,7 @@ import jax.numpy as jnp
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import _common as C  # noqa: E402
 
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent

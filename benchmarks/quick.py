@@ -36,6 +36,8 @@ import jax.numpy as jnp  # noqa: E402
 
 import _measure  # noqa: E402
 from _common import HERE, devices_for, machine, use_every_core, write_json  # noqa: E402
+import jax  # noqa: E402
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 from mrmjax.tune import DEFAULTS  # noqa: E402
 
 

@@ -7,6 +7,8 @@ and 3's conditions, the run, its page and its animation.
 import argparse
 import pathlib
 
+import jax  # noqa: E402
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 from mrmjax import cli
 from mrmjax._animate import animate_run
 

@@ -8,6 +8,8 @@ page per run (out/examples/reproduce/index.html).
 import argparse
 import pathlib
 
+import jax  # noqa: E402
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax
 from mrmjax import cli
 

@@ -7,6 +7,8 @@ import argparse
 import pathlib
 import tomllib
 
+import jax  # noqa: E402
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 from mrmjax import sweep
 
 HERE = pathlib.Path(__file__).parent

@@ -9,6 +9,8 @@ import argparse
 import dataclasses
 import pathlib
 
+import jax  # noqa: E402
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 from mrmjax import tune
 
 HERE = pathlib.Path(__file__).parent

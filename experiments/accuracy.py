@@ -19,6 +19,7 @@ import time
 import jax
 import numpy as np
 
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax
 
 

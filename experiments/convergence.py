@@ -31,6 +31,7 @@ import time
 import jax
 import numpy as np
 
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax
 
 WINDOWS = {"0-3 s": (0.0, 3.0), "3-10 s": (3.0, 10.0), "10-20 s": (10.0, 20.0)}

@@ -15,6 +15,8 @@ import pathlib
 import jax.numpy as jnp
 import numpy as np
 
+import jax  # noqa: E402
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax
 
 

@@ -90,3 +90,15 @@ def merge(base: dict, over: dict) -> dict:
     for k, v in over.items():
         out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+def require_x64(dtype, error: type[Exception], where: str) -> None:
+    """``error`` where ``dtype`` is float64 and JAX's 64-bit mode is off (JAX
+    would silently give float32): the message says how to turn it on."""
+    import jax
+    import numpy as np
+
+    if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
+        raise error(f"{where}: float64 needs JAX's 64-bit mode, which is off (importing mrmjax changes no JAX "
+                    "setting): call jax.config.update('jax_enable_x64', True) at the start of the program (or set "
+                    "JAX_ENABLE_X64=1), or ask for float32 (dtype=jnp.float32)")

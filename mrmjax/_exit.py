@@ -59,7 +59,11 @@ def one_line(text: str, limit: int = 2000) -> str:
 def run(command: str, fn: Callable[[], int | None], *, debug: bool = False, stream=None) -> int:
     """``fn()``'s exit status, or the status of its failure, reported as one
     line ``mrmjax: COMMAND: ...`` on ``stream`` (stderr); with ``debug`` the
-    traceback first."""
+    traceback first. A command turns on JAX's 64-bit mode (float64 is the
+    default; an application may set what the library, on import, does not)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
     stream = sys.stderr if stream is None else stream
     try:
         return int(fn() or 0)

@@ -319,13 +319,9 @@ def _rk4_from(f, y, t, h, k1, bar, unroll: bool = True):
     """RK4 over ``h`` from ``y`` at ``t`` whose first stage ``k1`` is known.
     ``unroll=False`` evaluates the three further stages in a ``fori_loop``
     carrying the last stage and the weighted sum, so the compiled program
-    holds ``f`` once, not three times (the same step to round-off). In the
-    loop a step compiles faster and runs forward as fast or faster, except for a
-    batch of the generic field, whose unrolled stages fuse across the
-    members and run 8-11 % faster (the closed form's batch gradient: 7-15 %
-    slower in the loop) (``benchmarks/rk4_stages.py``;
-    ``benchmarks/RESULTS.md``, "RK4's stages in a loop"). Each field says
-    which it takes (``Field.unroll_rk4``); a
+    holds ``f`` once, not three times (the same step to round-off). Which
+    form is faster depends on the field (``benchmarks/RESULTS.md``, "RK4's
+    stages in a loop"): each field says which it takes (``Field.unroll_rk4``); a
     ``vmap`` of one team's rollout (not :func:`mrmjax.rollout_batch`)
     batches one team's choice."""
     if not unroll:

@@ -268,8 +268,8 @@ def _step_bytes(fields, carry, remat: bool, dtype, h: float, located: bool, tau_
     """What the backward pass keeps for one RK4 step (with its health
     statistics, :func:`_substep`): the residuals of its VJP, from shapes alone
     (nothing runs); ``remat``: of the rematerialised step (its input).
-    Memoised per field structure and shapes (it traces the step's VJP, about
-    0.7 s of CPU, for every gradient program otherwise)."""
+    Memoised per field structure and shapes (it traces the step's VJP for
+    every gradient program otherwise: docs/testing.md)."""
     field, _ = fields(jnp.asarray(0.0, dtype))
     memo = _structure_key((located, tau_max, field, carry, remat, jnp.dtype(dtype).name, float(h)))
     if memo is not None and memo in _STEP_BYTES:

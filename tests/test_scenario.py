@@ -185,3 +185,18 @@ def test_directed_edges_mean_i_receives_from_j():
     both = [[int(i) + 1, int(j) + 1] for i, j in np.argwhere(np.asarray(und.params.graph.adjacency) > 0)]
     sc2 = mrmjax.load_scenario("sim2", overrides={"graph": {"directed": True, "edges": both}})
     np.testing.assert_array_equal(np.asarray(sc2.params.graph.adjacency), np.asarray(und.params.graph.adjacency))
+
+
+def test_import_changes_no_jax_setting_and_float64_asks_for_it():
+    """``import mrmjax`` leaves JAX's 64-bit mode as it was; a float64
+    scenario without it is refused with the way to turn it on (a fresh
+    process: this one has 64-bit mode on)."""
+    import subprocess
+    import sys
+
+    code = ("import jax, mrmjax; assert not jax.config.jax_enable_x64\n"
+            "try:\n    mrmjax.load_scenario('sim1a')\nexcept mrmjax.ScenarioError as e:\n    print(e)\n")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "JAX_ENABLE_X64"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "float64 needs JAX's 64-bit mode" in out.stdout and "jax.config.update('jax_enable_x64', True)" in out.stdout

@@ -21,6 +21,7 @@ import tomllib
 
 import jax
 
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax  # noqa: F401  (float64)
 from mrmjax import tune
 

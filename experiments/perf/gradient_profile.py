@@ -40,6 +40,7 @@ sys.path.insert(0, str(HERE.parents[1] / "benchmarks"))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax  # noqa: E402
 from mrmjax import _closed_form as cf  # noqa: E402
 from mrmjax._integrate import fusion_barrier, rk4_step  # noqa: E402

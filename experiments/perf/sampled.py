@@ -14,6 +14,7 @@ import time
 
 import jax
 
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax
 
 HORIZON = 2.0

@@ -19,6 +19,8 @@ import sys
 
 import numpy as np
 
+import jax  # noqa: E402
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 from mrmjax.sweep import FAMILIES, load_columns
 
 

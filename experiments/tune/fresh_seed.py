@@ -16,6 +16,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 from mrmjax import tune
 
 

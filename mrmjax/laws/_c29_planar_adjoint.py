@@ -151,8 +151,7 @@ def _backward(x, ad, th, lim, t_bar, res, row0, row1, ct):
     r = res
     # Fusion barriers (as the forward's) at the cotangents of q̇_r and q̈_r, of
     # S⁻¹ and its rate, and of Ĵ and its rate: without them XLA's CPU fusion
-    # recomputes them in every consumer (measured at batch 64: the whole
-    # gradient 4.8-5.1x the forward without them, 3.6x with them).
+    # recomputes them in every consumer (benchmarks/RESULTS.md, the hand-written VJP).
     bar = lambda *xs: fusion_barrier(t_bar, xs)
     gravity = len(th) == 5
     k4, alpha, gamma1, gamma2 = (x[k] for k in ("k4", "alpha", "gamma1", "gamma2"))

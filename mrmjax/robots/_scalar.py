@@ -128,15 +128,13 @@ def _sincos_jvp(primals, tangents):
 def _kept_sincos(x):
     """``(sin x, cos x)`` through a ``lax.cond`` whose predicate is always
     true but opaque to XLA (NaN included): XLA's CPU fusion otherwise
-    recomputes a sine in every consumer (measured: 18 sines and 18 cosines
-    for the paper's arm's 3 angles in one field evaluation, about half its
-    time), and the copies from every method of a model (each walks the
+    recomputes a sine in every consumer (benchmarks/RESULTS.md), and the copies from every method of a model (each walks the
     chain) merge into one, as identical conditionals do. Under ``vmap`` of a
     caller the predicate is batched and the ``cond`` a ``select``: the same
     values. Evaluated eagerly (no trace, nothing to fuse): plain ``sin``,
     ``cos``, since a ``cond`` dispatched at every call is slow there; and off
     the CPU too, where a conditional's predicate is read back by the host at
-    every evaluation (unmeasured there: no GPU was lent)."""
+    every evaluation."""
     if not isinstance(x, jax.core.Tracer) or jax.default_backend() != "cpu":
         return jnp.sin(x), jnp.cos(x)
     p = jnp.reshape(x, -1)[0]

@@ -662,10 +662,9 @@ def stacked_regressor(arm: SerialArm, n_samples: int = 200, seed: int = 0) -> np
 @functools.lru_cache(maxsize=32)
 def _stacked(arm, n_samples, seed):
     # Eager (op by op under vmap), not jitted: the regressor of a 3-DOF arm is
-    # thousands of scalar operations, which XLA compiles in 6-8 s of CPU; eager
-    # dispatch evaluates the 200 samples in 1-2 s (measured for
-    # tests/data/arm3.urdf: from_urdf 8.4 s -> 1.9 s). Memoised per equal
-    # (hashable) description, as the jitted program was.
+    # thousands of scalar operations, which XLA takes longer to compile than
+    # eager dispatch takes to evaluate the 200 samples (docs/testing.md).
+    # Memoised per equal (hashable) description, as the jitted program was.
     rng = np.random.default_rng(seed)
     q = rng.uniform(-np.pi, np.pi, (n_samples, arm.n_q))
     rest = [rng.normal(size=(n_samples, arm.n_q)) for _ in range(3)]

@@ -20,7 +20,7 @@ import tomllib
 from typing import Any
 
 from mrmjax._config import ANY as _ANY, BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGE as _RANGE, STR as _STR
-from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge
+from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge, require_x64
 from mrmjax._budget import BudgetError
 from mrmjax.laws import CONTROLLERS, LawError, resolve
 
@@ -174,6 +174,7 @@ def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, device
     sharing this host's memory, is above ``memory_budget`` (as
     :func:`mrmjax.load_scenario`'s; :func:`memory_estimate`).
     """
+    require_x64("float64", SweepError, "parse_sweep (sweeps run in float64)")
     raw = read_sweep(source)
     _require("n_scenarios" in raw, "n_scenarios is missing: how many scenarios to draw")
     _require("n_agents" in raw, "n_agents is missing: the team size, or a list of sizes (one group each)")
