@@ -25,7 +25,7 @@ from mrmjax._integrate import RK4, Adaptive
 from mrmjax._leader import LeaderError, leader_from_config
 from mrmjax._sampled import SamplingError, grid as _sample_grid, sampling as _sampling
 from mrmjax._system import Params, State, initial_state
-from mrmjax.laws import CONTROLLERS, LawError, check_gains, resolve
+from mrmjax.laws import CONTROLLERS, DEFAULT_CONTROLLER, LawError, check_gains, resolve
 from mrmjax.robots import _robot_data
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
@@ -35,7 +35,7 @@ EMBEDDED = BUILTIN + ("planar2_generic", "spatial3", "mixed3")
 
 #: Defaults for what a file may omit: the paper's gains and arm, spec section 8.
 DEFAULTS: dict[str, Any] = {
-    "controller": "c29",
+    "controller": DEFAULT_CONTROLLER,
     "horizon": 20.0,
     "save_every": 0.01,
     "leader": {"kind": "circle", "center": [1.0, 1.0], "radius": 0.5, "omega": 1.0, "phase": 0.0},
@@ -642,6 +642,7 @@ def _mixed_team(r: dict, n: int, law, init: dict):
     return team, out[0], out[1], (out[2], out[3])
 
 
+#: The ``[robot] model`` values of a general serial arm (:func:`serial_robot`); ``planar2`` is the paper's arm.
 SERIAL_MODELS = ("dh", "urdf", "mjcf")
 _COMMON = ("model", "tool", "gravity", "g", "base", "parameters", "base_map", "known_zeros", "armature", "friction")
 _FILE = ("file", "base_link", "tip_link", "locked", "payload", "allow_outside_limits")

@@ -18,13 +18,18 @@ from mrmjax.laws.observer import DistributedObserver
 
 #: The controllers a scenario names, each fed by the observer unless it is one.
 CONTROLLERS = {"observer": None, "c29": MeasuredVelocity, "c43": FilteredVelocity}
+#: The controller a scenario or sweep file runs when it names none.
+DEFAULT_CONTROLLER = "c29"
+#: The observer (8)'s gains that Lemma 3's sufficient conditions bound (``mrmjax check``,
+#: the tuner's ``objective.lemma3``).
+LEMMA3_GAINS = ("k1", "k2", "k3")
 #: The estimators a scenario's ``observer`` names.
 OBSERVERS = {"observer": DistributedObserver}
 #: How :class:`~mrmjax.Params` chooses among a law's implementations.
 IMPLEMENTATIONS = ("auto", "generic", "jax_vjp")
 
 
-def resolve(controller: str | Law = "c29", *, sign_eps: float = 0.0) -> Law:
+def resolve(controller: str | Law = DEFAULT_CONTROLLER, *, sign_eps: float = 0.0) -> Law:
     """The law a scenario's ``controller`` names: ``"observer"`` (the observer
     (8) alone, the plant frozen), ``"c29"`` or ``"c43"`` (each fed by the
     observer (8), whose ``sgn`` is smoothed with ``sign_eps > 0``), or a
@@ -58,6 +63,13 @@ def implementation(params, batched: bool = False):
     return _c29_planar.c29_system(params, hand_vjp=params.implementation == "auto")
 
 
-__all__ = ["CONTROLLERS", "Composite", "DistributedObserver", "FilteredVelocity", "Gains", "IMPLEMENTATIONS", "Inputs",
-           "Law", "LawError", "MeasuredVelocity", "OBSERVERS", "Out", "Shared", "check_gains", "field_dict",
-           "implementation", "matvec", "resolve", "sr_solve", "tmatvec", "with_fields"]
+def driving_controllers() -> tuple[str, ...]:
+    """The registered controller names whose law commands a torque
+    (:attr:`Law.drives`): those a closed-loop run (a sweep, the tuner) takes."""
+    return tuple(name for name in CONTROLLERS if resolve(name).drives)
+
+
+__all__ = ["CONTROLLERS", "Composite", "DEFAULT_CONTROLLER", "DistributedObserver", "FilteredVelocity", "Gains",
+           "IMPLEMENTATIONS", "Inputs", "LEMMA3_GAINS", "Law", "LawError", "MeasuredVelocity", "OBSERVERS", "Out",
+           "Shared", "check_gains", "driving_controllers", "field_dict", "implementation", "matvec", "resolve",
+           "sr_solve", "tmatvec", "with_fields"]
