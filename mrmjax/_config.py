@@ -24,6 +24,8 @@ NUM, INT, STR, BOOL, LIST, ANY = "number", "integer", "string", "boolean", "arra
 RANGE, INTS = "range", "ints"
 #: A table of named numbers whose names another check knows (a law's gains).
 NUMBERS = "numbers"
+#: A table of named ranges (each a number or ``[low, high]``) whose names another check knows (a law's gains).
+RANGES = "ranges"
 
 KINDS: dict[str, tuple[Callable, str]] = {
     NUM: (is_number, "a number"),
@@ -68,13 +70,15 @@ def check_keys(cfg: dict, schema: dict, error: type[Exception], prefix: str = ""
                 raise error(f"{path!r} must be a table ([{path}]), got {type(value).__name__}")
             check_keys(value, kind, error, path + ".")
             continue
-        if kind == NUMBERS:  # each entry its own number, named in errors
+        if kind in (NUMBERS, RANGES):  # each entry its own number (or range), named in errors
+            entry = NUM if kind == NUMBERS else RANGE
             if not isinstance(value, dict):
                 raise error(f"{path!r} must be a table ([{path}]) of numbers, got {type(value).__name__}")
             for k, v in value.items():
-                if not is_number(v):
-                    raise error(f"'{path}.{k}' must be a number, got {v!r}")
-                if not math.isfinite(v):
+                ok, want = KINDS[entry]
+                if not ok(v):
+                    raise error(f"'{path}.{k}' must be {want}, got {v!r}")
+                if any(not _finite(x) for x in _numbers(v)):
                     raise error(f"'{path}.{k}' = {v} is not finite (NaN or inf); give a finite number")
             continue
         ok, want = KINDS[kind]

@@ -158,10 +158,13 @@ TABLE_HEADER = ["team", "n", "non-finite", "diverged", "settled", "final error m
                 "settling time mean / median / p95 (s)"]
 
 
-def sweep_page(out: pathlib.Path, manifest: dict, body: dict, rows: list[list], plot_files: list) -> pathlib.Path:
+def sweep_page(out: pathlib.Path, manifest: dict, body: dict, rows: list[list], plot_files: list,
+               gains: list[list] | None = None) -> pathlib.Path:
     """``index.html`` of a sweep folder: its configuration (the manifest's),
     the counts of unhealthy scenarios, the summary table (``rows``, as
-    :func:`mrmjax.sweep._cli.table_rows` gives them) and the report's plots."""
+    :func:`mrmjax.sweep._cli.table_rows` gives them), the law's gains
+    (``gains``: ``[name, low, high]`` rows, those of the sweep's law) and the
+    report's plots."""
     n, done = body["n_scenarios"], body["n_complete"]
     health = [(f"{done}/{n} scenarios complete", "ok" if done == n else "warn"),
               (f"{body['n_nonfinite']} non-finite", "bad" if body["n_nonfinite"] else "ok"),
@@ -169,15 +172,19 @@ def sweep_page(out: pathlib.Path, manifest: dict, body: dict, rows: list[list], 
               (f"{body['n_settled']} settled", "ok" if body["n_settled"] == done else "warn")]
     timing = body.get("timing")
     extra = "" if not timing else table(["timing", "value"], [[k, v] for k, v in timing.items()])
-    sections = [("health", flags(health)), ("metrics", table(TABLE_HEADER, rows) + "<p></p>" + extra),
-                ("figures", figures(plot_files) if plot_files else "<p>no plots yet: run <code>mrmjax report "
+    sections = [("health", flags(health)), ("metrics", table(TABLE_HEADER, rows) + "<p></p>" + extra)]
+    if gains:
+        sections.append((f"gains of {manifest['config'].get('controller', 'the law')}",
+                         table(["gain", "low", "high"], gains)))
+    sections += [("figures", figures(plot_files) if plot_files else "<p>no plots yet: run <code>mrmjax report "
                  "DIR</code></p>"), ("configuration", config(manifest["config"]))]
     return write(out, f"mrmjax sweep: {manifest['config']['name']}", sections)
 
 
 def tune_page(out: pathlib.Path, cfg: dict, report: dict, history: list) -> pathlib.Path:
     """``index.html`` of a tuning folder: the tuning configuration, health
-    (non-finite training steps, held-out non-finite fractions), the gains and
+    (non-finite training steps, held-out non-finite fractions), the law's gains
+    (those tuned, then the others as the base scenario has them) and
     the held-out metrics before / after, the loss and before / after figures."""
     bad_steps = sum(not h["finite"] for h in history)
     health = [(f"{bad_steps} of {len(history)} training steps non-finite (backed off)", "warn" if bad_steps else "ok")]
@@ -186,6 +193,7 @@ def tune_page(out: pathlib.Path, cfg: dict, report: dict, history: list) -> path
         frac = report[who]["nonfinite_fraction"]
         health.append((f"{label}: {frac:.0%} of held-out runs non-finite", "bad" if frac else "ok"))
     gains = [[k, report["paper_gains"][k], report["tuned_gains"][k]] for k in report["tuned_gains"]]
+    gains += [[f"{k} (not tuned)", v, v] for k, v in report.get("fixed_gains", {}).items()]  # the law's others
     keys = ("ise_mean", "ise_max", "settle_time_median", "settled_fraction", "peak_torque_max", "nonfinite_fraction")
     rows = [[k, report["paper"][k], report["tuned"][k]] for k in keys]
     if "ise_mean_ratio" in report:
@@ -193,7 +201,7 @@ def tune_page(out: pathlib.Path, cfg: dict, report: dict, history: list) -> path
     if "peak_torque_ratio" in report:
         rows.append([f"peak_torque_max ratio (tuned / {base})", None, report["peak_torque_ratio"]])
     sections = [("health", flags(health)),
-                ("gains", table(["gain", base, "tuned"], gains)),
+                (f"gains of {report['law']}" if "law" in report else "gains", table(["gain", base, "tuned"], gains)),
                 (f"held-out metrics ({report['paper']['n']} scenarios, {report['evaluation_horizon']:g} s)",
                  table(["metric", base, "tuned gains"], rows)),
                 ("figures", figures([pathlib.Path(out) / f for f in report["figures"]])),

@@ -165,7 +165,26 @@ def write_index(out: pathlib.Path) -> pathlib.Path | None:
         return None
     body = json.loads(summary_file.read_text())
     plot_files = [out / "plots" / f for f in PLOTS if (out / "plots" / f).is_file()]
-    return sweep_page(out, manifest, body, table_rows(body), plot_files)
+    return sweep_page(out, manifest, body, table_rows(body), plot_files, gain_rows(manifest["config"]))
+
+
+def gain_rows(config: dict) -> list[list]:
+    """``[name, low, high]`` of each gain of the sweep's law (its names from
+    the law, :attr:`mrmjax.laws.Law.gain_names`; its values from the merged
+    configuration, a fixed gain with ``low == high``)."""
+    from mrmjax.laws import DEFAULT_CONTROLLER, LawError, resolve
+
+    try:
+        names = resolve(config.get("controller", DEFAULT_CONTROLLER)).gain_names
+    except LawError:  # a manifest of a law this build does not know: its configuration still shows the gains
+        return []
+    values = config.get("gains", {})
+    rows = []
+    for k in names:
+        v = values.get(k)
+        lo, hi = (v, v) if not isinstance(v, list) else v
+        rows.append([k, lo, hi])
+    return rows
 
 
 #: What :func:`plots` writes, in order.
@@ -282,4 +301,4 @@ def _report(argv: list[str]) -> int:
     return 0
 
 
-__all__ = ["sweep_main", "report_main", "table", "table_rows", "plots", "write_index"]
+__all__ = ["sweep_main", "report_main", "table", "table_rows", "gain_rows", "plots", "write_index"]

@@ -19,13 +19,14 @@ import pathlib
 import tomllib
 from typing import Any
 
-from mrmjax._config import ANY as _ANY, BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGE as _RANGE, STR as _STR
+import numpy as np
+
+from mrmjax import SERIAL_MODELS, Circle, LeaderError, ScenarioError, leader_from_config, read_config, serial_robot
+from mrmjax._config import ANY as _ANY, BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGES as _RANGES, STR as _STR
 from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge
 from mrmjax._budget import BudgetError
-from mrmjax.laws import CONTROLLERS, LawError, resolve
-
-#: Every gain of the laws a sweep file may name (each sweep keeps its own law's).
-GAIN_NAMES = tuple(dict.fromkeys(g for name in CONTROLLERS for g in resolve(name).gain_names))
+from mrmjax.laws import DEFAULT_CONTROLLER, LawError, driving_controllers, resolve
+from mrmjax.robots import PlanarTwoLink
 
 FAMILIES = ("random", "geometric", "ring", "path", "star", "complete")
 
@@ -38,7 +39,7 @@ SCHEMA: dict[str, Any] = {
               "leader_weight": _NUM, "max_tries": _INT,
               # a switching sequence of graphs per scenario (not in DEFAULTS: without it one graph)
               "sequence": _ANY},
-    # A serial arm's sweep takes any leader kind of mrmjax._leader.LEADER_KEYS; the planar arm's, the circle.
+    # A serial arm's sweep takes any leader kind of mrmjax.leader_from_config; the planar arm's, the circle.
     "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": _ANY, "phase": _ANY, "normal": _LIST,
                "axes": _LIST, "rise": _NUM, "amplitude": _LIST, "offset": _LIST, "points": _LIST, "times": _LIST,
                "period": _NUM, "closed": _BOOL},
@@ -51,7 +52,7 @@ SCHEMA: dict[str, Any] = {
     "initial": {"task_radius": _NUM, "min_abs_sin_q2": _NUM, "qd_max": _NUM, "vhat_spread": _NUM,
                 "ahat_k_error": _NUM, "ahat_d_error": _NUM, "max_tries": _INT,
                 "q": _LIST, "q_spread": _NUM, "min_abs_det_j": _NUM},  # q, q_spread, min_abs_det_j: a serial arm's
-    "gains": {k: _RANGE for k in GAIN_NAMES},
+    "gains": _RANGES,  # the law's gains (checked against law.gain_names in parse_sweep)
     "singularity": {"w0": _NUM, "mu0": _NUM},
     "observer": {"sign_eps": _NUM},
     "trajectories": {"indices": _LIST, "every": _NUM},
@@ -60,9 +61,11 @@ SCHEMA: dict[str, Any] = {
     "implementation": _ANY,
 }
 
-#: What a sweep file may omit: the paper's arm, leader and gains (spec section 8).
+#: What a sweep file may omit: the paper's arm, leader and gains (spec section 8); of
+#: ``gains``, only the sweep's law's are used (``resolve(controller).gain_names``).
 DEFAULTS: dict[str, Any] = {
-    "name": "sweep", "description": "", "seed": 0, "chunk_size": 128, "device_batch": 32, "controller": "c29",
+    "name": "sweep", "description": "", "seed": 0, "chunk_size": 128, "device_batch": 32,
+    "controller": DEFAULT_CONTROLLER,
     "horizon": 20.0, "save_every": 0.01, "settle_threshold": 1e-2, "diverged_error": 10.0, "distributed": False,
     "integrator": {"dt": 1e-3, "schedule": [], "locate_switches": False},
     "graph": {"families": ["random"], "edge_probability": 0.5, "geometric_radius": 0.5, "leader_count": [1, 1], "leader_weight": 1.0,
@@ -92,8 +95,14 @@ class SweepSpec:
       config: the merged, checked dictionary (defaults filled in).
       sizes: the team sizes, one group of scenarios per size.
       per_size: scenarios per team size (``n_scenarios / len(sizes)``).
-      gains: ``{name: (low, high)}``; ``low == high`` for a fixed gain.
+      gains: ``{name: (low, high)}`` of each of the law's gains; ``low == high``
+        for a fixed gain.
       digest: SHA-256 of the canonical configuration (a resume must match it).
+      robot: the team's robot model, built once at parse time (the paper's
+        planar arm, whose bodies are then drawn in closed form, or a serial arm).
+      leader: the leader's trajectory (the planar arm's circle, with NumPy
+        leaves so that parsing touches no device, or a serial arm's leader).
+      implementation: the parsed ``[implementation]``, or None.
     """
 
     config: dict
@@ -112,9 +121,9 @@ class SweepSpec:
 
     @property
     def serial(self) -> bool:
-        """Whether the team is of a serial arm (``robot``, ``leader`` built at
-        parse time) rather than the paper's planar arm (drawn in closed form)."""
-        return self.robot is not None
+        """Whether the team is of a serial arm rather than the paper's planar
+        arm (whose bodies are drawn in closed form)."""
+        return not isinstance(self.robot, PlanarTwoLink)
 
     @property
     def n_scenarios(self) -> int:
@@ -196,7 +205,7 @@ def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, device
     except LawError as err:
         raise SweepError(str(err)) from None
     _require(law.drives, f"controller = {cfg['controller']!r}: a sweep runs a closed loop; choose a law that "
-             f"commands a torque (known: {', '.join(k for k in CONTROLLERS if resolve(k).drives)})")
+             f"commands a torque (known: {', '.join(driving_controllers())})")
     for key in ("horizon", "save_every", "settle_threshold", "diverged_error"):
         _require(cfg[key] > 0, f"{key} = {cfg[key]} must be > 0")
     n_save = round(cfg["horizon"] / cfg["save_every"])
@@ -255,9 +264,8 @@ def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, device
                  f"graph.sequence.dwell = {dw!r} must be a number of seconds > 0 or [low, high] with 0 < low ≤ high")
         seq["dwell"] = [float(lo), float(hi)]
 
-    robot = leader = None
     if serial is None:
-        _check_planar(cfg)
+        robot, leader = _check_planar(cfg)
     else:
         robot, leader = _check_serial(cfg, raw)
 
@@ -279,6 +287,9 @@ def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, device
         _require(lo >= 0 and hi >= 0, f"gains.{k} = {v} is negative; gains must be ≥ 0")
         _require(lo <= hi, f"gains.{k} = {v}: low must be ≤ high")
         gains[k] = (float(lo), float(hi))
+    missing = [k for k in law.gain_names if k not in gains]
+    _require(not missing, f"gains.{missing[0] if missing else ''} is missing: {law.name}'s gains are "
+             f"{', '.join(law.gain_names)}, and the defaults give no value for it")
     for key in ("w0", "mu0"):
         _require(cfg["singularity"][key] > 0, f"singularity.{key} = {cfg['singularity'][key]} must be > 0")
     _require(cfg["observer"]["sign_eps"] >= 0, f"observer.sign_eps = {cfg['observer']['sign_eps']} must be ≥ 0")
@@ -392,8 +403,9 @@ def _check_memory(cfg: dict, sizes, robot, impl, memory_budget, devices: int) ->
     B.check(memory_estimate(cfg, sizes, robot, impl, devices), B.memory_budget(memory_budget), error)
 
 
-def _check_planar(cfg: dict) -> None:
-    """The paper's arm: bodies, spreads, the circle inside every arm's reach."""
+def _check_planar(cfg: dict):
+    """The paper's arm: bodies, spreads, the circle inside every arm's reach;
+    ``(robot, leader)``: the arm without gravity and its circle."""
     lead = cfg["leader"]
     _require(set(lead) <= {"kind", "center", "radius", "omega", "phase"} and lead.get("kind", "circle") == "circle",
              f"leader: the planar arm's sweeps take a circle (center, radius, omega, phase), got keys "
@@ -417,6 +429,8 @@ def _check_planar(cfg: dict) -> None:
     ini = cfg["initial"]
     _require(ini["task_radius"] > 0, f"initial.task_radius = {ini['task_radius']} must be > 0")
     _require(0 <= ini["min_abs_sin_q2"] < 1, f"initial.min_abs_sin_q2 = {ini['min_abs_sin_q2']} must be in [0, 1)")
+    circle = Circle(*(np.asarray(lead[k], np.float64) for k in ("center", "radius", "omega", "phase")))
+    return PlanarTwoLink(gravity=False), circle
 
 
 #: The planar arm's keys, which a serial arm's sweep rejects.
@@ -431,8 +445,6 @@ def _serial_defaults(raw: dict, source) -> dict | None:
     leader is of another kind), and, with ``robot.scenario``, that scenario's
     ``[robot]``, ``[leader]``, ``[singularity]`` and ``[gains]``, and the mean of
     its initial postures as ``initial.q``. None for the planar arm."""
-    from mrmjax._scenario import ScenarioError, read_config
-
     r = raw.get("robot", {})
     if "scenario" not in r and r.get("model", "planar2") == "planar2":
         return None
@@ -466,9 +478,6 @@ def _serial_defaults(raw: dict, source) -> dict | None:
 def _check_serial(cfg: dict, raw: dict):
     """A serial arm's sweep: its robot (built once here, with every check of a
     scenario's ``[robot]``), its leader, its postures; ``(robot, leader)``."""
-    from mrmjax._leader import LeaderError, leader_from_config
-    from mrmjax._scenario import SERIAL_MODELS, ScenarioError, serial_robot
-
     for table, keys in _PLANAR_ONLY.items():
         for key in keys:
             _require(key not in raw.get(table, {}), f"{table}.{key} applies to the planar arm; a serial arm's sweep "

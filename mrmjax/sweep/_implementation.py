@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mrmjax._config import is_int as _is_int, is_number as _is_num
-from mrmjax._sampled import FILTER_UPDATES, NOISES, SIGNALS, Sampling
+from mrmjax import FILTER_UPDATES, SENSOR_SIGNALS as SIGNALS, Sampling
 from mrmjax.laws import CONTROLLERS, resolve
 from mrmjax.sweep._config import SweepError
 
@@ -196,7 +196,7 @@ def sampling_of(impl: dict, values: dict, n: int, dtype=jnp.float64) -> Sampling
     return Sampling(
         key=jax.random.PRNGKey(values[COLUMN.format("seed")]),
         **{k: None if get(k) is None else jnp.asarray(get(k), dtype)
-           for k in (*NOISES, "quantization_q")},
+           for k in SIGNALS},  # the sensors' noises and the joints' quantisation
         delay=None if delay is None else jnp.full((n, n), delay, jnp.int32),
         loss=None if loss is None else jnp.full((n, n), loss, dtype),
         leader_delay=None if lead is None else jnp.full((n,), lead, jnp.int32),

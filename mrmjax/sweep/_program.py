@@ -32,14 +32,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 
-from mrmjax._graph import Graph, SwitchingGraph, lambda_min_h
-from mrmjax._integrate import RK4, segments
-from mrmjax._leader import Circle
-from mrmjax._rollout import default_save, rollout, rollout_batch
-from mrmjax._field import evaluate
-from mrmjax._system import Params, initial_state, measure
+from mrmjax import (RK4, Graph, Params, SwitchingGraph, default_save, evaluate, initial_state, lambda_min_h, measure,
+                    rk4_segments, rollout, rollout_batch)
 from mrmjax.laws import Gains, resolve
-from mrmjax.robots import PlanarTwoLink
 from mrmjax.sweep._config import SweepSpec
 from mrmjax.sweep._implementation import sampling_of
 from mrmjax.sweep._sample import Draw
@@ -89,7 +84,7 @@ def steps_per_scenario(spec: SweepSpec) -> int:
     ``[implementation]``, the plant's sub-steps."""
     if spec.sampled:
         return round(spec["horizon"] / spec.implementation["plant_step"])
-    return sum(n_seg * n_sub for n_seg, n_sub, _ in segments(integrator(spec), spec["horizon"], spec["save_every"]))
+    return sum(n_seg * n_sub for n_seg, n_sub, _ in rk4_segments(integrator(spec), spec["horizon"], spec["save_every"]))
 
 
 def _trapezoid(y: jax.Array, t: jax.Array) -> jax.Array:
@@ -97,13 +92,13 @@ def _trapezoid(y: jax.Array, t: jax.Array) -> jax.Array:
 
 
 def params_of(spec: SweepSpec, d: Draw) -> Params:
-    """The :class:`mrmjax.Params` of one drawn scenario."""
-    lead, sing = spec["leader"], spec["singularity"]
+    """The :class:`mrmjax.Params` of one drawn scenario: the spec's robot and
+    leader (whatever the sweep file describes), the drawn team, graph and gains."""
+    sing = spec["singularity"]
     f = lambda x: jnp.asarray(x, jnp.float64)
     gains = Gains(**{k: f(v) for k, v in d.gains.items()})
     n = d.a_k.shape[0]
-    robot = spec.robot if spec.serial else PlanarTwoLink(gravity=False)
-    leader = spec.leader if spec.serial else Circle(f(lead["center"]), f(lead["radius"]), f(lead["omega"]), f(lead["phase"]))
+    robot, leader = spec.robot, jax.tree.map(jnp.asarray, spec.leader)  # NumPy leaves (a planar sweep's) to arrays
     sampling = None if not spec.sampled else sampling_of(spec.implementation, d.implementation, n)
     graph = Graph(d.adjacency, d.leader_access)
     if d.sequence:  # graph.sequence: the first graph, then the drawn ones at their switch times

@@ -21,13 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrmjax._graph import complete, path, ring, star
-from mrmjax.robots import PlanarTwoLink
+from mrmjax import complete, path, ring, star
 from mrmjax.sweep._config import SweepError, SweepSpec
-
-
-#: The sweeps' arm (the paper's, without gravity): its parameter maps, not a copy of them.
-_ROBOT = PlanarTwoLink()
 
 
 @jax.tree_util.register_dataclass
@@ -180,7 +175,7 @@ def _draw(spec: SweepSpec, n: int, rand: _Uniforms) -> Draw:
     m2 = r["m2"] * (1 + rand.uniform(-ms, ms, (n,)))
     lg1, lg2 = l1 * (r["lg1"] / r["l1"]), l2 * (r["lg2"] / r["l2"])  # centres of mass scale with the links
     body = {"l1": l1, "l2": l2, "m1": m1, "m2": m2, "lg1": lg1, "lg2": lg2}
-    a_k, a_d = _ROBOT.kinematic_params(body), _ROBOT.dynamic_params(body)
+    a_k, a_d = spec.robot.kinematic_params(body), spec.robot.dynamic_params(body)  # the arm's maps, not a copy
 
     q, ok_q = _posture(spec, l1, l2, rand)
     qd = rand.uniform(-ini["qd_max"], ini["qd_max"], (n, 2))
