@@ -172,24 +172,34 @@ def check_report(source, memory_budget=None) -> tuple[list[str], bool]:
     """Lemma 2 and Lemma 3's conditions with their numbers, for each graph the
     scenario uses; ``(lines, all_ok)``. A directed graph is outside the
     paper's theory: its lines say so and report ``min Re λ(H)``, and it is
-    not ok."""
+    not ok. The scenario's law's gains are listed first; Lemma 3 bounds the
+    observer (8)'s ``k1, k2, k3`` (:data:`mrmjax.laws.LEMMA3_GAINS`), and a law without
+    them is reported outside it."""
     import mrmjax
-    from mrmjax._graph import is_symmetric, min_real_eig_h, unreached
+    from mrmjax.laws import LEMMA3_GAINS
 
     # Load even an indefinite H, so that Lemma 2's failure is reported with its number.
     sc = mrmjax.load_scenario(source, overrides={"graph": {"allow_indefinite_h": True}}, memory_budget=memory_budget)
     p, g = sc.params, sc.params.gains
-    k1, k2, k3 = float(g.k1), float(g.k2), float(g.k3)
-    c1, c2 = mrmjax.observer_bounds(p.leader, k1, sc.horizon)
-    lines, ok = [f"scenario {sc.name}: N = {p.n_agents}, controller {p.controller}, horizon {sc.horizon:g} s"], True
-    cond1 = k3 > c1 + c2
-    ok &= cond1
-    lines.append(f"[{'ok' if cond1 else 'FAIL'}] Lemma 3: k3 > c1 + c2: k3 = {k3:g}, c1 = sup‖φ_d‖ = {c1:.6g}, "
-                 f"c2 = sup‖φ̇_d‖ = {c2:.6g}, c1 + c2 = {c1 + c2:.6g} (leader {type(p.leader).__name__} in "
-                 f"{p.robot.n_x}-D, sup over [0, {sc.horizon:g}] s)")
-    if not cond1:
-        lines.append(f"       mend: raise gains.k3 above {c1 + c2:.4g} (or slow the leader: c1, c2 grow with k1 and "
-                     "the leader's 2nd to 4th derivatives)")
+    law = p.law
+    lines, ok = [f"scenario {sc.name}: N = {p.n_agents}, controller {p.controller}, horizon {sc.horizon:g} s",
+                 f"gains of {law.name}: " + ", ".join(f"{k} = {float(g[k]):g}" for k in law.gain_names)], True
+    lemma3 = all(k in g for k in LEMMA3_GAINS)
+    if lemma3:
+        k1, k2, k3 = (float(g[k]) for k in LEMMA3_GAINS)
+        c1, c2 = mrmjax.observer_bounds(p.leader, k1, sc.horizon)
+        cond1 = k3 > c1 + c2
+        ok &= cond1
+        lines.append(f"[{'ok' if cond1 else 'FAIL'}] Lemma 3: k3 > c1 + c2: k3 = {k3:g}, c1 = sup‖φ_d‖ = {c1:.6g}, "
+                     f"c2 = sup‖φ̇_d‖ = {c2:.6g}, c1 + c2 = {c1 + c2:.6g} (leader {type(p.leader).__name__} in "
+                     f"{p.robot.n_x}-D, sup over [0, {sc.horizon:g}] s)")
+        if not cond1:
+            lines.append(f"       mend: raise gains.k3 above {c1 + c2:.4g} (or slow the leader: c1, c2 grow with k1 "
+                         "and the leader's 2nd to 4th derivatives)")
+    else:
+        ok = False
+        lines.append(f"[n/a] Lemma 3 bounds the observer (8)'s gains {', '.join(LEMMA3_GAINS)}, which {law.name} "
+                     "does not have: no guarantee of the paper applies to its estimator")
     if p.sampling is not None:
         ok = False
         smp = p.sampling
@@ -208,10 +218,10 @@ def check_report(source, memory_budget=None) -> tuple[list[str], bool]:
                      "graph below meets the conditions")
     for i, (a, b, t) in enumerate(graphs):
         label = f"graph {i + 1} of {len(graphs)} (first in force at t = {t:g} s)" if len(graphs) > 1 else "graph"
-        mre = min_real_eig_h(a, b)
-        if not is_symmetric(a):
+        mre = mrmjax.min_real_eig_h(a, b)
+        if not mrmjax.is_symmetric(a):
             ok = False
-            missing = unreached(a, b)
+            missing = mrmjax.unreached(a, b)
             reach = (f"agents {', '.join(str(j + 1) for j in missing)} not reached from the leader" if missing
                      else "every agent reached from the leader by a directed path")
             lines.append(f"[n/a] {label}: directed, {reach}, min Re λ(H) = {mre:.6g}. Lemma 2 and Lemma 3 need an "
@@ -226,6 +236,8 @@ def check_report(source, memory_budget=None) -> tuple[list[str], bool]:
                      f"λmin(H) = {lam:.6g} = min Re λ(H) (eigenvalues {np.array2string(eig, precision=4)})")
         if not lemma2:
             lines.append("       mend: connect the graph and give at least one agent leader access")
+        if not lemma3:
+            continue
         bound = 4 * k2 * lam
         cond2 = k1 < bound
         ok &= cond2

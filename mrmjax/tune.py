@@ -48,12 +48,8 @@ import optax
 import mrmjax
 from mrmjax._budget import BudgetError
 from mrmjax._config import INT, LIST, NUM, STR, check_keys, is_number, merge as _merge
-from mrmjax._graph import is_symmetric
-from mrmjax._integrate import RK4
-from mrmjax._sampled import SamplingError, grid
-from mrmjax._scenario import Scenario, ScenarioError
-from mrmjax._system import initial_state, measure
-from mrmjax.laws import Gains
+from mrmjax import RK4, Gains, SamplingError, Scenario, ScenarioError, initial_state, is_symmetric, measure
+from mrmjax.laws import LEMMA3_GAINS, driving_controllers
 from mrmjax.quantity import settle_time
 
 _N = NUM
@@ -162,8 +158,8 @@ def load_config(source: str | pathlib.Path | dict, *, memory_budget=None) -> Tun
         raise TuneError(f"scenario: {err}") from None
     law = base.params.law
     if not law.drives:
-        raise TuneError(f"scenario: tuning needs a controller, a law that commands a torque (c29, c43, ...), not "
-                        f"{law.name} alone")
+        raise TuneError(f"scenario: tuning needs a controller, a law that commands a torque "
+                        f"({', '.join(driving_controllers())}, or a law of your own), not {law.name} alone")
     unknown = [g for g in raw["tune"] if g not in law.gain_names]
     if unknown:
         raise TuneError(f"tune: {unknown[0]!r} is not a gain of {law.name}; choose from {', '.join(law.gain_names)}")
@@ -171,14 +167,14 @@ def load_config(source: str | pathlib.Path | dict, *, memory_budget=None) -> Tun
     if smp is not None:  # the sample grid of the training and evaluation horizons, before anything compiles
         for key, horizon in (("horizon", cfg["horizon"]), ("evaluation.horizon", cfg["evaluation"]["horizon"])):
             try:
-                grid(float(horizon), float(cfg["save_every"]), smp.period, smp.substeps)
+                mrmjax.sample_grid(float(horizon), float(cfg["save_every"]), smp.period, smp.substeps)
             except SamplingError as err:
                 raise TuneError(f"{key} = {horizon} with the scenario's implementation.control_period = "
                                 f"{smp.period}: {err}") from None
     if cfg["sign_eps"] <= 0:
         raise TuneError("sign_eps must be > 0: the exact sgn has no useful gradient")
     graph = base.params.graph
-    if cfg["objective"]["lemma3"] > 0 and not {"k1", "k2", "k3"} <= set(law.gain_names):
+    if cfg["objective"]["lemma3"] > 0 and not set(LEMMA3_GAINS) <= set(law.gain_names):
         raise TuneError(f"objective.lemma3 penalises Lemma 3's conditions on the observer (8)'s k1, k2, k3, which "
                         f"{law.name} does not have: set objective.lemma3 = 0")
     if cfg["objective"]["lemma3"] > 0 and (hasattr(graph, "times") or not is_symmetric(graph.adjacency)):
@@ -230,7 +226,7 @@ class TuneBudgetError(TuneError, BudgetError):
 
 
 #: A reverse-mode RK4 step's residuals over its input state (measured from
-#: :func:`mrmjax._rollout.checkpoint_schedule`: 21× for sim2's (29), 34× for (43)).
+#: :func:`mrmjax.checkpoint_schedule`: 21× for sim2's (29), 34× for (43)).
 RESIDUAL_FACTOR = 40
 
 
@@ -238,13 +234,11 @@ def memory_estimate(cfg: TuneConfig):
     """The :class:`~mrmjax._budget.Estimate` of a tuning run (shapes only):
     a training batch's saved records (2 numbers a save, kept with their
     cotangents: × 3 in reverse mode), its backward pass (the checkpoint plan
-    that ``[integrator] memory_budget`` picks, :mod:`mrmjax._checkpoint`, with
+    that ``[integrator] memory_budget`` picks, :func:`mrmjax.checkpoint_plan`, with
     a step's residuals :data:`RESIDUAL_FACTOR` × its state; a sampled
     controller's scan keeps every sample's), the validation and evaluation
     batches' records and states."""
     from mrmjax import _budget as B
-    from mrmjax._checkpoint import peak_bytes, plan_segments
-    from mrmjax._integrate import segments
 
     p = cfg.base.params
     rob, n, item = p.robot, p.n_agents, jnp.dtype(p.a_k.dtype).itemsize
@@ -256,10 +250,10 @@ def memory_estimate(cfg: TuneConfig):
     parts = [(f"training records {batch} × {saves(cfg.horizon):.4g} saves", float(saves(cfg.horizon)) * per_save, "")]
     smp = p.sampling
     if reverse and smp is None:
-        segs = [(m, k) for m, k, _ in segments(cfg.integrator, cfg.horizon, cfg.save_every)]
+        segs = [(m, k) for m, k, _ in mrmjax.rk4_segments(cfg.integrator, cfg.horizon, cfg.save_every)]
         s_b, r_b = batch * state, batch * state * RESIDUAL_FACTOR
-        plans = plan_segments(segs, s_b, r_b, cfg.integrator.memory_budget * 2**20)
-        parts.append(("backward pass (checkpointed)", float(peak_bytes(segs, plans, s_b, r_b)),
+        plans = mrmjax.checkpoint_plan(segs, s_b, r_b, cfg.integrator.memory_budget * 2**20)
+        parts.append(("backward pass (checkpointed)", float(mrmjax.checkpoint_peak_bytes(segs, plans, s_b, r_b)),
                       "shorten the horizon, a smaller optimizer.batch, or a larger integrator.dt"))
     elif reverse:
         samples = round(cfg.horizon / smp.period)
@@ -367,7 +361,7 @@ def draw_states(cfg: TuneConfig, params, key: jax.Array, n: int):
 
 def draw_keys(cfg: TuneConfig, key: jax.Array, n: int) -> jax.Array | None:
     """``(n, 2)``: one sampled-controller key per member drawn with ``key``
-    (sensor noise and packet losses differ between members, :mod:`mrmjax._sampled`);
+    (sensor noise and packet losses differ between members, :class:`mrmjax.Sampling`);
     None for a continuous base scenario."""
     if cfg.base.params.sampling is None:
         return None
@@ -432,7 +426,8 @@ def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0
     """``loss(theta, states, keys=None) -> (loss, terms)`` over a batch of
     initial states (``keys``: :func:`draw_keys`, for a sampled controller)."""
     params, w = cfg.base.params, cfg.objective
-    lam = float(mrmjax.lambda_min_h(params.graph))
+    observed = set(LEMMA3_GAINS) <= set(params.law.gain_names)
+    lam = float(mrmjax.lambda_min_h(params.graph)) if observed else 0.0
 
     def loss(theta, states, keys=None):
         gains = gains_from(theta, params.gains)
@@ -452,7 +447,8 @@ def make_loss(cfg: TuneConfig, horizon: float, integrator, save_every: float = 0
         if w["torque_limit"] > 0:
             terms["torque_excess"] = jax.nn.relu(peak / w["torque_limit"] - 1.0) ** 2
         terms = {k: jnp.mean(v) for k, v in terms.items()}
-        terms["lemma3"] = lemma3_violation(gains, lam, observer_bound_sum(params.leader, gains.k1, horizon))
+        if observed:  # Lemma 3's conditions, on the observer (8)'s gains (load_config: lemma3 > 0 needs them)
+            terms["lemma3"] = lemma3_violation(gains, lam, observer_bound_sum(params.leader, gains.k1, horizon))
         total = sum(w[k] * terms[k] for k in terms if w[k] > 0)
         return total, {**terms, "peak_torque_max": jnp.max(peak)}  # the batch's largest peak: reported, not weighted
 
@@ -860,7 +856,10 @@ def run(cfg: TuneConfig, out: pathlib.Path, *, resume: bool = False) -> dict:
     strip = lambda r: {k: v for k, v in r.items() if not k.startswith("_")}
     report = {"paper": strip(paper), "tuned": strip(tuned),
               "paper_gains": {k: float(getattr(cfg.base.params.gains, k)) for k in cfg.tune},
-              "tuned_gains": tuned_gains, "evaluation_horizon": float(ev["horizon"]),
+              "tuned_gains": tuned_gains, "law": cfg.base.params.law.name,
+              "fixed_gains": {k: float(cfg.base.params.gains[k]) for k in cfg.base.params.law.gain_names
+                              if k not in cfg.tune},  # the law's other gains, as the base scenario has them
+              "evaluation_horizon": float(ev["horizon"]),
               "training_horizon": cfg.horizon, "figures": figs,
               "base_gains": _base_label(cfg)}  # what the "paper" entries hold
     if paper["ise_mean"] and tuned["ise_mean"]:
