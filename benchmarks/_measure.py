@@ -248,12 +248,10 @@ def gradient_cost(horizon: float = 1.0, batch: int = 16, dtype=jnp.float64, dt: 
     cost alone: times, their ratio, compile times, XLA's memory figures and,
     with ``checkpoint``, the checkpoint schedule (``memory_budget`` MiB, or
     None: the three levels)."""
-    from mrmjax._rollout import checkpoint_schedule
-
     params, s = warm_state(4, "c29", dtype)
     states = perturbed(s, batch)
     integ = mrmjax.RK4(dt=dt, checkpoint=checkpoint, memory_budget=memory_budget)
-    schedule = checkpoint_schedule(params, states, horizon, save_every=save_every, integrator=integ)
+    schedule = mrmjax.checkpoint_schedule(params, states, horizon, save_every=save_every, integrator=integ)
 
     def cost(gains, params, states):
         p = params.replace(gains=gains)

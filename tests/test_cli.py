@@ -149,3 +149,63 @@ def test_a_failed_run_is_one_line_and_status_1_with_the_traceback_on_debug(tmp_p
     err = capsys.readouterr().err
     assert err.startswith("Traceback") and "in boom" in err
     assert err.strip().splitlines()[-1] == "mrmjax: simulate: failed: RuntimeError: RESOURCE_EXHAUSTED: Out of memory"
+
+
+# -- the apps' layering (source only: nothing compiles) --------------------------------------------
+_PACKAGE = __import__("pathlib").Path(__file__).resolve().parents[1] / "mrmjax"
+#: The apps: they reach the core (network, solvers, laws, robots) through public names only.
+_APPS = ["tune.py", "cli.py", "_report_html.py", "_animate.py", "_plots.py",
+         *(f"sweep/{p.name}" for p in sorted((_PACKAGE / "sweep").glob("*.py")))]
+#: The apps' own helpers, which they may import by their private names.
+_APP_HELPERS = ("mrmjax._budget", "mrmjax._exit", "mrmjax._config", "mrmjax._report_html", "mrmjax._animate",
+                "mrmjax._plots", "mrmjax.sweep.")
+
+
+def _private(name: str) -> bool:
+    return any(part.startswith("_") for part in name.split(".")) and not name.startswith(_APP_HELPERS)
+
+
+def test_apps_import_no_private_core_module():
+    """Every ``import``/``from ... import`` in the apps (module level or inside
+    a function), and every ``mrmjax._x`` attribute they read, names a public
+    module of mrmjax or one of the apps' own helpers."""
+    import ast
+
+    found = []
+    for rel in _APPS:
+        tree = ast.parse((_PACKAGE / rel).read_text(), rel)
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module.split(".")[0] == "mrmjax":
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names if a.name.startswith("_")]
+            elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "mrmjax":
+                names = [f"mrmjax.{node.attr}"]
+            found += [f"{rel}:{node.lineno}: {n}" for n in names if n.split(".")[0] == "mrmjax" and _private(n)]
+    assert not found, "apps reach private core modules:\n" + "\n".join(found)
+
+
+def test_no_module_outside_laws_names_a_law():
+    """Outside ``mrmjax/laws/`` no string in the code (docstrings aside) names
+    a registered controller: defaults come from
+    :data:`mrmjax.laws.DEFAULT_CONTROLLER`, messages from the registry."""
+    import ast
+    import re
+
+    from mrmjax.laws import CONTROLLERS, OBSERVERS
+
+    # "observer" is also the [observer] table's name
+    named = re.compile(r"\b(" + "|".join(map(re.escape, set(CONTROLLERS) - set(OBSERVERS))) + r")\b")
+    found = []
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        if "laws" in path.relative_to(_PACKAGE).parts[:1]:
+            continue
+        tree = ast.parse(path.read_text(), str(path))
+        docs = {id(n.body[0].value) for n in ast.walk(tree)
+                if isinstance(n, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and n.body
+                and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+        found += [f"{path.relative_to(_PACKAGE)}:{n.lineno}: {n.value!r}" for n in ast.walk(tree)
+                  if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs
+                  and named.search(n.value)]
+    assert not found, "modules outside mrmjax/laws/ name a law:\n" + "\n".join(found)

@@ -35,7 +35,7 @@ def main() -> None:
             t = time.perf_counter()
             compiled = jax.jit(jax.grad(lambda th, s: loss(th, s)[0])).lower(theta, states).compile()
             mem = compiled.memory_analysis()
-            steps = sum(n * m for n, m, _ in mrmjax._integrate.segments(integ, h, 0.01))
+            steps = sum(n * m for n, m, _ in mrmjax.rk4_segments(integ, h, 0.01))
             row = {"checkpoint": ckpt, "horizon": h, "steps": steps, "batch": args.batch,
                    "temp_MiB": round(mem.temp_size_in_bytes / 2**20, 1),
                    "argument_MiB": round(mem.argument_size_in_bytes / 2**20, 2),
