@@ -221,7 +221,7 @@ def library_step(params, states, h, t=0.3):
     ``mrmjax.rk4_step`` on the generic pipeline."""
     dtype = states.q.dtype
     t, h = jnp.asarray(t, dtype), jnp.asarray(h, dtype)
-    if mrmjax.laws.implementation(params) is not None:  # the registered closed form's batch-minor columns
+    if mrmjax.implementation(params) is not None:  # the registered closed form's batch-minor columns
         field = mrmjax.system_for(params).batched(False)
         rates = lambda y, tt: field.rates(y, tt)
         return (lambda y, tt: mrmjax.rk4_step(rates, y, tt, h, mrmjax.fusion_barrier)[0]), (field.to_y(states), t)

@@ -60,7 +60,7 @@ def measure(name: str, dtype, batch: int, steps: int, repeats: int) -> dict:
                 compile_s=round(compile_s, 2), seconds=tm, agent_steps_per_s=agent_steps / tm["median"],
                 cpu_s=min(cpu), agent_steps_per_cpu_s=agent_steps / min(cpu), load=os.getloadavg()[0],
                 flops_per_agent_step=None if flops is None else flops / agent_steps,
-                path="closed form" if mrmjax.laws.implementation(sc.params) is not None else "generic")
+                path="closed form" if mrmjax.implementation(sc.params) is not None else "generic")
 
 
 def main(argv=None) -> dict:

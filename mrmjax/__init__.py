@@ -34,7 +34,7 @@ from mrmjax._sampled import FILTER_UPDATES, SIGNALS as SENSOR_SIGNALS, Sampling,
 from mrmjax._sampled import grid as sample_grid  # noqa: E402
 from mrmjax._scenario import (  # noqa: E402
     BUILTIN, EMBEDDED, SERIAL_MODELS, Scenario, ScenarioError, load_scenario, parse_scenario, read_config, serial_robot)
-from mrmjax._field import evaluate, system_for, vector_field  # noqa: E402
+from mrmjax._field import evaluate, implementation, system_for, vector_field  # noqa: E402
 from mrmjax._system import CONTROLLERS, Aux, Params, State, forward_dynamics, initial_state, measure  # noqa: E402
 from mrmjax.laws import Gains, Law  # noqa: E402
 

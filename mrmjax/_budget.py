@@ -26,7 +26,7 @@ import math
 import os
 import re
 
-from mrmjax._scenario import ScenarioError
+from mrmjax._config import ScenarioError
 
 #: The environment variable that sets the budget (``"2GiB"``, ``"500MB"``, bytes).
 ENV = "MRMJAX_MEMORY_BUDGET"

@@ -12,6 +12,10 @@ import math
 from typing import Callable
 
 
+class ScenarioError(ValueError):
+    """A scenario file or dict that cannot be simulated as written."""
+
+
 def is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 

@@ -37,17 +37,10 @@ def input_errors() -> tuple[type[Exception], ...]:
     from mrmjax._graph import GraphError
     from mrmjax._leader import LeaderError
     from mrmjax._sampled import SamplingError
-    from mrmjax._scenario import ScenarioError
+    from mrmjax._config import ScenarioError
     from mrmjax.robots.serial import ModelError
-    from mrmjax.sweep._config import SweepError
 
-    errors = [UsageError, ScenarioError, GraphError, LeaderError, SamplingError, ModelError, AnimationError, SweepError]
-    try:  # optax is an optional dependency of the tuner
-        from mrmjax.tune import TuneError
-        errors.append(TuneError)
-    except ImportError:
-        pass
-    return tuple(errors)
+    return (UsageError, ScenarioError, GraphError, LeaderError, SamplingError, ModelError, AnimationError)
 
 
 def one_line(text: str, limit: int = 2000) -> str:
@@ -56,10 +49,12 @@ def one_line(text: str, limit: int = 2000) -> str:
     return line if len(line) <= limit else line[:limit - 1] + "…"
 
 
-def run(command: str, fn: Callable[[], int | None], *, debug: bool = False, stream=None) -> int:
+def run(command: str, fn: Callable[[], int | None], *, debug: bool = False, stream=None,
+        errors: tuple[type[Exception], ...] = ()) -> int:
     """``fn()``'s exit status, or the status of its failure, reported as one
     line ``mrmjax: COMMAND: ...`` on ``stream`` (stderr); with ``debug`` the
-    traceback first. A command turns on JAX's 64-bit mode (float64 is the
+    traceback first; ``errors``: the command's own bad-input types beside
+    :func:`input_errors` (the tuner's, the sweeps'). A command turns on JAX's 64-bit mode (float64 is the
     default; an application may set what the library, on import, does not)."""
     import jax
 
@@ -71,7 +66,7 @@ def run(command: str, fn: Callable[[], int | None], *, debug: bool = False, stre
         print(f"mrmjax: {command}: interrupted", file=stream)
         return INTERRUPTED
     except Exception as err:  # noqa: BLE001: every failure is reported the same way
-        bad_input = isinstance(err, input_errors())
+        bad_input = isinstance(err, input_errors() + tuple(errors))
         if debug:
             traceback.print_exc(file=stream)
         if bad_input:

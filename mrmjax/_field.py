@@ -1,23 +1,43 @@
 """Which field a network gets: :func:`system_for`, the one place that picks
 a :class:`~mrmjax._system.System` (:mod:`mrmjax._system` says what that is):
-a law's registered fast implementation on its robot where one exists
-(:func:`mrmjax.laws.implementation`), else the generic pipeline.
+a law's registered fast implementation on its robot where one applies
+(:func:`implementation`), else the generic pipeline.
 """
 
 from __future__ import annotations
 
 import jax
 
-from mrmjax import laws
 from mrmjax._system import Aux, MinorField, Params, State, StateField, System
+from mrmjax.laws import _c29_planar
+
+#: The registered implementations: modules with ``applies(params)`` and
+#: ``system(params, hand_vjp)``, each a law on a robot in closed form, the
+#: same field as the generic pipeline to round-off (tests/test_closed_form.py).
+REGISTERED = (_c29_planar,)
+
+
+def implementation(params: Params) -> System | None:
+    """The registered fast :class:`System` of ``params`` (its law on its
+    robot), or None for the generic pipeline. ``params.implementation``:
+    ``"auto"`` (the default) takes one where one applies, its batched field
+    with a hand-written reverse-mode derivative where it has one;
+    ``"jax_vjp"`` the same with JAX's own derivatives (for ``jax.jvp``
+    through a batch); ``"generic"`` never."""
+    if params.implementation == "generic":
+        return None
+    for impl in REGISTERED:
+        if impl.applies(params):
+            return impl.system(params, hand_vjp=params.implementation == "auto")
+    return None
 
 
 def system_for(params: Params) -> System:
     """The :class:`System` of ``params``: a registered implementation of its
-    law on its robot (:func:`mrmjax.laws.implementation`; ``Params.implementation``
+    law on its robot (:func:`implementation`; ``Params.implementation``
     chooses), else the generic pipeline, on the State for adaptive steps and
     component-major (:mod:`mrmjax._minor`) for fixed steps and batches."""
-    fast = laws.implementation(params)
+    fast = implementation(params)
     if fast is not None:
         return fast
     # An adaptive step holds the generic field once, its stages in a loop

@@ -18,6 +18,8 @@ import numbers
 import jax
 import jax.numpy as jnp
 
+from mrmjax._linalg import fusion_barrier  # noqa: F401 (the barrier the steps take; re-exported)
+
 #: |h λ| kept below this: classical RK4 is stable on the negative real axis to
 #: 2.785 and on the imaginary axis to 2.828; Dormand–Prince 5(4) on the real
 #: axis to 3.307. 2.5 leaves a margin for both.
@@ -283,19 +285,6 @@ def located_dp5_step(f, switching, sign_gain, y, t, h, mode, h_switch_min, h_flo
     ends = located & (r <= h_taken + tie) & (h_sw <= h)
     pending = jnp.where(still, u, jnp.where(ends, -u, jnp.nan))
     return y1, e, aux, h_taken, (unflat(pending), unflat(still))
-
-
-def fusion_barrier(t: jax.Array, xs):
-    """``xs`` unchanged, through a ``lax.cond`` on ``t == t``.
-
-    XLA cannot fold the predicate, so it materialises ``xs`` once instead of
-    fusing (and recomputing) their producers into each consumer; if ``t`` is
-    NaN the result is NaN, as everything would be then.
-    ``jax.lax.optimization_barrier`` does not stop this fusion on the CPU
-    (measured: no change). Under a ``vmap`` that batches ``t`` the ``cond``
-    becomes a ``select``: still correct, no barrier. Differentiable.
-    """
-    return jax.lax.cond(t == t, lambda x: x, lambda x: jax.tree.map(lambda a: a * jnp.nan, x), xs)
 
 
 def _axpy(a, x, y):

@@ -23,7 +23,7 @@ def matvec(a: jax.Array, x: jax.Array) -> jax.Array:
     """``a x``: ``(a x)_i = Σ_k a_ik x_k`` over the leading axes, element-wise
     over the trailing ones (sums of products of entries: XLA's CPU reductions
     over a leading axis of 2 or 3 run several times slower, measured)."""
-    from mrmjax.robots._scalar import add
+    from mrmjax._scalar import add
 
     n, m = a.shape[:2]
     return jnp.stack([add(*(a[i, k] * x[k] for k in range(m))) for i in range(n)])
@@ -31,7 +31,7 @@ def matvec(a: jax.Array, x: jax.Array) -> jax.Array:
 
 def tmatvec(a: jax.Array, x: jax.Array) -> jax.Array:
     """``aᵀ x``: ``Σ_i a_ik x_i`` over the leading axes, element-wise over the trailing ones."""
-    from mrmjax.robots._scalar import add
+    from mrmjax._scalar import add
 
     n, m = a.shape[:2]
     return jnp.stack([add(*(a[i, k] * x[i] for i in range(n))) for k in range(m)])
@@ -75,7 +75,7 @@ def sr_solve(j: jax.Array, x: jax.Array, w0: jax.Array, mu0: jax.Array) -> tuple
     element-wise instead of batched small ``dot_general`` and LU): ``Ĵ Ĵᵀ + μ² I``
     is symmetric positive definite (``μ > 0`` where ``Ĵ Ĵᵀ`` is singular), so
     :func:`solve_spd_entries`."""
-    from mrmjax.robots._scalar import add
+    from mrmjax._scalar import add
 
     n_x, n_q = j.shape[:2]
     if n_x > 3:  # no scalar code: sr_inverse per matrix, over the trailing axes
@@ -103,7 +103,7 @@ def manipulability(j: jax.Array) -> jax.Array:
 
 def _gram_entries(rows: list) -> list:
     """``Ĵ Ĵᵀ`` of a matrix given as rows of entries."""
-    from mrmjax.robots._scalar import add
+    from mrmjax._scalar import add
 
     return [[add(*(ra[k] * rb[k] for k in range(len(ra)))) for rb in rows] for ra in rows]
 
@@ -147,14 +147,14 @@ def _det_entries(m: list):
 def solve_spd_entries(m: list, b: list) -> list:
     """``m⁻¹ b`` for a small symmetric positive definite ``m`` given as lists of
     entries (``b`` a list): ``m = L D Lᵀ`` without pivoting, then the two
-    triangular solves; entries may be Python floats (:mod:`mrmjax.robots._scalar`).
+    triangular solves; entries may be Python floats (:mod:`mrmjax._scalar`).
     Only the lower triangle of ``m`` is read."""
     return _substitute(*_ldl(m), b)
 
 
 def _ldl(m: list) -> tuple[list, list]:
     """``(L, 1/D)`` of ``m = L D Lᵀ`` (lists of entries, the lower triangle read)."""
-    from mrmjax.robots import _scalar as S
+    from mrmjax import _scalar as S
 
     n = len(m)
     low, d, inv_d = [[0.0] * n for _ in range(n)], [0.0] * n, [0.0] * n
@@ -169,7 +169,7 @@ def _ldl(m: list) -> tuple[list, list]:
 
 def _substitute(low: list, inv_d: list, b: list) -> list:
     """``(L D Lᵀ)⁻¹ b`` from :func:`_ldl`'s factors: the two triangular solves."""
-    from mrmjax.robots import _scalar as S
+    from mrmjax import _scalar as S
 
     n = len(b)
     y = []
@@ -196,3 +196,16 @@ def _max_last_jvp(primals, tangents):
     # argmax carries the whole derivative instead; the value is jnp.max's.
     (a,), (da,) = primals, tangents
     return max_last(a), jnp.take_along_axis(da, jnp.argmax(a, axis=-1, keepdims=True), axis=-1)[..., 0]
+
+
+def fusion_barrier(t: jax.Array, xs):
+    """``xs`` unchanged, through a ``lax.cond`` on ``t == t``.
+
+    XLA cannot fold the predicate, so it materialises ``xs`` once instead of
+    fusing (and recomputing) their producers into each consumer; if ``t`` is
+    NaN the result is NaN, as everything would be then.
+    ``jax.lax.optimization_barrier`` does not stop this fusion on the CPU
+    (measured: no change). Under a ``vmap`` that batches ``t`` the ``cond``
+    becomes a ``select``: still correct, no barrier. Differentiable.
+    """
+    return jax.lax.cond(t == t, lambda x: x, lambda x: jax.tree.map(lambda a: a * jnp.nan, x), xs)

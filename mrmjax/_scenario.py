@@ -47,7 +47,7 @@ DEFAULTS: dict[str, Any] = {
 }
 
 from mrmjax._config import ANY, BOOL as _BOOL, INT as _INT, LIST as _LIST, NUM as _NUM, NUMBERS as _NUMBERS, STR as _STR
-from mrmjax._config import check_keys, merge as _merge, require_x64
+from mrmjax._config import ScenarioError, check_keys, merge as _merge, require_x64  # noqa: F401 (ScenarioError: re-exported)
 
 SCHEMA: dict[str, Any] = {
     "extends": _STR, "name": _STR, "description": _STR, "controller": _STR, "horizon": _NUM, "save_every": _NUM,
@@ -84,10 +84,6 @@ SCHEMA: dict[str, Any] = {
 #: (1-based) and their initial estimates (the models' parameter vectors differ).
 GROUP_SCHEMA: dict[str, Any] = {**{k: v for k, v in SCHEMA["robot"].items() if k != "group"},
                                 "agents": _LIST, "ahat_k": _LIST, "ahat_d": _LIST}
-
-
-class ScenarioError(ValueError):
-    """A scenario file or dict that cannot be simulated as written."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -60,7 +60,7 @@ class Params:
         on sensed values and received messages (spec section 10); None
         (default): the continuous model.
       implementation: ``"auto"`` (a registered fast implementation of the law
-        on the robot where one exists, :func:`mrmjax.laws.implementation`),
+        on the robot where one exists, :func:`mrmjax.implementation`),
         ``"generic"`` (always the generic pipeline) or ``"jax_vjp"`` (the fast
         one with JAX's own derivatives, for ``jax.jvp`` through a batch) (static).
     """
@@ -85,7 +85,7 @@ class Params:
 
     @property
     def controller(self) -> str:
-        """The law's name (``"c29"``, ``"c43"``, ``"observer"``, or a law's own)."""
+        """The law's name (:attr:`mrmjax.laws.Law.name`: what a scenario's ``controller`` says)."""
         return self.law.name
 
     @property

@@ -819,7 +819,7 @@ def tune_main(argv: list[str], *, debug: bool = False) -> int:
     its exit status, a failure reported as one line (:mod:`mrmjax._exit`)."""
     from mrmjax._exit import run as run_command
 
-    return run_command("tune", lambda: _tune_main(argv), debug=debug)
+    return run_command("tune", lambda: _tune_main(argv), debug=debug, errors=(TuneError,))
 
 
 def _tune_main(argv: list[str]) -> int:

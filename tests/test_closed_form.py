@@ -22,7 +22,7 @@ def _shaken(sc, scale=0.3, seed=0):
 
 
 def _assert_same_field(p, s, t, rtol=1e-12):
-    assert (mrmjax.laws.implementation(p) is not None)
+    assert (mrmjax.implementation(p) is not None)
     d1, a1 = jax.jit(mrmjax.evaluate)(p, s, jnp.asarray(t))
     d2, a2 = jax.jit(evaluate_generic)(p, s, jnp.asarray(t))
     assert set(d1.fields) == set(d2.fields) == set(LEAVES)
@@ -77,8 +77,8 @@ def test_field_with_a_general_leader():
 
 
 def test_other_configurations_take_the_generic_path(sim3):
-    assert mrmjax.laws.implementation(sim3.params) is None
-    assert mrmjax.laws.implementation(sim3.params.replace(controller="observer")) is None
+    assert mrmjax.implementation(sim3.params) is None
+    assert mrmjax.implementation(sim3.params.replace(controller="observer")) is None
 
 
 def test_gradients_equal_the_generic_pipeline(sim2):

@@ -69,7 +69,7 @@ def _tau_by_hand(p, q, qd, t):
 
 def test_a_law_of_ones_own_runs_in_continuous_time():
     sc, p, s0 = _team()
-    assert mrmjax.laws.implementation(p) is None  # not the paper's (29): the generic pipeline
+    assert mrmjax.implementation(p) is None  # not the paper's (29): the generic pipeline
     rng = np.random.default_rng(3)
     q, qd = rng.uniform(-1, 1, (4, 2)), rng.uniform(-1, 1, (4, 2))
     d, aux = mrmjax.evaluate(p, s0.replace(q=jnp.asarray(q), qd=jnp.asarray(qd)), jnp.asarray(0.7))

@@ -446,7 +446,7 @@ def test_planar2_generic_field_equals_sim2():
     at a random state, through the generic path (closed form not applicable)."""
     import mrmjax.laws
     gen, ref = mrmjax.load_scenario("planar2_generic"), mrmjax.load_scenario("sim2")
-    assert mrmjax.laws.implementation(gen.params) is None and mrmjax.laws.implementation(ref.params) is not None
+    assert mrmjax.implementation(gen.params) is None and mrmjax.implementation(ref.params) is not None
     np.testing.assert_allclose(gen.params.a_d, ref.params.a_d, rtol=1e-15)
     np.testing.assert_allclose(gen.params.a_k, ref.params.a_k, rtol=1e-15)
     field = lambda p, y, t: mrmjax.evaluate(p, y, t)[0]

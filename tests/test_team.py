@@ -172,7 +172,7 @@ def test_a_batch_of_mixed_teams_equals_each_team_alone(teams, field):
     mrmjax._minor) on three mixed teams, each with its own gains and graph and
     its own time, the first with a NaN joint angle: each member's rates and torques are
     those of the team alone (the module's field), and the NaN stays in its
-    member (the models' kept sines, mrmjax.robots._scalar.sincos, must not
+    member (the models' kept sines, mrmjax._scalar.sincos, must not
     spread it); the observer's switching functions too. The reference runs the
     same pipeline on one team (the per-agent laws alone:
     test_each_agent_follows_its_own_models_law)."""

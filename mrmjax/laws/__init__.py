@@ -4,8 +4,10 @@ it, and the names scenarios use for them.
 
 A law of your own is a subclass of :class:`Law` in any file
 (docs/laws.md); :func:`resolve` turns a scenario's ``controller`` (and
-``observer``) into the law the network runs, :func:`implementation` picks a
-registered fast implementation of a law on a robot where one exists.
+``observer``) into the law the network runs. A registered fast implementation
+of a law on a robot (the closed form of (8)+(29) on the planar arm,
+:mod:`mrmjax.laws._c29_planar`) says where it applies; :func:`mrmjax.implementation`
+chooses among them.
 """
 
 from __future__ import annotations
@@ -43,26 +45,6 @@ def resolve(controller: str | Law = DEFAULT_CONTROLLER, *, sign_eps: float = 0.0
     return observer if ctl is None else Composite(observer, ctl(), alias=controller)
 
 
-def implementation(params, batched: bool = False):
-    """The registered fast :class:`~mrmjax._system.System` of ``params`` (its
-    law on its robot), or None for the generic pipeline. The one place that
-    looks at a law and a robot together: the observer (8) feeding controller
-    (29) on planar two-link arms has a closed form
-    (:mod:`mrmjax.laws._c29_planar`), whose batched field takes a hand-written
-    reverse-mode derivative unless ``params.implementation`` is
-    ``"jax_vjp"`` (for ``jax.jvp`` through a batch); ``"generic"`` turns it off."""
-    from mrmjax.laws import _c29_planar
-    from mrmjax.robots.planar2 import PlanarTwoLink
-
-    law = params.law
-    if params.implementation == "generic" or not isinstance(params.robot, PlanarTwoLink):
-        return None
-    if not (isinstance(law, Composite) and type(law.estimator) is DistributedObserver
-            and type(law.controller) is MeasuredVelocity):
-        return None
-    return _c29_planar.c29_system(params, hand_vjp=params.implementation == "auto")
-
-
 def driving_controllers() -> tuple[str, ...]:
     """The registered controller names whose law commands a torque
     (:attr:`Law.drives`): those a closed-loop run (a sweep, the tuner) takes."""
@@ -71,5 +53,5 @@ def driving_controllers() -> tuple[str, ...]:
 
 __all__ = ["CONTROLLERS", "Composite", "DEFAULT_CONTROLLER", "DistributedObserver", "FilteredVelocity", "Gains",
            "IMPLEMENTATIONS", "Inputs", "LEMMA3_GAINS", "Law", "LawError", "MeasuredVelocity", "OBSERVERS", "Out",
-           "Shared", "check_gains", "driving_controllers", "field_dict", "implementation", "matvec", "resolve",
+           "Shared", "check_gains", "driving_controllers", "field_dict", "matvec", "resolve",
            "sr_solve", "tmatvec", "with_fields"]

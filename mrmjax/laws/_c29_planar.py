@@ -2,7 +2,7 @@
 planar two-link arms, in closed form on structure-of-arrays components: a
 registered implementation of that law on that robot.
 
-:func:`mrmjax.laws.implementation` chooses it instead of the generic pipeline
+:func:`mrmjax.implementation` chooses it (where :func:`applies`) instead of the generic pipeline
 when the robot is :class:`~mrmjax.robots.PlanarTwoLink` and the law is
 :class:`~mrmjax.laws.DistributedObserver` feeding
 :class:`~mrmjax.laws.MeasuredVelocity` (:func:`c29_system`). It is the same vector field, term for term (tests compare the two
@@ -26,7 +26,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from mrmjax._integrate import fusion_barrier  # noqa: F401  (re-exported: the barrier the hot path relies on)
+from mrmjax._linalg import fusion_barrier  # noqa: F401  (re-exported: the barrier the hot path relies on)
 from mrmjax._system import Aux, Params, StateField, System
 from mrmjax.laws import _c29_planar_adjoint as adjoint
 from mrmjax.laws.observer import frozen_sign, switching_rates
@@ -142,6 +142,17 @@ class ColumnField:
         return y["q", 0].shape
 
 
+def applies(params) -> bool:
+    """Whether this implementation serves ``params``: the observer (8) feeding
+    controller (29) (any ``sign_eps``) on planar two-link arms."""
+    from mrmjax.laws import Composite, DistributedObserver, MeasuredVelocity
+    from mrmjax.robots.planar2 import PlanarTwoLink
+
+    law = params.law
+    return (isinstance(params.robot, PlanarTwoLink) and isinstance(law, Composite)
+            and type(law.estimator) is DistributedObserver and type(law.controller) is MeasuredVelocity)
+
+
 def c29_system(params, hand_vjp: bool = True):
     """The :class:`~mrmjax._system.System` of controller (29) on planar arms:
     :func:`c29_field` on the State (adaptive steps, the Dormand-Prince stages
@@ -236,3 +247,7 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readin
     dy.update({("ahat_d", i): jnp.broadcast_to(d, q1.shape) for i, d in enumerate(dad)})
     w = jnp.sqrt(jax.lax.stop_gradient(jnp.maximum(w2, 0.0)))
     return dy, Aux(jnp.stack([tau1, tau2], -1), w)
+
+
+#: What :func:`mrmjax.implementation` calls: ``system(params, hand_vjp)``.
+system = c29_system

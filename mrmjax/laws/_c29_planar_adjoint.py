@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mrmjax._integrate import fusion_barrier
+from mrmjax._linalg import fusion_barrier
 
 #: The inputs of :func:`control_and_plant` that are columns (the agents, and the batch if any).
 COLUMNS = ("s1", "c1", "s2", "c2", "s12", "c12", "qd1", "qd2", "v1", "v2", "dv1", "dv2", "ak1", "ak2",

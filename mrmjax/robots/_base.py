@@ -7,9 +7,9 @@ element-wise: the generic pipeline calls them once on every agent (and batch
 member) at once, ``q`` ``(n_q, N)`` or ``(n_q, N, B)`` (:mod:`mrmjax._minor`);
 other callers ``vmap`` them over agent-first arrays
 (:func:`mrmjax.robots.team.per_agent`). Index components (``q[0]``) and build
-results with :func:`mrmjax.robots._scalar.array`, which broadcasts its
+results with :func:`mrmjax._scalar.array`, which broadcasts its
 entries; ``sin``/``cos`` of joint angles through
-:func:`mrmjax.robots._scalar.sincos`. Parameters are explicit arguments, so the
+:func:`mrmjax._scalar.sincos`. Parameters are explicit arguments, so the
 same methods serve the true robot (plant) and the controller's estimates.
 """
 

@@ -7,7 +7,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from mrmjax.robots._scalar import array as _array, sincos
+from mrmjax._scalar import array as _array, sincos
 
 #: Physical parameters of one arm and the paper's values (Section 4).
 BODY_KEYS = ("l1", "l2", "m1", "m2", "lg1", "lg2")

@@ -21,7 +21,7 @@ one set of functions serves every arm:
   bilinear ``φ``, and every term is a contraction of the columns, their
   derivative along q̇ (and q̇_r) and their partials ``∂/∂q_i`` (forward-mode AD of
   the chain): ``Y_d`` is exact (Property 2), with no nested AD.
-- the model is scalar code (:mod:`mrmjax.robots._scalar`): lists of values
+- the model is scalar code (:mod:`mrmjax._scalar`): lists of values
   (one agent's scalars, or every agent's and batch member's ``(N, B)``
   arrays in the component-major layout of :mod:`mrmjax._minor`), the
   description's numbers as Python constants, so structural zeros fold at
@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mrmjax._linalg import matvec, solve_spd_entries
-from mrmjax.robots import _scalar as S
+from mrmjax import _scalar as S
 
 #: Per-link inertial parameter names, in the order of spec section 9.
 INERTIAL_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
@@ -167,7 +167,7 @@ class SerialArm:
 
     # -- kinematics, Eqs. (4)-(6) ------------------------------------------------------
     def _chain(self, qs, translation):
-        """``(p, bodies, joints)`` as values (:mod:`mrmjax.robots._scalar`): the task
+        """``(p, bodies, joints)`` as values (:mod:`mrmjax._scalar`): the task
         point, each link's ``(R, o)`` and each joint's world ``(axis, position)``, all
         in the base frame, for joint angles ``qs`` (a list) and ``translation(op)``
         (three values per fixed op)."""
@@ -248,7 +248,7 @@ class SerialArm:
     # symmetric bilinear φ of :func:`_bilinear`. M, C (Christoffel), G and Y_π are
     # contractions of the columns, their derivative along q̇ (and q̇_r) and their
     # partials ∂/∂q_i (forward-mode AD of the scalar chain, _scalar.jvp): no
-    # (n, n, n_π) basis and no nested AD. All of it is scalar code (mrmjax.robots._scalar).
+    # (n, n, n_π) basis and no nested AD. All of it is scalar code (mrmjax._scalar).
     def _nominal(self, op):
         return [S.const(x) for x in op[3]]
 
@@ -455,7 +455,7 @@ class SerialArm:
         return S.array([[S.dot(row, [S.const(c) for c in pc]) for pc in p_cols] for row in y], q.dtype)
 
 
-# -- the bilinear form of the kinetic energy (values: mrmjax.robots._scalar) ----------------
+# -- the bilinear form of the kinetic energy (values: mrmjax._scalar) ----------------
 def _bilinear(x, y):
     """``φ(X, Y)`` (10 values) with ``Xᵀ Λ(π_b) Y = φ·π_b`` for link velocities
     ``X = (v_x, ω_x)``, ``Y``: ``[v_x·v_y, v_y × ω_x + v_x × ω_y, sym(ω_x ω_yᵀ)]``

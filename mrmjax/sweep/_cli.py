@@ -65,7 +65,7 @@ def sweep_main(argv: list[str], *, debug: bool = False) -> int:
     or ``distributed = true`` in the file), ``jax.distributed.initialize`` is
     called first and the batch is sharded over every process's devices;
     process 0 reads and writes ``--out``, which the others never touch."""
-    return run("sweep", lambda: _sweep(argv), debug=debug)
+    return run("sweep", lambda: _sweep(argv), debug=debug, errors=(SweepError,))
 
 
 def _sweep(argv: list[str]) -> int:
@@ -269,7 +269,7 @@ def report_main(argv: list[str], *, debug: bool = False) -> int:
     """``mrmjax report DIR [--no-plots]``: DIR/summary.json, DIR/summary.md
     (also printed), DIR/plots/*.png and DIR/index.html from the complete chunks in DIR;
     its exit status, a failure reported as one line (:mod:`mrmjax._exit`)."""
-    return run("report", lambda: _report(argv), debug=debug)
+    return run("report", lambda: _report(argv), debug=debug, errors=(SweepError,))
 
 
 def _report(argv: list[str]) -> int:

@@ -25,6 +25,7 @@ from mrmjax import SERIAL_MODELS, Circle, LeaderError, ScenarioError, leader_fro
 from mrmjax._config import ANY as _ANY, BOOL as _BOOL, INT as _INT, INTS as _INTS, LIST as _LIST, NUM as _NUM, RANGES as _RANGES, STR as _STR
 from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge, require_x64
 from mrmjax._budget import BudgetError
+from mrmjax.sweep._errors import SweepError  # re-exported
 from mrmjax.laws import DEFAULT_CONTROLLER, LawError, driving_controllers, resolve
 from mrmjax.robots import PlanarTwoLink
 
@@ -81,10 +82,6 @@ DEFAULTS: dict[str, Any] = {
     "observer": {"sign_eps": 0.0},
     "trajectories": {"indices": [], "every": 0.1},
 }
-
-
-class SweepError(ValueError):
-    """A sweep file that cannot be run as written."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

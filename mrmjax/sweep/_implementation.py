@@ -28,7 +28,7 @@ import numpy as np
 from mrmjax._config import is_int as _is_int, is_number as _is_num
 from mrmjax import FILTER_UPDATES, SENSOR_SIGNALS as SIGNALS, Sampling
 from mrmjax.laws import CONTROLLERS, resolve
-from mrmjax.sweep._config import SweepError
+from mrmjax.sweep._errors import SweepError
 
 #: The drawn keys, in the order they take their uniforms; ``True``: whole numbers of samples.
 DRAWN = {"control_period": False, "delay": True, "leader_delay": True, "loss": False, "noise_q": False,
@@ -66,6 +66,31 @@ class Dist:
             return rand.integer(round(lo), round(hi)) if self.integer else rand.uniform(lo, hi)
         x = jnp.exp(rand.uniform(math.log(lo), math.log(hi)))  # log_uniform
         return jnp.clip(jnp.round(x), lo, hi).astype(jnp.int32) if self.integer else x
+
+
+class _Uniforms:
+    """Consecutive slices of one ``U[0, 1)`` vector: a scenario makes a single
+    ``jax.random.uniform`` call (short to compile) and every draw takes its
+    share in a fixed order. With ``u = None`` it only counts (and yields zeros)."""
+
+    def __init__(self, u: jax.Array | None):
+        self.u, self.used = u, 0
+
+    def take(self, shape: tuple = ()) -> jax.Array:
+        size = math.prod(shape)
+        out = jnp.zeros(shape) if self.u is None else self.u[self.used:self.used + size].reshape(shape)
+        self.used += size
+        return out
+
+    def uniform(self, lo, hi, shape: tuple = ()) -> jax.Array:
+        return lo + (hi - lo) * self.take(shape)
+
+    def integer(self, lo: int, hi: int) -> jax.Array:
+        """Uniform on ``lo..hi`` inclusive."""
+        return jnp.clip(lo + jnp.floor(self.take() * (hi - lo + 1)).astype(jnp.int32), lo, hi)
+
+    def permutation(self, n: int) -> jax.Array:
+        return jnp.argsort(self.take((n,)))
 
 
 def _dist(name: str, value, *, integer: bool, low: float, high: float, what: str) -> Dist:
@@ -168,7 +193,6 @@ def draw(impl: dict, key) -> dict:
     the control period in seconds and in plant steps (``impl_ticks``), each
     drawn key, and ``impl_seed``, a uint32 for the scenario's
     ``PRNGKey`` of noise and loss (its own stream of ``key``)."""
-    from mrmjax.sweep._sample import _Uniforms
 
     dists = impl["dists"]
 

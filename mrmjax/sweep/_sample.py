@@ -23,6 +23,7 @@ import numpy as np
 
 from mrmjax import complete, path, ring, star
 from mrmjax.sweep._config import SweepError, SweepSpec
+from mrmjax.sweep._implementation import _Uniforms
 
 
 @jax.tree_util.register_dataclass
@@ -68,31 +69,6 @@ class Draw:
         if name in body:
             return body[name]
         raise AttributeError(name)
-
-
-class _Uniforms:
-    """Consecutive slices of one ``U[0, 1)`` vector: a scenario makes a single
-    ``jax.random.uniform`` call (short to compile) and every draw takes its
-    share in a fixed order. With ``u = None`` it only counts (and yields zeros)."""
-
-    def __init__(self, u: jax.Array | None):
-        self.u, self.used = u, 0
-
-    def take(self, shape: tuple = ()) -> jax.Array:
-        size = math.prod(shape)
-        out = jnp.zeros(shape) if self.u is None else self.u[self.used:self.used + size].reshape(shape)
-        self.used += size
-        return out
-
-    def uniform(self, lo, hi, shape: tuple = ()) -> jax.Array:
-        return lo + (hi - lo) * self.take(shape)
-
-    def integer(self, lo: int, hi: int) -> jax.Array:
-        """Uniform on ``lo..hi`` inclusive."""
-        return jnp.clip(lo + jnp.floor(self.take() * (hi - lo + 1)).astype(jnp.int32), lo, hi)
-
-    def permutation(self, n: int) -> jax.Array:
-        return jnp.argsort(self.take((n,)))
 
 
 def _connected(a: jax.Array) -> jax.Array:
