@@ -1,6 +1,6 @@
 """The fixed-step RK4 branch of ``mrmjax.rollout`` rebuilt from the public API
 (``mrmjax.evaluate``, ``mrmjax.rk4_step``), with the knobs the proposed
-``mrmjax/_rollout.py`` changes would add, so their effect is measured on the
+``mrmjax/solvers/_rollout.py`` changes would add, so their effect is measured on the
 library's own vector field:
 
 * ``step_checkpoint``: ``jax.checkpoint`` around each RK4 step, so reverse

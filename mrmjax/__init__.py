@@ -18,24 +18,24 @@ from mrmjax import robots  # noqa: E402
 from mrmjax import laws  # noqa: E402
 from mrmjax.laws.filtered import filtered_velocity_law, modified_reference_acceleration  # noqa: E402
 from mrmjax.laws.measured import measured_velocity_law, reference_velocity  # noqa: E402
-from mrmjax._graph import (  # noqa: E402
+from mrmjax.network._graph import (  # noqa: E402
     Graph, GraphError, SwitchingGraph, complete, consensus_error, from_edges, h_matrix, is_symmetric, lambda_min_h,
     laplacian, make_graph, min_real_eig_h, paper_graph, path, random_connected, ring, star, unreached, validate)
-from mrmjax._integrate import RK4, Adaptive, fusion_barrier, rk4_step, spectral_radius  # noqa: E402
-from mrmjax._integrate import segments as rk4_segments  # noqa: E402
-from mrmjax._checkpoint import SegmentPlan, peak_bytes as checkpoint_peak_bytes, plan_segments as checkpoint_plan  # noqa: E402
-from mrmjax._leader import (  # noqa: E402
+from mrmjax.solvers._integrate import RK4, Adaptive, fusion_barrier, rk4_step, spectral_radius  # noqa: E402
+from mrmjax.solvers._integrate import segments as rk4_segments  # noqa: E402
+from mrmjax.solvers._checkpoint import SegmentPlan, peak_bytes as checkpoint_peak_bytes, plan_segments as checkpoint_plan  # noqa: E402
+from mrmjax.network._leader import (  # noqa: E402
     Circle, Helix, LeaderError, LeaderFunction, Lissajous, Waypoints, leader_from_config, observer_bounds, paper_circle,
     waypoints)
 from mrmjax._linalg import sr_inverse  # noqa: E402
 from mrmjax.laws.observer import observer, sign  # noqa: E402
-from mrmjax._rollout import Health, Solution, checkpoint_schedule, default_save, rollout, rollout_batch, simulate  # noqa: E402
-from mrmjax._sampled import FILTER_UPDATES, SIGNALS as SENSOR_SIGNALS, Sampling, SamplingError, sampling  # noqa: E402
-from mrmjax._sampled import grid as sample_grid  # noqa: E402
+from mrmjax.solvers._rollout import Health, Solution, checkpoint_schedule, default_save, rollout, rollout_batch, simulate  # noqa: E402
+from mrmjax.solvers._sampled import FILTER_UPDATES, SIGNALS as SENSOR_SIGNALS, Sampling, SamplingError, sampling  # noqa: E402
+from mrmjax.solvers._sampled import grid as sample_grid  # noqa: E402
 from mrmjax._scenario import (  # noqa: E402
     BUILTIN, EMBEDDED, SERIAL_MODELS, Scenario, ScenarioError, load_scenario, parse_scenario, read_config, serial_robot)
-from mrmjax._field import evaluate, implementation, system_for, vector_field  # noqa: E402
-from mrmjax._system import CONTROLLERS, Aux, Params, State, forward_dynamics, initial_state, measure  # noqa: E402
+from mrmjax.solvers._field import evaluate, implementation, system_for, vector_field  # noqa: E402
+from mrmjax.network._system import CONTROLLERS, Aux, Params, State, forward_dynamics, initial_state, measure  # noqa: E402
 from mrmjax.laws import Gains, Law  # noqa: E402
 
 #: Every gain of the registered laws, kept for compatibility: apps and user code

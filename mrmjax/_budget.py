@@ -158,7 +158,7 @@ def check_count(count: float, limit: int, message: str, error: type[Exception] =
 
 # -- the pieces of a run ----------------------------------------------------------------
 def record_numbers(n: int, n_x: int, n_q: int, n_d: int, n_k: int, tau_max: bool) -> int:
-    """The numbers of one saved record (:func:`mrmjax._system.records`):
+    """The numbers of one saved record (:func:`mrmjax.network._system.records`):
     ``X0, Xd0`` (n_x each), per agent ``X, vhat`` (n_x), ``q, qd, tau`` (n_q),
     ``ahat_d`` (n_d), ``ahat_k`` (n_k), with torque limits ``tau_applied`` (n_q)."""
     return 2 * n_x + n * (2 * n_x + (4 if tau_max else 3) * n_q + n_d + n_k)
@@ -181,7 +181,7 @@ def message_count(law) -> int:
 
 
 def ring_numbers(buffer: int, n: int, n_x: int, controller: str) -> int:
-    """The numbers of a sampled controller's network memory (:class:`mrmjax._sampled.Comms`):
+    """The numbers of a sampled controller's network memory (:class:`mrmjax.solvers._sampled.Comms`):
     ``sent`` (buffer, N, n_x) and ``last`` (N, N, n_x) per message."""
     return message_count(controller) * (buffer * n * n_x + n * n * n_x)
 
@@ -203,7 +203,7 @@ def scenario_estimate(*, n: int, robot, controller: str, itemsize: int, horizon:
                       budget: Budget | None = None) -> Estimate:
     """The :class:`Estimate` of simulating one scenario (shapes only); with
     ``budget``, the saved trajectory's fix names a save_every that fits."""
-    from mrmjax._integrate import RK4
+    from mrmjax.solvers._integrate import RK4
 
     n_x, n_q, n_d, n_k = robot.n_x, robot.n_q, robot.n_d, robot.n_k
     saves = round(horizon / save_every) + 1

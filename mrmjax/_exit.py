@@ -34,9 +34,9 @@ def input_errors() -> tuple[type[Exception], ...]:
     (every one a :class:`ValueError`; :class:`~mrmjax._budget.BudgetError` is a
     :class:`~mrmjax.ScenarioError`)."""
     from mrmjax._animate import AnimationError
-    from mrmjax._graph import GraphError
-    from mrmjax._leader import LeaderError
-    from mrmjax._sampled import SamplingError
+    from mrmjax.network._graph import GraphError
+    from mrmjax.network._leader import LeaderError
+    from mrmjax.solvers._sampled import SamplingError
     from mrmjax._config import ScenarioError
     from mrmjax.robots.serial import ModelError
 

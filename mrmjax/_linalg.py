@@ -3,7 +3,7 @@ general fallback, and the singularity-robust inverse of spec section 6.
 
 Matrices and vectors here have their rows (and columns) as the LEADING axes
 and any number of trailing axes, over which everything is element-wise
-(the component-major layout of :mod:`mrmjax._minor`): ``a`` ``(n, m, ...)``,
+(the component-major layout of :mod:`mrmjax.network._minor`): ``a`` ``(n, m, ...)``,
 ``x`` ``(m, ...)``; except :func:`det` and :func:`sr_inverse`, which take one
 matrix."""
 

@@ -4,7 +4,7 @@ general serial-arm model (:mod:`mrmjax.robots.serial`).
 A value is either a Python ``float`` (a constant the description fixes: an
 entry of a fixed rotation, a known translation, a zero) or a scalar JAX array
 (one agent's; ``(N, B)`` in the component-major layout of
-:mod:`mrmjax._minor`, ``(B, N)`` under a caller's ``vmap``). Vectors are lists of
+:mod:`mrmjax.network._minor`, ``(B, N)`` under a caller's ``vmap``). Vectors are lists of
 values and matrices lists of rows, so a traced program holds only the
 element-wise products the chain structurally needs: a product with a
 constant zero is never emitted, a product with ±1 is a copy or a negation,
@@ -163,7 +163,7 @@ def rotation(axis, angle):
 def array(values, dtype):
     """Nested lists of values as one array, the lists' axes first; the values
     (scalars for one agent, or arrays of any one trailing shape: the
-    component-major layout of :mod:`mrmjax._minor`) and the constants are
+    component-major layout of :mod:`mrmjax.network._minor`) and the constants are
     broadcast to their common shape."""
     flat = []
 

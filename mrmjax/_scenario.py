@@ -20,11 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from mrmjax import robots
-from mrmjax._graph import Graph, GraphError, SwitchingGraph, from_edges, validate
-from mrmjax._integrate import RK4, Adaptive
-from mrmjax._leader import LeaderError, leader_from_config
-from mrmjax._sampled import SamplingError, grid as _sample_grid, sampling as _sampling
-from mrmjax._system import Params, State, initial_state
+from mrmjax.network._graph import Graph, GraphError, SwitchingGraph, from_edges, validate
+from mrmjax.solvers._integrate import RK4, Adaptive
+from mrmjax.network._leader import LeaderError, leader_from_config
+from mrmjax.solvers._sampled import SamplingError, grid as _sample_grid, sampling as _sampling
+from mrmjax.network._system import Params, State, initial_state
 from mrmjax.laws import CONTROLLERS, DEFAULT_CONTROLLER, LawError, check_gains, resolve
 from mrmjax.robots import _robot_data
 
@@ -54,7 +54,7 @@ SCHEMA: dict[str, Any] = {
     "graph": {"n_agents": _INT, "edges": _LIST, "adjacency": _LIST, "leader_access": _LIST,
               "leader_weight": _NUM, "allow_indefinite_h": _BOOL, "directed": _BOOL, "note": _STR,
               "schedule": _LIST, "switching": {"set": _LIST, "dwell": _NUM, "seed": _INT}},
-    # kinds and their keys: mrmjax._leader.LEADER_KEYS
+    # kinds and their keys: mrmjax.network._leader.LEADER_KEYS
     "leader": {"kind": _STR, "center": _LIST, "radius": _NUM, "omega": ANY, "phase": ANY, "normal": _LIST, "axes": _LIST,
                "rise": _NUM, "amplitude": _LIST, "offset": _LIST, "points": _LIST, "times": _LIST, "period": _NUM,
                "closed": _BOOL},
@@ -358,7 +358,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
 
 
 def _implementation(imp: dict, n: int, law, horizon: float, save_every: float, dtype, n_x: int = 2):
-    """The :class:`~mrmjax._sampled.Sampling` of ``[implementation]``, or None
+    """The :class:`~mrmjax.solvers._sampled.Sampling` of ``[implementation]``, or None
     (no ``control_period``: the continuous model)."""
     keys = sorted(set(imp) - {"tau_max", "control_period"})
     if "control_period" not in imp:
@@ -392,7 +392,7 @@ def _check_counts(imp: dict, n: int, n_x: int, law, horizon: float, itemsize: in
 
     period = imp["control_period"]
     if not (isinstance(period, (int, float)) and not isinstance(period, bool) and math.isfinite(period) and period > 0):
-        return  # mrmjax._sampled.sampling names the key
+        return  # mrmjax.solvers._sampled.sampling names the key
     samples = horizon / period
     if samples >= INT32_MAX:
         raise BudgetError(f"implementation.control_period = {period:g} s: the horizon ({horizon:g} s) would take "

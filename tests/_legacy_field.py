@@ -1,5 +1,5 @@
 """The paper's network field as it was written before the law protocol
-(mrmjax at 4277878, ``mrmjax/_system.py::rates_minor``), kept as a test
+(mrmjax at 4277878, ``mrmjax/network/_system.py::rates_minor``), kept as a test
 oracle: the observer (8) and controllers (29) and (43) wired by hand, one
 ``if`` per controller, on component-major arrays. tests/test_laws.py checks
 the protocol's pipeline against it. Only its imports and its state container
@@ -11,8 +11,8 @@ import jax
 import jax.numpy as jnp
 
 from mrmjax._linalg import manipulability, matvec
-from mrmjax._minor import Layout, to_minor
-from mrmjax._system import saturate
+from mrmjax.network._minor import Layout, to_minor
+from mrmjax.network._system import saturate
 from mrmjax.laws.filtered import filtered_velocity_law
 from mrmjax.laws.measured import measured_velocity_law
 from mrmjax.laws.observer import observer
@@ -26,7 +26,7 @@ class _Fields(types.SimpleNamespace):
 
 def rates_minor(params, y, t, signs=None, readings=None, lay=Layout()):
     """The generic pipeline on a component-major state ``y`` (``q`` ``(n_q,
-    N)``, or ``(n_q, N, B)`` for a batch: :class:`~mrmjax._minor.Layout`):
+    N)``, or ``(n_q, N, B)`` for a batch: :class:`~mrmjax.network._minor.Layout`):
     measurement, observer, the laws of every agent at once, plant. ``signs``
     is laid out like ``y.vhat``; ``readings`` (one team) agent-first, as
     :class:`Readings` says. ``aux``: ``tau`` agent-first (``(N[, B], n_q)``)

@@ -63,10 +63,10 @@ def test_the_files_that_ran_out_of_memory_are_refused_before_compiling(tmp_path,
 
 
 def test_record_and_ring_sizes_are_what_the_rollout_holds():
-    """record_numbers against mrmjax._system.records, ring_numbers against
+    """record_numbers against mrmjax.network._system.records, ring_numbers against
     the sampled rollout's Comms (shapes by jax.eval_shape: nothing compiles)."""
-    from mrmjax._sampled import initial_comms, sense
-    from mrmjax._system import messages, records
+    from mrmjax.solvers._sampled import initial_comms, sense
+    from mrmjax.network._system import messages, records
 
     sc = mrmjax.load_scenario("sim2", overrides={"implementation": {"tau_max": 5.0, "control_period": 1e-3,
                                                                      "delay": 7}})

@@ -1,8 +1,8 @@
-"""Checkpoint schedules from a memory budget (mrmjax/_checkpoint.py): pure
+"""Checkpoint schedules from a memory budget (mrmjax/solvers/_checkpoint.py): pure
 Python, nothing compiles. The gradient's agreement under two schedules is in
 tests/test_tune.py."""
 
-from mrmjax._checkpoint import SegmentPlan, minimal_plan, peak_bytes, plan_segments
+from mrmjax.solvers._checkpoint import SegmentPlan, minimal_plan, peak_bytes, plan_segments
 
 S, R = 100, 3_000  # bytes of a step's kept input and of its VJP residuals
 

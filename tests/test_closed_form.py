@@ -8,7 +8,7 @@ import pytest
 
 import mrmjax
 from mrmjax.laws import _c29_planar as closed_form
-from mrmjax._system import evaluate_generic
+from mrmjax.network._system import evaluate_generic
 
 LEAVES = ("q", "qd", "vhat", "xi", "ahat_d", "ahat_k")  # the observer (8)'s and (29)'s state, the plant's
 
@@ -171,7 +171,7 @@ def test_rollout_batch_equals_the_generic_rollout(monkeypatch):
 
 def test_rollout_batch_of_c43_equals_one_rollout_per_member():
     """Controller (43) takes the generic pipeline's batch layout (every leaf
-    (…, N, B), mrmjax._minor): each member of a batch, with its own gains,
+    (…, N, B), mrmjax.network._minor): each member of a batch, with its own gains,
     graph and leader, against its own un-batched rollout (one team,
     component-major (…, N))."""
     base = mrmjax.load_scenario("sim3")

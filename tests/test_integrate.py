@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import mrmjax
-from mrmjax._field import system_for
-from mrmjax._integrate import fusion_barrier, rk4_step
+from mrmjax.solvers._field import system_for
+from mrmjax.solvers._integrate import fusion_barrier, rk4_step
 
 SMOOTH_OBS = {"observer": {"sign_eps": 0.2}}
 
@@ -65,7 +65,7 @@ def test_fixed_rk4_at_1e3_diverges_and_is_reported(sim2):
 
 
 def test_segments_plan():
-    plan = mrmjax._integrate.segments(mrmjax.RK4(dt=1e-3, schedule=((1.0, 3e-5),)), 2.0, 0.01)
+    plan = mrmjax.solvers._integrate.segments(mrmjax.RK4(dt=1e-3, schedule=((1.0, 3e-5),)), 2.0, 0.01)
     assert plan == [(100, 334, 0.01 / 334), (100, 10, 0.01 / 10)]
 
 
@@ -86,7 +86,7 @@ def _bang_bang_field(damping=0.0, drive=0.0):
 
 
 def _run_located(f, switching, gain, y0, t_end, h, h_switch_min=1e-4, mode=None):
-    from mrmjax._integrate import located_dp5_step
+    from mrmjax.solvers._integrate import located_dp5_step
 
     def body(c):
         y, t, mode, n = c
@@ -103,7 +103,7 @@ def test_located_dp5_is_exact_on_piecewise_quadratics():
     so does the switch location (a quadratic's zero): seven crossings, none on
     a step boundary, each ending its own step, exact to round-off; plain DP5 at
     the same step is not."""
-    from mrmjax._integrate import dp5_step
+    from mrmjax.solvers._integrate import dp5_step
     from tests.test_switches import _bang_bang
 
     f, switching, gain = _bang_bang_field()
@@ -122,7 +122,7 @@ def test_located_dp5_slides_with_the_filippov_sign():
     Filippov solution slides with sgn = 0.5. The step then holds that value:
     x stays at 0 to round-off at the full step, where sampling the sign
     (plain DP5) chatters."""
-    from mrmjax._integrate import dp5_step
+    from mrmjax.solvers._integrate import dp5_step
 
     f, switching, gain = _bang_bang_field(damping=2.0, drive=0.5)
     h = 0.01
@@ -164,7 +164,7 @@ def test_dp5_stages_in_a_loop_equal_the_unrolled_step():
     is the same Dormand–Prince step as the unrolled one, to round-off, on a
     pytree field whose every stage matters (y' = A y + sin 3t, w' = -w u_1), with
     an embedded error estimate of order h^5."""
-    from mrmjax._integrate import dp5_step
+    from mrmjax.solvers._integrate import dp5_step
     a = jnp.array([[-0.3, 2.0], [-1.1, -0.2]])
     f = lambda y, t: ({"u": a @ y["u"] + jnp.sin(3 * t), "w": -y["w"] * y["u"][0]}, None)
     y0 = {"u": jnp.array([0.7, -0.4]), "w": jnp.array([1.3])}

@@ -163,8 +163,8 @@ def test_paper_laws_equal_the_field_written_before_the_protocol(name, over, samp
     arm, a serial arm and a mixed team; sampled: with random sensed X, Ẋ,
     received sums and a delayed leader. Eager (each program is used once)."""
     from _legacy_field import _Fields, rates_minor
-    from mrmjax._minor import to_minor
-    from mrmjax._system import Readings, network_rates
+    from mrmjax.network._minor import to_minor
+    from mrmjax.network._system import Readings, network_rates
 
     sc = mrmjax.load_scenario(name, overrides=over or None)
     p = sc.params.replace(implementation="generic")

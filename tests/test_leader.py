@@ -34,7 +34,7 @@ def test_circle_derivatives_broadcast_over_array_t():
 
 
 # -- the TOML leaders: circle in any plane, helix, Lissajous, waypoints -----------------
-from mrmjax._leader import LeaderError, leader_from_config  # noqa: E402
+from mrmjax.network._leader import LeaderError, leader_from_config  # noqa: E402
 
 _TILTED = {"kind": "circle", "center": [0.4, -0.1, 0.3], "radius": 0.15, "omega": 1.3, "phase": 0.4, "normal": [1.0, 0.2, 1.0]}
 _LEADERS = {

@@ -13,10 +13,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import mrmjax
-from mrmjax._sampled import SamplingError, communicate, initial_comms, random_draws, sampling, sense, sensor_noise
-from mrmjax._field import system_for
+from mrmjax.solvers._sampled import SamplingError, communicate, initial_comms, random_draws, sampling, sense, sensor_noise
+from mrmjax.solvers._field import system_for
 from mrmjax._scenario import ScenarioError
-from mrmjax._system import Readings, evaluate_generic
+from mrmjax.network._system import Readings, evaluate_generic
 
 GENTLE = "tests/data/gentle_sim2.toml"
 EXAMPLE = "examples/gentle_1khz.toml"

@@ -8,7 +8,7 @@ import pytest
 
 import mrmjax
 from mrmjax._scenario import ScenarioError
-from mrmjax._system import evaluate_generic
+from mrmjax.network._system import evaluate_generic
 
 GENTLE = "tests/data/gentle_sim2.toml"
 #: Per agent and joint, all distinct, each exceeded at some time and not at others on GENTLE.

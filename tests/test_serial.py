@@ -513,7 +513,7 @@ def test_spatial_team_generic_field_is_finite():
     nothing in the pipeline assumes a 2-D task. A DH arm of point masses, whose
     program compiles in 6 s of CPU here against arm3.urdf's 15 s (the suite's
     budget); arm3 itself is checked against Pinocchio and MuJoCo above."""
-    from mrmjax._system import Params, evaluate_generic, initial_state
+    from mrmjax.network._system import Params, evaluate_generic, initial_state
     n = 3
     arm3 = from_dh([dict(alpha=np.pi / 2, d=0.4, mass=1.0), dict(a=0.5, mass=1.2), dict(a=0.35, mass=0.7)])
     ak, ad = arm3.nominal_params()

@@ -12,7 +12,7 @@ import pytest
 
 import mrmjax
 from mrmjax.laws import _c29_planar as closed_form
-from mrmjax._integrate import _first_crossing, rk4_step, switched_rk4_step
+from mrmjax.solvers._integrate import _first_crossing, rk4_step, switched_rk4_step
 
 
 def test_first_crossing():
@@ -190,7 +190,7 @@ def test_located_ignored_with_the_smooth_sign(warm, monkeypatch):
     """The gate: with the exact sgn the located step is taken; with the smooth
     sign (nothing to locate) the rollout takes plain RK4 steps, and its result
     is plain RK4's."""
-    from mrmjax import _rollout
+    from mrmjax.solvers import _rollout
 
     params, states = warm
     calls = []

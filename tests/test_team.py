@@ -15,7 +15,7 @@ import pytest
 
 import mrmjax
 from mrmjax.laws.measured import measured_velocity_law
-from mrmjax._graph import consensus_error
+from mrmjax.network._graph import consensus_error
 
 DATA = pathlib.Path(__file__).parent / "data"
 GRAVITY = [0.0, -9.81, 0.0]
@@ -169,14 +169,14 @@ def test_bad_groups_are_named():
 
 def test_a_batch_of_mixed_teams_equals_each_team_alone(teams, field):
     """The generic pipeline's batch field (component-major, every leaf (…, N, B):
-    mrmjax._minor) on three mixed teams, each with its own gains and graph and
+    mrmjax.network._minor) on three mixed teams, each with its own gains and graph and
     its own time, the first with a NaN joint angle: each member's rates and torques are
     those of the team alone (the module's field), and the NaN stays in its
     member (the models' kept sines, mrmjax._scalar.sincos, must not
     spread it); the observer's switching functions too. The reference runs the
     same pipeline on one team (the per-agent laws alone:
     test_each_agent_follows_its_own_models_law)."""
-    from mrmjax._system import MinorField
+    from mrmjax.network._system import MinorField
 
     mixed, _ = teams
     p0, s0 = mixed.params, mixed.state0
@@ -195,7 +195,7 @@ def test_a_batch_of_mixed_teams_equals_each_team_alone(teams, field):
     d = f.to_state(dy, stack(ss))
     for k in range(3):
         ref, ref_aux = field(ps[k], ss[k], ts[k])
-        ref_sw = jax.jit(mrmjax._system.switching)(ps[k], ss[k], ref, ts[k])
+        ref_sw = jax.jit(mrmjax.network._system.switching)(ps[k], ss[k], ref, ts[k])
         for a, b in zip(sw, ref_sw):  # the observer's switching functions, (n_x, N, B) against (N, n_x)
             np.testing.assert_allclose(np.moveaxis(np.asarray(a)[..., k], 0, -1), b, rtol=1e-11, atol=1e-11)
         if k > 0:

@@ -346,7 +346,7 @@ def test_two_checkpoint_schedules_plan_and_run_alike():
     cfg = gentle_cfg(optimizer={"steps": 3, "batch": 2})
     tight = dataclasses.replace(cfg, integrator=dataclasses.replace(cfg.integrator, memory_budget=1e-6))
     states = tune.draw_states(cfg, cfg.base.params, jax.random.PRNGKey(3), 2)
-    plans = [[s["plan"] for s in mrmjax._rollout.checkpoint_schedule(c.base.params, states, c.horizon, save_every=c.save_every,
+    plans = [[s["plan"] for s in mrmjax.solvers._rollout.checkpoint_schedule(c.base.params, states, c.horizon, save_every=c.save_every,
                                                                      integrator=c.integrator)["segments"]] for c in (cfg, tight)]
     assert plans == [["remat each step"], ["remat blocks of 5 intervals, each interval, each step"]]
     theta = {k: jnp.log(getattr(cfg.base.params.gains, k)) for k in cfg.tune}

@@ -16,7 +16,7 @@ programs compared (contention only adds time).
 
 * ``rollout``: forward, and the gradient under each checkpoint schedule
   (none, each step, each interval, each interval and step, the three levels),
-  with XLA's temporary memory and :func:`mrmjax._rollout.checkpoint_schedule`'s
+  with XLA's temporary memory and :func:`mrmjax.solvers._rollout.checkpoint_schedule`'s
   estimate.
 * ``step``: one RK4 step of the batch (the library's hot path, with its
   fusion barriers) in a scan of ``K`` steps: forward; the forward that also
@@ -43,8 +43,8 @@ import jax.numpy as jnp  # noqa: E402
 jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
 import mrmjax  # noqa: E402
 from mrmjax import _closed_form as cf  # noqa: E402
-from mrmjax._integrate import fusion_barrier, rk4_step  # noqa: E402
-from mrmjax._rollout import checkpoint_schedule  # noqa: E402
+from mrmjax.solvers._integrate import fusion_barrier, rk4_step  # noqa: E402
+from mrmjax.solvers._rollout import checkpoint_schedule  # noqa: E402
 from _common import machine, perturbed, tracking_cost, warm_state, write_json  # noqa: E402
 
 #: The schedules compared: (name, RK4 keyword arguments). The budgets force

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from mrmjax._linalg import fusion_barrier  # noqa: F401  (re-exported: the barrier the hot path relies on)
-from mrmjax._system import Aux, Params, StateField, System
+from mrmjax.network._system import Aux, Params, StateField, System
 from mrmjax.laws import _c29_planar_adjoint as adjoint
 from mrmjax.laws.observer import frozen_sign, switching_rates
 
@@ -96,7 +96,7 @@ def c29_switching(params, y: dict, dy: dict, t, batch_params: bool = False):
 def c29_field(params, state, t, signs=None, readings=None):
     """``(dstate/dt, aux)`` of controller (29)/(30) with observer (8)-(9), on a
     :class:`~mrmjax.State` (what :func:`mrmjax.evaluate` returns);
-    ``readings``: what a sampled controller reads (:class:`~mrmjax._system.Readings`)."""
+    ``readings``: what a sampled controller reads (:class:`~mrmjax.network._system.Readings`)."""
     frozen = None if signs is None else (signs[..., 0], signs[..., 1])
     if readings is None:
         dy, aux = c29_rates(params, unpack(state), t, signs=frozen)
@@ -107,7 +107,7 @@ def c29_field(params, state, t, signs=None, readings=None):
 
 @dataclasses.dataclass(frozen=True)
 class ColumnField:
-    """The fixed-step :class:`~mrmjax._system.Field` of controller (29) on columns
+    """The fixed-step :class:`~mrmjax.network._system.Field` of controller (29) on columns
     (:func:`unpack`): ``(N,)`` each, or with ``batch_minor`` ``(N, B)`` for a
     batch of ``B`` networks (every ``params`` leaf with a leading batch axis
     if ``batch_params``)."""
@@ -154,7 +154,7 @@ def applies(params) -> bool:
 
 
 def c29_system(params, hand_vjp: bool = True):
-    """The :class:`~mrmjax._system.System` of controller (29) on planar arms:
+    """The :class:`~mrmjax.network._system.System` of controller (29) on planar arms:
     :func:`c29_field` on the State (adaptive steps, the Dormand-Prince stages
     in a loop), columns for fixed steps, batch-minor columns for a batch.
     ``hand_vjp``: the batch's field takes :mod:`mrmjax.laws._c29_planar_adjoint`'s
@@ -177,11 +177,11 @@ def c29_rates(params, y: dict, t, batch_params: bool = False, signs=None, readin
     :class:`~mrmjax.robots.PlanarTwoLink`, with or without gravity.
 
     ``t`` is a scalar, or ``(B,)`` (one time per member, as
-    :func:`mrmjax._integrate.switched_rk4_step` needs in the batch-minor
+    :func:`mrmjax.solvers._integrate.switched_rk4_step` needs in the batch-minor
     layout). ``signs``, if given, is a pair of arrays shaped like the columns,
     the observer's ``sgn`` held per task-space component where not NaN.
     ``readings`` (one team, no batch): a sampled controller's sensed ``X, Ẋ``
-    and received neighbour sums (:class:`~mrmjax._system.Readings`) in place
+    and received neighbour sums (:class:`~mrmjax.network._system.Readings`) in place
     of those computed from ``y``. ``hand_vjp``: the element-wise controller
     and plant under their hand-written reverse-mode derivative
     (:func:`mrmjax._c29_adjoint.control_and_plant_hand_vjp`; no ``jax.jvp``

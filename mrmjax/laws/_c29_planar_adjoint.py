@@ -39,7 +39,7 @@ def control_and_plant(x: dict, ad: tuple, th: tuple, lim, t_bar) -> tuple[dict, 
     ``x`` (:data:`COLUMNS` and :data:`SHARED`), the dynamic estimates ``ad``,
     the true dynamic parameters ``th`` (3, or 5 with gravity) and the torque
     limits ``lim`` (a pair, or None); ``t_bar`` is the time that
-    :func:`~mrmjax._integrate.fusion_barrier` conditions on."""
+    :func:`~mrmjax.solvers._integrate.fusion_barrier` conditions on."""
     return _forward(x, ad, th, lim, t_bar)[0]
 
 

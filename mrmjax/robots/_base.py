@@ -4,7 +4,7 @@ A robot model is a frozen, hashable dataclass (it is static under ``jit``); its
 methods are pure functions of one agent's arrays, components first (``q``
 ``(n_q,)``, ``J`` ``(n_x, n_q)``), and must take any number of trailing axes
 element-wise: the generic pipeline calls them once on every agent (and batch
-member) at once, ``q`` ``(n_q, N)`` or ``(n_q, N, B)`` (:mod:`mrmjax._minor`);
+member) at once, ``q`` ``(n_q, N)`` or ``(n_q, N, B)`` (:mod:`mrmjax.network._minor`);
 other callers ``vmap`` them over agent-first arrays
 (:func:`mrmjax.robots.team.per_agent`). Index components (``q[0]``) and build
 results with :func:`mrmjax._scalar.array`, which broadcasts its

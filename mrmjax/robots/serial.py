@@ -23,7 +23,7 @@ one set of functions serves every arm:
   the chain): ``Y_d`` is exact (Property 2), with no nested AD.
 - the model is scalar code (:mod:`mrmjax._scalar`): lists of values
   (one agent's scalars, or every agent's and batch member's ``(N, B)``
-  arrays in the component-major layout of :mod:`mrmjax._minor`), the
+  arrays in the component-major layout of :mod:`mrmjax.network._minor`), the
   description's numbers as Python constants, so structural zeros fold at
   trace time and the whole team is element-wise throughout.
 - the controller's ``a_d`` are base (minimal) parameters ``β = K π`` by default

@@ -7,7 +7,7 @@ its widest model, ``a_k`` (N, max n_k) and ``a_d`` (N, max n_d); each agent
 uses the first ``n_k``, ``n_d`` entries of its row, and its regressors have
 zero columns for the rest, so the padding never moves (its rates are zero).
 The generic pipeline runs each model once on its agents, taken along the
-agent axis (:meth:`mrmjax._minor.Layout.per_agent`); :func:`per_agent` does the
+agent axis (:meth:`mrmjax.network._minor.Layout.per_agent`); :func:`per_agent` does the
 same with one ``vmap`` per group for agent-first arrays. The team costs the
 sum of its groups, not a padding to the largest.
 """
@@ -140,7 +140,7 @@ class MixedTeam:
     @property
     def groups(self) -> tuple:
         """``((Padded model, agent indices), ...)``: what :func:`per_agent` and
-        :meth:`mrmjax._minor.Layout.per_agent` run."""
+        :meth:`mrmjax.network._minor.Layout.per_agent` run."""
         return tuple((Padded(m, self.n_k, self.n_d), g) for m, g in zip(self.models, self.agents))
 
     def pad(self, rows, width: int) -> np.ndarray:

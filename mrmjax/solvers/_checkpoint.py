@@ -2,7 +2,7 @@
 chosen from a memory budget.
 
 A fixed-step rollout is a scan over save intervals of scans over RK4 steps
-(:func:`mrmjax._integrate.segments`: one such pair per segment of the step
+(:func:`mrmjax.solvers._integrate.segments`: one such pair per segment of the step
 schedule). Its backward pass can keep, per step, every stage intermediate the
 step's transpose needs (its *residuals*, ``r`` bytes) or only the step's input
 state (``s`` bytes) and recompute the step; likewise per save interval and per

@@ -1,5 +1,5 @@
 """Which field a network gets: :func:`system_for`, the one place that picks
-a :class:`~mrmjax._system.System` (:mod:`mrmjax._system` says what that is):
+a :class:`~mrmjax.network._system.System` (:mod:`mrmjax.network._system` says what that is):
 a law's registered fast implementation on its robot where one applies
 (:func:`implementation`), else the generic pipeline.
 """
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import jax
 
-from mrmjax._system import Aux, MinorField, Params, State, StateField, System
+from mrmjax.network._system import Aux, MinorField, Params, State, StateField, System
 from mrmjax.laws import _c29_planar
 
 #: The registered implementations: modules with ``applies(params)`` and
@@ -36,7 +36,7 @@ def system_for(params: Params) -> System:
     """The :class:`System` of ``params``: a registered implementation of its
     law on its robot (:func:`implementation`; ``Params.implementation``
     chooses), else the generic pipeline, on the State for adaptive steps and
-    component-major (:mod:`mrmjax._minor`) for fixed steps and batches."""
+    component-major (:mod:`mrmjax.network._minor`) for fixed steps and batches."""
     fast = implementation(params)
     if fast is not None:
         return fast

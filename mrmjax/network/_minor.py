@@ -1,4 +1,4 @@
-"""The component-major layout of the generic pipeline (:func:`mrmjax._system.evaluate_generic`).
+"""The component-major layout of the generic pipeline (:func:`mrmjax.network._system.evaluate_generic`).
 
 Every array of the network's state has its COMPONENTS first and the agent
 (then the batch, if any) LAST: ``q`` is ``(n_q, N)`` for one team and
@@ -93,7 +93,7 @@ class Layout:
     def consensus(self, graph, z, z0, heard=None):
         """``Σ_j A_ij (z_i − z_j) + b_i (z_i − z0)`` of component-major ``z``
         (``(n_x, N[, B])``), Eqs. (9)-(10); ``heard`` (what a sampled controller
-        received, :func:`mrmjax._graph.heard_consensus_error`) in place of ``A z``."""
+        received, :func:`mrmjax.network._graph.heard_consensus_error`) in place of ``A z``."""
         a, b = graph.adjacency, graph.leader_access
         deg = jnp.sum(a, -1)
         if self.batch_params:  # (B, N, N), (B, N)

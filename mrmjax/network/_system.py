@@ -8,7 +8,7 @@ integrates: how a :class:`State` is laid out for integration (``to_y`` /
 declared switching functions that the located integrators end their steps at,
 and the per-agent shape of what ``aux`` reports. A :class:`System` holds a
 network's fields in the forms the integrators take;
-:func:`mrmjax._field.system_for` chooses it.
+:func:`mrmjax.solvers._field.system_for` chooses it.
 
 Parameters hold what a rollout does not change (true robots, gains, graph,
 leader, damping); state holds what it integrates: the plant's ``q, q̇`` and
@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from mrmjax._linalg import matvec
-from mrmjax._minor import Layout, from_minor, to_minor
+from mrmjax.network._minor import Layout, from_minor, to_minor
 from mrmjax.laws import Composite, Gains, Inputs, Law, LawError, Out, Shared, field_dict, resolve, with_fields
 from mrmjax.robots._base import forward_dynamics
 from mrmjax.robots.team import per_agent
@@ -55,7 +55,7 @@ class Params:
       tau_max: (N, n_q) torque limits: the plant receives
         ``clip(τ, −τ_max, τ_max)`` while the laws keep their commanded ``τ``
         (spec section 10); None (default): no limits.
-      sampling: a :class:`~mrmjax._sampled.Sampling` (``[implementation]
+      sampling: a :class:`~mrmjax.solvers._sampled.Sampling` (``[implementation]
         control_period``): the laws run as a digital controller at a period,
         on sensed values and received messages (spec section 10); None
         (default): the continuous model.
@@ -194,7 +194,7 @@ def _sums(params: Params, lay: Layout, values: dict, orders: dict, lead: list, r
     per message (``orders``: name -> the leader's derivative it is compared
     with), over the graph in force or, sampled, over the copies received:
     the one implementation of the sums over neighbours
-    (:meth:`mrmjax._minor.Layout.consensus`)."""
+    (:meth:`mrmjax.network._minor.Layout.consensus`)."""
     graph = params.graph
     out = {}
     for name, order in orders.items():
@@ -253,7 +253,7 @@ def _order(law: Law) -> int:
 def network_rates(params: Params, y: State, t: jax.Array, signs=None, readings: Readings | None = None,
                   lay: Layout = Layout()) -> tuple[State, Aux]:
     """The generic pipeline on a component-major state ``y`` (``q`` ``(n_q,
-    N)``, or ``(n_q, N, B)`` for a batch: :class:`~mrmjax._minor.Layout`):
+    N)``, or ``(n_q, N, B)`` for a batch: :class:`~mrmjax.network._minor.Layout`):
     measurement, messages, the network's sums, the law of every agent at
     once, plant. ``signs`` is laid out like the switching functions;
     ``readings`` (one team) agent-first, as :class:`Readings` says. ``aux``:
@@ -510,7 +510,7 @@ class StateField:
 @dataclasses.dataclass(frozen=True)
 class MinorField:
     """The generic pipeline's fixed-step :class:`Field`, component-major
-    (:func:`network_rates`, :mod:`mrmjax._minor`): one team's leaves
+    (:func:`network_rates`, :mod:`mrmjax.network._minor`): one team's leaves
     ``(*c, N)``, or with ``batch`` a batch of ``B`` teams' ``(*c, N, B)``
     (every ``params`` leaf with a leading batch axis if ``batch_params``)."""
 

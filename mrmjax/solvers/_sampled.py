@@ -4,14 +4,14 @@ controller on a network, the plant continuously in between.
 At each sample ``t_k = k T_s`` every agent reads its sensors (noisy,
 quantized), takes the latest message it has received from each neighbour,
 evaluates the same right-hand sides as the continuous field at those values
-(:meth:`mrmjax._system.StateField.rates` with :class:`~mrmjax._system.Readings`),
+(:meth:`mrmjax.network._system.StateField.rates` with :class:`~mrmjax.network._system.Readings`),
 advances its law's state by the law's sampled update (forward Euler over
 ``T_s`` by default: :meth:`mrmjax.laws.Law.sampled_update`) and holds ``τ``
 until ``t_{k+1}``; the plant (1) integrates with fixed RK4 sub-steps in
 between. Messages travel through a ring buffer in the scan's carry
 (:class:`Comms`). The rollout knows no robot or law: it asks the field
-(:func:`mrmjax._field.system_for`) for the rates and
-:func:`mrmjax._system.messages` for what is broadcast, so every law runs
+(:func:`mrmjax.solvers._field.system_for`) for the rates and
+:func:`mrmjax.network._system.messages` for what is broadcast, so every law runs
 sampled, delayed and lossy alike.
 """
 
@@ -26,10 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrmjax._field import system_for
-from mrmjax._integrate import rk4_step
+from mrmjax.solvers._field import system_for
+from mrmjax.solvers._integrate import rk4_step
 from mrmjax._linalg import max_last
-from mrmjax._system import Params, Readings, State, forward_dynamics, measure, messages, records, saturate
+from mrmjax.network._system import Params, Readings, State, forward_dynamics, measure, messages, records, saturate
 from mrmjax.laws import CONTROLLERS, Law, LawError, resolve
 from mrmjax.robots.team import per_agent
 
@@ -273,7 +273,7 @@ def sense(params: Params, state: State, k, draws="draw") -> tuple[State, jax.Arr
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Comms:
-    """The network's memory, per message name (:func:`mrmjax._system.messages`):
+    """The network's memory, per message name (:func:`mrmjax.network._system.messages`):
     ``sent`` (L, N, n) the messages broadcast at the last L samples (sample
     ``k`` in slot ``k mod L``), ``last`` (N, N, n) with ``last[i, j]`` the
     copy of ``j``'s message that ``i`` last received."""
@@ -379,7 +379,7 @@ def rollout_sampled(params: Params, state0: State, horizon: float, save_every: f
     saturated), counts)`` as :func:`mrmjax.rollout` assembles them (time
     saturated: ``T_s`` per sample whose commanded ``τ`` exceeds a limit).
     ``save(params, state, t)`` (``save(params, state, t, tau=...)`` if it
-    has a ``tau`` parameter: the torque held), or None for :func:`mrmjax._system.records` of the held torque;
+    has a ``tau`` parameter: the torque held), or None for :func:`mrmjax.network._system.records` of the held torque;
     ``in_force(params, t)`` takes the graph in force.
 
     A record at a sample time holds the state before that sample's update

@@ -16,14 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrmjax._checkpoint import SegmentPlan, minimal_plan, peak_bytes, plan_segments
-from mrmjax._field import system_for
+from mrmjax.solvers._checkpoint import SegmentPlan, minimal_plan, peak_bytes, plan_segments
+from mrmjax.solvers._field import system_for
 from mrmjax._linalg import max_last
-from mrmjax._graph import SwitchingGraph
-from mrmjax._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, fusion_barrier, located_dp5_step, rk4_step,
+from mrmjax.network._graph import SwitchingGraph
+from mrmjax.solvers._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, fusion_barrier, located_dp5_step, rk4_step,
                                segments, spectral_radius, switched_rk4_step, tree_finite, tree_norm)
-from mrmjax._sampled import rollout_sampled
-from mrmjax._system import Params, State, records
+from mrmjax.solvers._sampled import rollout_sampled
+from mrmjax.network._system import Params, State, records
 
 
 @jax.tree_util.register_dataclass
@@ -75,7 +75,7 @@ class Solution:
 
 
 def default_save(params: Params, state: State, t: jax.Array) -> dict:
-    """The ``.npz`` fields (:func:`mrmjax._system.records`), ``tau`` the
+    """The ``.npz`` fields (:func:`mrmjax.network._system.records`), ``tau`` the
     commanded torque of the field at ``state``."""
     return records(params, state, t, system_for(params).state.rates(state, t)[1].tau)
 
@@ -117,7 +117,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
       integrator: :class:`Adaptive` (default, adapts to the stiff start) or
         :class:`RK4` (fixed steps, for gradients and sweeps); ignored with
         ``params.sampling`` (a sampled controller: the plant takes its fixed
-        sub-steps, :mod:`mrmjax._sampled`).
+        sub-steps, :mod:`mrmjax.solvers._sampled`).
       save: ``save(params, state, t) -> pytree`` recorded at each sample
         (sampled: :func:`default_save` records the torque commanded at the
         last control sample at or before ``t``; a save of your own with a
@@ -211,7 +211,7 @@ def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype,
     time), saved, counts)``.
 
     ``fields(t) -> (field, save_at)`` with the graph in force at ``t`` (the
-    middle of a save interval): the :class:`~mrmjax._system.Field` integrated
+    middle of a save interval): the :class:`~mrmjax.network._system.Field` integrated
     there, and ``save_at(y, t)``, which records a sample. With ``located``
     every step is a :func:`switched_rk4_step`. ``tau_max`` is laid out like
     ``aux.tau`` (or None). With ``integrator.checkpoint`` the backward pass
@@ -310,10 +310,10 @@ def _structure_key(obj):
 
 
 def _checkpoint_plans(integrator: RK4, plan, step_bytes) -> list[SegmentPlan]:
-    """One :class:`~mrmjax._checkpoint.SegmentPlan` per segment of ``plan``:
+    """One :class:`~mrmjax.solvers._checkpoint.SegmentPlan` per segment of ``plan``:
     none without ``integrator.checkpoint``; the three levels of
-    :func:`~mrmjax._checkpoint.minimal_plan` without a memory budget; else
-    :func:`~mrmjax._checkpoint.plan_segments` from ``step_bytes(remat)``."""
+    :func:`~mrmjax.solvers._checkpoint.minimal_plan` without a memory budget; else
+    :func:`~mrmjax.solvers._checkpoint.plan_segments` from ``step_bytes(remat)``."""
     if not integrator.checkpoint:
         return [SegmentPlan(step=False, interval=False) for _ in plan]
     if integrator.memory_budget is None:
@@ -330,7 +330,7 @@ def rollout_batch(params: Params, states: State, horizon: float, *, save_every: 
     of the :class:`Solution` has that leading batch axis.
 
     With :class:`RK4` (continuous model), the batch is the MINOR axis of every
-    array of its :class:`~mrmjax._system.System`'s batched field (the closed
+    array of its :class:`~mrmjax.network._system.System`'s batched field (the closed
     form's columns ``(N, B)`` for controller (29) on planar arms, the generic
     pipeline's component-major ``(*c, N, B)`` otherwise), so element-wise
     loops run over the agents and the batch together; the results equal
@@ -426,7 +426,7 @@ def _spectral(fields, located, params, state0, n_int, save_every, opts: Adaptive
     """Adaptive stepping inside the scan: a ``while_loop`` per save interval.
 
     ``fields(t) -> (params, field)`` with the graph in force at ``t`` (the
-    middle of a save interval): the :class:`~mrmjax._system.Field` (on the
+    middle of a save interval): the :class:`~mrmjax.network._system.Field` (on the
     State) integrated there. With ``located`` every step is a
     :func:`located_dp5_step` (it ends at the observer's first sign switch,
     from ``field.switching_alone``), else a :func:`dp5_step`."""

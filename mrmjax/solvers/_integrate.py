@@ -41,12 +41,12 @@ class RK4:
         n_substeps) states and no stage intermediates.
       memory_budget: MiB (a positive number) that the backward pass may
         use, with ``checkpoint``: the levels and block lengths are then
-        chosen per segment of the schedule (:mod:`mrmjax._checkpoint`) as
+        chosen per segment of the schedule (:mod:`mrmjax.solvers._checkpoint`) as
         the fewest recomputations whose estimated peak fits (from the state
         size, the batch and the number of steps); None: the three levels.
         The budget is the whole ``rollout_batch`` call's (a ``vmap`` of
         ``rollout`` of your own: each member's). The gradient is the same
-        to round-off under any schedule; ``mrmjax._rollout.checkpoint_schedule``
+        to round-off under any schedule; ``mrmjax.solvers._rollout.checkpoint_schedule``
         says which was chosen.
       locate_switches: split each step at the first zero of the observer's
         switching functions ``v̄`` inside it (:func:`switched_rk4_step`), so
