@@ -22,7 +22,7 @@ from mrmjax._linalg import max_last
 from mrmjax.network._graph import SwitchingGraph
 from mrmjax.solvers._integrate import (RK4, STABILITY_LIMIT, Adaptive, dp5_step, fusion_barrier, located_dp5_step, rk4_step,
                                segments, spectral_radius, switched_rk4_step, tree_finite, tree_norm)
-from mrmjax.solvers._sampled import rollout_sampled
+from mrmjax.solvers._sampled import SampledField, check_sizes, grid, record_of
 from mrmjax.network._system import Params, State, records
 
 
@@ -127,8 +127,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     n_int = _n_intervals(horizon, save_every)
     dtype = jnp.result_type(*jax.tree.leaves(state0))
     if params.sampling is not None:  # a digital controller (spec section 10): the integrator does not apply
-        y, saved, stats, counts = rollout_sampled(params, state0, horizon, save_every,
-                                                  None if save is default_save else save, _in_force)
+        y, stats, saved, counts = _sampled(params, state0, horizon, save_every, save, dtype)
         health = _health(tree_finite(y) & tree_finite(saved), counts, stats, horizon, params.w0)
         ts = jnp.arange(n_int + 1, dtype=dtype) * jnp.asarray(save_every, dtype)
         return Solution(ts=ts, ys=saved, final=y, health=health)
@@ -162,6 +161,36 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
     return Solution(ts=ts, ys=saved, final=y, health=health)
 
 
+def _sampled(params: Params, state0: State, horizon: float, save_every: float, save: Callable, dtype):
+    """The sampled controller (spec section 10) through the same fixed-step
+    driver as RK4 (:func:`_fixed_steps`), its step one chunk of a control
+    period (:class:`~mrmjax.solvers._sampled.SampledField`): ``(final, stats,
+    saved, counts)``, ``counts`` the plant's RK4 sub-steps. A record at a
+    sample time holds the state before that sample's update and the torque
+    it commands; between samples, the plant where it is, the law's state as
+    the last sample left it, the torque held."""
+    smp = params.sampling
+    n_samples, per_save, per_sample = grid(horizon, save_every, smp.period, smp.substeps)
+    check_sizes(smp, state0.q.shape[0])
+    record = record_of(None if save is default_save else save)
+    n_int = _n_intervals(horizon, save_every)
+    plan = [(n_int, per_save if per_sample == 1 else 1, smp.period / per_sample)]
+
+    field = SampledField(params, per_sample)  # it takes the graph in force at each sample itself
+
+    def fields(t_mid):
+        p = _in_force(params, t_mid)
+        return field, lambda y, t: record(p, y.state, t, y.tau)
+
+    p0 = _in_force(params, jnp.asarray(0.0, dtype))
+    y0 = field.start(state0)
+    first = record(p0, state0, jnp.asarray(0.0, dtype), y0.tau)
+    y, stats, saved, _ = _fixed_steps(fields, y0, horizon, save_every, None, first, dtype, False, params.tau_max, plan)
+    counts = (jnp.asarray(n_samples * smp.substeps), jnp.asarray(0), jnp.asarray(smp.period / smp.substeps, dtype),
+              jnp.asarray(False))
+    return y.state, stats, saved, counts
+
+
 def _health(finite, counts, stats, horizon, w0) -> Health:
     accepted, rejected, min_h, stalled = counts
     min_w, peak, sat_time = stats
@@ -188,6 +217,8 @@ def _stepper(field, remat: bool, located: bool):
     ``remat``: rematerialised, so the backward pass keeps its input state,
     not every stage's intermediates, and recomputes the step. The stages
     are apart or in a loop as the field asks (``field.unroll_rk4``)."""
+    if hasattr(field, "step"):  # a field that steps itself (a sampled controller's chunk)
+        return field.step
     f, unroll = field.rates, field.unroll_rk4
     if located:
         step = lambda y, t, h: switched_rk4_step(f, field.switching, field.per_member, y, t, h, fusion_barrier, unroll)
@@ -205,7 +236,8 @@ def _substep(step, t_k, h_arr, tau_max):
     return sub
 
 
-def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype, located=False, tau_max=None):
+def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4 | None, first, dtype, located=False, tau_max=None,
+                 plan=None):
     """The RK4 plan of :func:`segments` as scans over save intervals of scans
     over steps from ``y0`` (the fields' layout): ``(y, (min_w, peak, saturated
     time), saved, counts)``.
@@ -215,15 +247,21 @@ def _fixed_steps(fields, y0, horizon, save_every, integrator: RK4, first, dtype,
     there, and ``save_at(y, t)``, which records a sample. With ``located``
     every step is a :func:`switched_rk4_step`. ``tau_max`` is laid out like
     ``aux.tau`` (or None). With ``integrator.checkpoint`` the backward pass
-    follows :func:`_checkpoint_plans`."""
+    follows :func:`_checkpoint_plans`. ``plan``: ``[(n_intervals, n_steps,
+    h), ...]`` in place of the integrator's, for a field that steps itself
+    (``field.step(y, t, h) -> (y, aux)``: the sampled controller), without
+    checkpoints."""
     inf = jnp.asarray(jnp.inf, dtype)
     stepper = lambda field, remat: _stepper(field, remat, located)
     substep = lambda step, t_k, h_arr: _substep(step, t_k, h_arr, tau_max)
     w_shape = fields(jnp.asarray(0.0, dtype))[0].agent_shape(y0)
     stats = (jnp.full(w_shape, inf), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
-    plan = segments(integrator, horizon, save_every)
-    plans = _checkpoint_plans(integrator, plan, lambda remat: _step_bytes(fields, (y0, stats), remat, dtype, plan[0][2],
-                                                                           located, tau_max))
+    if plan is None:
+        plan = segments(integrator, horizon, save_every)
+        plans = _checkpoint_plans(integrator, plan, lambda remat: _step_bytes(fields, (y0, stats), remat, dtype,
+                                                                               plan[0][2], located, tau_max))
+    else:  # a field that steps itself, on its own plan: no checkpoints
+        plans = [SegmentPlan(step=False, interval=False) for _ in plan]
     y, steps, min_h, chunks = y0, 0, inf, []
     offset = 0
     for (n_seg, n_sub, h), cp in zip(plan, plans):

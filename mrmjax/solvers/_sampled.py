@@ -29,7 +29,7 @@ import numpy as np
 from mrmjax.solvers._field import system_for
 from mrmjax.solvers._integrate import rk4_step
 from mrmjax._linalg import max_last
-from mrmjax.network._system import Params, Readings, State, forward_dynamics, measure, messages, records, saturate
+from mrmjax.network._system import Aux, Params, Readings, State, forward_dynamics, measure, messages, records, saturate
 from mrmjax.laws import CONTROLLERS, Law, LawError, resolve
 from mrmjax.robots.team import per_agent
 
@@ -373,106 +373,128 @@ def grid(horizon: float, save_every: float, period: float, substeps: int) -> tup
     return round(horizon / period), 1, round(r)
 
 
-def rollout_sampled(params: Params, state0: State, horizon: float, save_every: float, save: Callable | None,
-                    in_force: Callable):
-    """The sampled rollout: ``(final, saved, (min_w, peak_torque, time
-    saturated), counts)`` as :func:`mrmjax.rollout` assembles them (time
-    saturated: ``T_s`` per sample whose commanded ``τ`` exceeds a limit).
-    ``save(params, state, t)`` (``save(params, state, t, tau=...)`` if it
-    has a ``tau`` parameter: the torque held), or None for :func:`mrmjax.network._system.records` of the held torque;
-    ``in_force(params, t)`` takes the graph in force.
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Held:
+    """The fixed-step driver's state of a sampled controller at a chunk
+    boundary ``t``: ``state`` (the plant at ``t``, the law's state as the last
+    sample left it), the network's memory ``comms``, the chunk counter
+    ``j``, and what the last sample computed: the torque ``tau`` held (and
+    its ``w``) and the law's state after its update, ``pending``, taken at
+    the start of the next chunk (a record at a sample time holds the state
+    before that sample's update and the torque it commands, spec section 10)."""
 
-    A record at a sample time holds the state before that sample's update
-    and the torque it commands; between samples, the plant where it is, the
-    controller states as the last sample left them, its torque. The record
-    at the horizon is that of one more sample (or block of samples), run
-    with its updates discarded."""
-    smp = params.sampling
-    n_samples, per_save, per_sample = grid(horizon, save_every, smp.period, smp.substeps)
-    n = state0.q.shape[0]
+    state: State
+    comms: Comms
+    j: jax.Array
+    tau: jax.Array
+    w: jax.Array
+    pending: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class SampledField:
+    """Sampled-data execution as a field of the one fixed-step driver
+    (:func:`mrmjax.solvers._rollout._fixed_steps`): a wrapper around the
+    network's field, whose ``step`` is one chunk of a control period (the
+    whole period, or ``1/per_sample`` of it where saves fall inside it):
+    the held torque drives the plant's RK4 sub-steps; at a sample tick the
+    controller of every agent runs (:func:`controller_update`) on what it
+    senses and hears, over the graph in force at the sample. With
+    ``ticks_per_sample`` the controller samples every ``m`` ticks of
+    ``period``, its update kept at the sample ticks only."""
+
+    params: Params
+    per_sample: int = 1
+    unroll_rk4 = False
+
+    def _chunks(self) -> int:
+        return self.per_sample
+
+    def _sample_tick(self, j):
+        """``(is a sample tick, the sample's index)`` of chunk boundary ``j``."""
+        smp = self.params.sampling
+        tick = j // self.per_sample
+        at_tick = j % self.per_sample == 0
+        if smp.ticks_per_sample is None:
+            return at_tick, tick
+        m = smp.ticks_per_sample
+        return at_tick & (tick % m == 0), tick // m
+
+    def _always(self) -> bool:
+        """Whether every chunk boundary is a sample (static: no selection needed)."""
+        return self.per_sample == 1 and self.params.sampling.ticks_per_sample is None
+
+    def _sample(self, held: Held) -> Held:
+        """The controller at chunk boundary ``held.j`` where it is a sample
+        tick: the torque to hold, and the law's state after the update
+        (pending, committed at the start of the next chunk)."""
+        smp = self.params.sampling
+        dtype = held.state.q.dtype
+        at, k = self._sample_tick(held.j)
+        t = (held.j // self.per_sample).astype(dtype) * jnp.asarray(smp.period, dtype)
+        p = self.params.replace(graph=self.params.graph.active(t))  # the graph in force at the sample
+        new, comms, aux = controller_update(p, held.state, held.comms, k.astype(jnp.int32), t)
+        out = dataclasses.replace(held, comms=comms, tau=aux.tau, w=aux.w, pending=new.law)
+        if self._always():
+            return out
+        return jax.tree.map(lambda a, b: jnp.where(at, a, b), out, held)
+
+    def start(self, state0: State) -> Held:
+        """The driver's state at ``t = 0``: sample 0 computed."""
+        smp, dtype = self.params.sampling, state0.q.dtype
+        p0 = self.params.replace(graph=self.params.graph.active(jnp.asarray(0.0, dtype)))
+        s0, x0, xd0 = sense(p0, state0, jnp.asarray(0, jnp.int32))
+        comms0 = initial_comms(smp, messages(p0, s0, x0, xd0))
+        w = jnp.full(state0.q.shape[:-1], jnp.inf, dtype)
+        held = Held(state=state0, comms=comms0, j=jnp.asarray(0, jnp.int32), tau=jnp.zeros_like(state0.q), w=w,
+                    pending=state0.law)
+        return dataclasses.replace(self._sample(held), j=jnp.asarray(0, jnp.int32))
+
+    def to_y(self, state):
+        return self.start(state)
+
+    def to_state(self, y, like):
+        return y.state
+
+    def agent_shape(self, y):
+        return y.state.q.shape[:-1]
+
+    def step(self, held: Held, t, h):
+        """One chunk: the pending update taken at a sample tick, the plant
+        driven by the held torque, then the controller at the chunk's end.
+        ``aux``: the torque and ``w`` held over the chunk (the health
+        statistics of the driver)."""
+        p, smp = self.params, self.params.sampling
+        at, _ = self._sample_tick(held.j)
+        law = held.pending if self._always() else jax.tree.map(lambda a, b: jnp.where(at, a, b), held.pending,
+                                                               held.state.law)
+        state = held.state.replace(law=law)
+        if p.law.drives:
+            dtype = state.q.dtype
+            sub = jnp.asarray(smp.period / smp.substeps, dtype)
+            q, qd = plant_steps(p, state.q, state.qd, saturate(held.tau, p.tau_max), sub,
+                                smp.substeps // self.per_sample)
+            state = state.replace(q=q, qd=qd)
+        aux = Aux(tau=held.tau, w=held.w)
+        after = dataclasses.replace(held, state=state, j=held.j + 1)
+        return self._sample(after), aux
+
+
+def record_of(save: Callable | None) -> Callable:
+    """``record(params, state, t, tau)`` of a rollout's ``save``: None, the
+    network's records with the torque held; a save with a ``tau`` parameter
+    gets the torque held; any other, its own."""
+    if save is None:
+        return records
+    if "tau" in inspect.signature(save).parameters:
+        return lambda p, s, t, tau: save(p, s, t, tau=tau)
+    return lambda p, s, t, tau: save(p, s, t)
+
+
+def check_sizes(smp: Sampling, n: int) -> None:
     for name in ("delay", "loss"):
         value = getattr(smp, name)
         if value is not None and jnp.shape(value) != (n, n):
             raise SamplingError(f"Params.sampling.{name} has shape {jnp.shape(value)} for a team of {n}: give an "
                                 f"{n}×{n} matrix (mrmjax.sampling({n}, ...) builds it)")
-    dtype = jnp.result_type(*jax.tree.leaves(state0))
-    period, h = jnp.asarray(smp.period, dtype), jnp.asarray(smp.period / smp.substeps, dtype)
-    every = jnp.asarray(save_every, dtype)
-    if save is None:
-        record = records  # the torque held since the last sample at or before t
-    elif "tau" in inspect.signature(save).parameters:  # a save that asks for the held torque gets it
-        record = lambda p, s, t, tau: save(p, s, t, tau=tau)
-    else:
-        record = lambda p, s, t, tau: save(p, s, t)
-    plant = params.law.drives
-
-    p0 = in_force(params, jnp.asarray(0.0, dtype))
-    s0, x0, xd0 = sense(p0, state0, jnp.asarray(0, jnp.int32))
-    comms0 = initial_comms(smp, messages(p0, s0, x0, xd0))
-    w_shape = state0.q.shape[:-1]
-    stats0 = (jnp.full(w_shape, jnp.inf, dtype), jnp.zeros(w_shape, dtype), jnp.zeros(w_shape, dtype))
-    keep = lambda live, new, old: jax.tree.map(lambda a, b: jnp.where(live, a, b), new, old)
-
-    ticks = smp.ticks_per_sample
-
-    def sample(carry, k, emit: bool):
-        """Sample (or tick) ``k``: its records (``emit``: at ``t_k`` and
-        inside the period) or None, the carry after it; past the horizon, the
-        carry kept. With ``ticks_per_sample``, the controller's update is kept
-        at the sample ticks only, ``τ`` held in between."""
-        state, comms, tau_block, (mw, pt, sat), held = carry
-        live = k < n_samples
-        t = k.astype(dtype) * period
-        p = in_force(params, t)
-        if ticks is None:
-            new, comms1, aux = controller_update(p, state, comms, k, t)
-            tau, counted = aux.tau, live
-        else:
-            at = k % ticks == 0
-            new, comms1, aux = controller_update(p, state, comms, k // ticks, t)
-            new, comms1 = keep(at, new, state), keep(at, comms1, comms)
-            tau, counted = jnp.where(at, aux.tau, held), live & at
-        lim = p.tau_max
-        stats = (jnp.where(counted, jnp.fmin(mw, aux.w), mw),
-                 jnp.where(counted, jnp.fmax(pt, max_last(jnp.abs(tau))), pt),
-                 sat + (jnp.zeros(w_shape, dtype) if lim is None else
-                        (counted & jnp.any(jnp.abs(tau) > lim, -1)).astype(dtype)))
-        tau_block = jnp.where(k % per_save == 0, tau, tau_block)
-        tau_a = saturate(tau, lim)
-
-        def chunk(st, j):
-            if plant:
-                q, qd = plant_steps(p, st.q, st.qd, tau_a, h, smp.substeps // per_sample)
-                st = st.replace(q=q, qd=qd)
-            if not (emit and per_sample > 1):
-                return st, None
-            return st, record(p, st, (k * per_sample + j + 1).astype(dtype) * every, tau)
-
-        if per_sample == 1:  # no scan of one: a level less to compile, and to differentiate
-            new, _ = chunk(new, 0)
-            recs = None
-        else:
-            new, recs = jax.lax.scan(chunk, new, jnp.arange(per_sample))
-        if emit:  # at t_k, then the saves inside the period (the one at t_{k+1} is the next sample's)
-            first = record(p, state, (k * per_sample).astype(dtype) * every, tau)
-            recs = jax.tree.map(lambda a: a[None], first) if recs is None else jax.tree.map(
-                lambda a, b: jnp.concatenate([a[None], b[:-1]]), first, recs)
-        carry = (keep(live, new, state), keep(live, comms1, comms), tau_block, stats, tau)
-        return carry, recs
-
-    carry0 = (state0, comms0, jnp.zeros_like(state0.q), stats0, jnp.zeros_like(state0.q))
-    if per_save == 1:
-        carry, recs = jax.lax.scan(lambda c, k: sample(c, k, True), carry0, jnp.arange(n_samples + 1, dtype=jnp.int32))
-        saved = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_samples * per_sample + 1], recs)
-    else:
-        def block(c, kb):
-            start = c[0]
-            c, _ = jax.lax.scan(lambda c_, k: sample(c_, k, False), c, kb)
-            t = kb[0].astype(dtype) * period
-            return c, record(in_force(params, t), start, (kb[0] // per_save).astype(dtype) * every, c[2])
-
-        ks = jnp.arange(n_samples + per_save, dtype=jnp.int32).reshape(-1, per_save)
-        carry, saved = jax.lax.scan(block, carry0, ks)
-    final, _, _, (mw, pt, sat), _ = carry
-    counts = (jnp.asarray(n_samples * smp.substeps), jnp.asarray(0), h, jnp.asarray(False))
-    return final, saved, (mw, pt, sat * smp.sample_period(dtype)), counts
