@@ -56,12 +56,15 @@ def frame_indices(t: np.ndarray, fps: float) -> np.ndarray:
     return np.clip(np.searchsorted(t, want - 1e-9), 0, len(t) - 1)
 
 
-def arm_points(robot, q: np.ndarray, a_k: np.ndarray, base: np.ndarray) -> np.ndarray:
+def arm_points(robot, q: np.ndarray, a_k: np.ndarray, base: np.ndarray, rotation=None) -> np.ndarray:
     """(F, N, P, n_x): every agent's drawing points at each of ``q``'s (F, N, n_q)
-    frames, true kinematic parameters ``a_k`` (N, n_k), plus the base offsets (N, n_x)."""
+    frames, true kinematic parameters ``a_k`` (N, n_k), at the base poses: rotated
+    by ``rotation`` (N, n_x, n_x; None: none) and moved by the offsets ``base`` (N, n_x)."""
     per_team = jax.vmap(robot.joint_positions)
-    pts = jax.jit(jax.vmap(per_team, in_axes=(0, None)))(np.asarray(q), np.asarray(a_k))
-    return np.asarray(pts) + np.asarray(base)[None, :, None, :]
+    pts = np.asarray(jax.jit(jax.vmap(per_team, in_axes=(0, None)))(np.asarray(q), np.asarray(a_k)))
+    if rotation is not None:
+        pts = np.einsum("nij,fnpj->fnpi", np.asarray(rotation), pts)
+    return pts + np.asarray(base)[None, :, None, :]
 
 
 def _gif_writer(fps: float, colours):
@@ -186,7 +189,7 @@ def animate_run(sc, data: dict, out, *, fps: float = 25.0, dpi: int = 80) -> dic
     saved samples ``data`` (the ``.npz`` fields: ``t``, ``q``, ``X``, ``X0``)."""
     p = sc.params
     idx = frame_indices(data["t"], fps)
-    pts = arm_points(p.robot, data["q"][idx], p.a_k, p.base)
+    pts = arm_points(p.robot, data["q"][idx], p.a_k, p.base, p.base_rotation)
     law = p.law.label if p.law.drives else f"{p.law.label} only"
     return render(out, data["t"][idx], data["X"][idx], data["X0"][idx], pts, fps=fps,
                   title=f"{sc.name}: {law}, {p.n_agents} agents", dpi=dpi)

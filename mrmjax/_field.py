@@ -16,8 +16,10 @@ def system_for(params: Params) -> System:
     """The :class:`System` of ``params``: a registered implementation of its
     law on its robot (:func:`mrmjax.laws.implementation`; ``Params.implementation``
     chooses), else the generic pipeline, on the State for adaptive steps and
-    component-major (:mod:`mrmjax._minor`) for fixed steps and batches."""
-    fast = laws.implementation(params)
+    component-major (:mod:`mrmjax._minor`) for fixed steps and batches.
+    Arms at base rotations (``Params.base_rotation``) take the generic
+    pipeline, the one place that applies them."""
+    fast = laws.implementation(params) if params.base_rotation is None else None
     if fast is not None:
         return fast
     # An adaptive step holds the generic field once, its stages in a loop

@@ -30,8 +30,9 @@ from mrmjax.robots import _robot_data
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
 #: Every embedded scenario name; planar2_generic is sim2 through the general serial-arm model, spatial3 a
-#: PUMA 560 team, mixed3 a mixed team of two 3-DOF models.
-EMBEDDED = BUILTIN + ("planar2_generic", "spatial3", "mixed3")
+#: PUMA 560 team, mixed3 a mixed team of two 3-DOF models, ur5_team and panda_team real arms (example-robot-data) at
+#: the corners of a square.
+EMBEDDED = BUILTIN + ("planar2_generic", "spatial3", "mixed3", "ur5_team", "panda_team")
 
 #: Defaults for what a file may omit: the paper's gains and arm, spec section 8.
 DEFAULTS: dict[str, Any] = {
@@ -60,6 +61,8 @@ SCHEMA: dict[str, Any] = {
                "closed": _BOOL},
     "robot": {"model": _STR, "gravity": ANY, "g": _NUM, "l1": ANY, "l2": ANY, "m1": ANY, "m2": ANY,
               "lg1": ANY, "lg2": ANY, "base": _LIST,
+              # base orientation: rpy [r, p, y] (3-D task) or a yaw (radians), for the team or one per agent
+              "base_rpy": _LIST, "base_yaw": ANY,
               # serial arms (model = "dh", "urdf" or "mjcf"), spec section 9; locked: {joint name = value}
               "convention": _STR, "table": _LIST, "file": _STR, "base_link": _STR, "tip_link": _STR, "tool": _LIST,
               "parameters": _STR, "base_map": _LIST, "known_zeros": _BOOL, "armature": _BOOL, "friction": _BOOL,
@@ -291,6 +294,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
                                      f"robot.group[{robot.agents.index(idx) + 1}].base", broadcast_from=(robot.n_x,))
     else:
         base = _array(r.get("base", [0.0] * robot.n_x), (n, robot.n_x), "robot.base", broadcast_from=(robot.n_x,))
+    rotation = _base_rotations(r, robot, n)
 
     # Leader.
     try:
@@ -355,10 +359,62 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
         leader=leader,
         a_k=as_(a_k), a_d=as_(a_d), base=as_(base), w0=as_(w0), mu0=as_(mu0),
         robot=robot, law=law, tau_max=None if tau_max is None else as_(tau_max),
-        sampling=smp)
+        sampling=smp, base_rotation=None if rotation is None else as_(rotation))
     state0 = initial_state(params, q, qd, vhat, ahat_k, ahat_d)
     return Scenario(name=name, description=cfg.get("description", ""), horizon=horizon, save_every=save_every,
                     integrator=integrator, params=params, state0=state0, config=cfg)
+
+
+ROTATION_KEYS = ("base_rpy", "base_yaw")
+
+
+def _rotation_rows(tab: dict, n_x: int, count: int, where: str) -> np.ndarray | None:
+    """``(count, n_x, n_x)`` from a table's ``base_rpy`` (``[r, p, y]``, or one
+    row per agent; 3-D tasks) or ``base_yaw`` (a number, or one per agent),
+    radians; None where it has neither."""
+    if "base_rpy" in tab and "base_yaw" in tab:
+        raise ScenarioError(f"{where}.base_rpy and {where}.base_yaw: give the orientation once (base_rpy = "
+                            "[roll, pitch, yaw], or base_yaw alone)")
+    if "base_rpy" in tab:
+        if n_x != 3:
+            raise ScenarioError(f"{where}.base_rpy applies to a 3-D task; this one is {n_x}-D, whose arms turn "
+                                f"in the plane: give {where}.base_yaw (radians)")
+        rpy = _array(tab["base_rpy"], (count, 3), f"{where}.base_rpy", broadcast_from=(3,))
+        return robots.rpy_matrix(rpy)
+    if "base_yaw" in tab:
+        yaw = _array(tab["base_yaw"], (count,), f"{where}.base_yaw", broadcast_from=())
+        return robots.yaw_matrix(yaw, n_x)
+    return None
+
+
+def _base_rotations(r: dict, robot, n: int) -> np.ndarray | None:
+    """``Params.base_rotation`` (N, n_x, n_x) from ``[robot]`` (or each
+    ``[[robot.group]]``)'s ``base_rpy`` / ``base_yaw``, checked against the
+    models' gravity (:func:`mrmjax.robots.check_rotation`); None where no
+    table turns its arms (the identity)."""
+    top = _rotation_rows(r, robot.n_x, n, "robot")
+    groups = r.get("group", [])
+    if top is not None and any(set(ROTATION_KEYS) & set(g) for g in groups):
+        raise ScenarioError("robot.base_rpy/base_yaw and robot.group[i].base_rpy/base_yaw: give the orientations "
+                            "in one place")
+    rot, where = top, "robot." + next((k for k in ROTATION_KEYS if k in r), "base_rpy")
+    if top is None and groups:
+        rot = np.broadcast_to(np.eye(robot.n_x), (n, robot.n_x, robot.n_x)).copy()
+        found = False
+        for gi, (grp, idx) in enumerate(zip(groups, robot.agents)):
+            rows = _rotation_rows(grp, robot.n_x, len(idx), f"robot.group[{gi + 1}]")
+            if rows is not None:
+                rot[list(idx)], found = rows, True
+        if not found:
+            return None
+        where = "robot.group[i].base_rpy/base_yaw"
+    if rot is None:
+        return None
+    try:
+        robots.check_rotation(robot, rot, where)
+    except robots.PoseError as err:
+        raise ScenarioError(str(err)) from None
+    return rot
 
 
 def _implementation(imp: dict, n: int, law, horizon: float, save_every: float, dtype, n_x: int = 2):
@@ -561,7 +617,8 @@ def _robot_rows(r: dict, n: int, where: str):
             raise ScenarioError(f"{where}: the model's parameters are not finite (NaN or inf): check the sizes in "
                                 f"{where}.table (or the robot file): lengths, masses and inertias of a real arm")
         return robot, np.stack([ak_nom] * n), np.stack([ad_nom] * n)
-    extra = sorted(set(r) & set(SERIAL_KEYS["dh"] + SERIAL_KEYS["urdf"]) - {"model", "gravity", "g", "base"})
+    extra = sorted(set(r) & set(SERIAL_KEYS["dh"] + SERIAL_KEYS["urdf"]) - {"model", "gravity", "g", "base",
+                                                                         *ROTATION_KEYS})
     if r["model"] == "planar2" and extra:
         raise ScenarioError(f"{where}.{extra[0]} applies to model = 'dh' or 'urdf', not 'planar2'")
     if not isinstance(r["gravity"], bool):
@@ -589,10 +646,11 @@ def _mixed_team(r: dict, n: int, law, init: dict):
     """``(MixedTeam, a_k, a_d, (ahat_k, ahat_d))`` from ``[[robot.group]]``
     tables: every agent in exactly one group, one task dimension; the arrays
     are as wide as the widest model, zero-padded."""
-    extra = sorted(set(r) - {"group", "base"})
+    extra = sorted(set(r) - {"group", "base", *ROTATION_KEYS})
     if extra:
         raise ScenarioError(f"robot.{extra[0]}: with [[robot.group]] tables, each group describes its model; "
-                            "move the key into the groups (robot.base may stay, for every agent)")
+                            "move the key into the groups (robot.base, base_rpy and base_yaw may stay, for "
+                            "every agent)")
     for key in ("ahat_k", "ahat_d"):
         if key in init:
             raise ScenarioError(f"initial.{key}: a mixed team's models have different parameters; give each "
@@ -613,7 +671,7 @@ def _mixed_team(r: dict, n: int, law, init: dict):
                 raise ScenarioError(f"agent {i} is in robot.group[{owner[i] + 1}] and in {where}: "
                                     "give every agent exactly one group")
             owner[i] = gi
-        table = {k: v for k, v in grp.items() if k not in ("agents", "ahat_k", "ahat_d", "base")}
+        table = {k: v for k, v in grp.items() if k not in ("agents", "ahat_k", "ahat_d", "base", *ROTATION_KEYS)}
         if table.get("model") == "planar2":
             table = _merge({k: v for k, v in DEFAULTS["robot"].items() if k != "base"}, table)
         robot, a_k, a_d = _robot_rows(table, len(ids), where)
@@ -645,7 +703,7 @@ def _mixed_team(r: dict, n: int, law, init: dict):
 
 #: The ``[robot] model`` values of a general serial arm (:func:`serial_robot`); ``planar2`` is the paper's arm.
 SERIAL_MODELS = ("dh", "urdf", "mjcf")
-_COMMON = ("model", "tool", "gravity", "g", "base", "parameters", "base_map", "known_zeros", "armature", "friction")
+_COMMON = ("model", "tool", "gravity", "g", "base", "base_rpy", "base_yaw", "parameters", "base_map", "known_zeros", "armature", "friction")
 _FILE = ("file", "base_link", "tip_link", "locked", "payload", "allow_outside_limits")
 SERIAL_KEYS = {"dh": _COMMON + ("convention", "table"), "urdf": _COMMON + _FILE,
                "mjcf": tuple(k for k in _COMMON if k not in ("armature", "friction")) + _FILE}

@@ -28,6 +28,7 @@ from mrmjax._linalg import matvec
 from mrmjax._minor import Layout, from_minor, to_minor
 from mrmjax.laws import Composite, Gains, Inputs, Law, LawError, Out, Shared, field_dict, resolve, with_fields
 from mrmjax.robots._base import forward_dynamics
+from mrmjax.robots._placed import placed
 from mrmjax.robots.team import per_agent
 
 #: The scenario names of the laws (:data:`mrmjax.laws.CONTROLLERS`).
@@ -49,6 +50,13 @@ class Params:
       a_k, a_d: TRUE kinematic (N, n_k) and dynamic (N, n_d) parameters; the
         laws never read them.
       base: (N, n_x) known base offsets of the arms.
+      base_rotation: (N, n_x, n_x) known base rotations ``R_i`` of the arms,
+        or None (default: the identity, every result bit for bit as
+        without it). The task is in one world frame: ``X_i = R_i h(q_i) +
+        p_i``, ``J_i = R_i ∂h/∂q``, ``Y_k`` rotated alike
+        (:class:`mrmjax.robots.Placed`); the dynamics are the arm's own, so
+        ``R_i`` must leave its model's gravity in place
+        (:func:`mrmjax.robots.check_rotation`).
       w0, mu0: singularity-robust inverse (spec section 6).
       robot: the robot model, or a :class:`~mrmjax.robots.MixedTeam` (static).
       law: the :class:`~mrmjax.laws.Law` every agent runs (static).
@@ -78,6 +86,7 @@ class Params:
     tau_max: Any = None
     sampling: Any = None
     implementation: str = dataclasses.field(default="auto", metadata=dict(static=True))
+    base_rotation: Any = None
 
     @property
     def n_agents(self) -> int:
@@ -163,19 +172,29 @@ class Readings:
 
 
 # -- the stages of one evaluation, for any law ---------------------------------------------
-def _per(lay: Layout, robot, fn, *trees):
+def _per(lay: Layout, robot, fn, *trees, rotation=None):
     """``fn(model, *trees)`` for each robot model's agents (component-major
-    pytrees, agents on ``lay``'s agent axis; :meth:`Layout.per_agent`)."""
+    pytrees, agents on ``lay``'s agent axis; :meth:`Layout.per_agent`); with
+    ``rotation`` (component-major ``(n_x, n_x, N[, B])``, :func:`_rotation`)
+    the model is seen at its agents' base rotations
+    (:class:`mrmjax.robots.Placed`), split with them per group."""
     leaves, tdef = jax.tree.flatten(trees, is_leaf=lambda x: x is None)
     live = [i for i, a in enumerate(leaves) if a is not None]
 
-    def call(model, *arrays):
+    def call(model, rot, *arrays):
         full = list(leaves)
         for i, a in zip(live, arrays):
             full[i] = a
-        return fn(model, *jax.tree.unflatten(tdef, full))
+        return fn(placed(model, rot), *jax.tree.unflatten(tdef, full))
 
-    return lay.per_agent(robot, call, *(leaves[i] for i in live))
+    if rotation is None:
+        return lay.per_agent(robot, lambda m, *a: call(m, None, *a), *(leaves[i] for i in live))
+    return lay.per_agent(robot, call, rotation, *(leaves[i] for i in live))
+
+
+def _rotation(params: Params, lay: Layout):
+    """The base rotations laid out against the state, ``(n_x, n_x, N[, B])``, or None."""
+    return lay.agent(params.base_rotation)
 
 
 def _leader(params: Params, lay: Layout, t, order: int, readings: Readings | None):
@@ -211,8 +230,8 @@ def _sensed(params: Params, lay: Layout, y: State, readings: Readings | None, ne
         return to_minor(readings.x, False), to_minor(readings.xdot, False)
     if not need:
         return None, None
-    a_k, base = lay.agent(params.a_k), lay.agent(params.base)
-    per = lambda fn, *a: lay.per_agent(params.robot, fn, *a)
+    a_k, base, rot = lay.agent(params.a_k), lay.agent(params.base), _rotation(params, lay)
+    per = lambda fn, *a: _per(lay, params.robot, fn, *a, rotation=rot)
     x = per(lambda r, q, ak: r.forward_kinematics(q, ak), y.q, a_k) + base
     xdot = matvec(per(lambda r, q, ak: r.jacobian(q, ak), y.q, a_k), y.qd)
     return x, xdot
@@ -237,11 +256,13 @@ def _law_rates(params: Params, law: Law, gains: Gains, y_law, inputs: Inputs, t,
         oc = _law_rates(params, law.controller, gc, y_law[1], ctl_in, t, lead, readings, lay)
         return Out(rates=(oe.rates, oc.rates), tau=oc.tau, outputs={**oe.outputs, **oc.outputs},
                    w=oc.w if oc.w is not None else oe.w)
+    rot = _rotation(params, lay)
     bare = dataclasses.replace(inputs, sums={}, signs=None)
-    values = _per(lay, robot, lambda m, i, s: law.message_values(m, gains, i, s), bare, y_law) if law.messages else {}
+    values = _per(lay, robot, lambda m, i, s: law.message_values(m, gains, i, s), bare, y_law,
+                  rotation=rot) if law.messages else {}
     sums = _sums(params, lay, values, law.messages, lead, readings)
     full = dataclasses.replace(inputs, sums=sums)
-    return _per(lay, robot, lambda m, i, s: law.rates(m, gains, i, s, shared), full, y_law)
+    return _per(lay, robot, lambda m, i, s: law.rates(m, gains, i, s, shared), full, y_law, rotation=rot)
 
 
 def _order(law: Law) -> int:
@@ -366,9 +387,17 @@ def switching_gain(params: Params, state: State) -> jax.Array:
 
 # -- measurement, messages, records --------------------------------------------------------
 def measure(params: Params, state: State) -> tuple[jax.Array, jax.Array]:
-    """Task-space position and velocity with the TRUE kinematics, Eqs. (4)-(5)."""
-    x = per_agent(params.robot, lambda r, q, ak: r.forward_kinematics(q, ak), state.q, params.a_k) + params.base
-    j = per_agent(params.robot, lambda r, q, ak: r.jacobian(q, ak), state.q, params.a_k)
+    """Task-space position and velocity with the TRUE kinematics, Eqs. (4)-(5),
+    in the world frame (``X = R h + p``, ``Ẋ = R J q̇``)."""
+    rot = params.base_rotation
+    if rot is None:
+        x = per_agent(params.robot, lambda r, q, ak: r.forward_kinematics(q, ak), state.q, params.a_k)
+        j = per_agent(params.robot, lambda r, q, ak: r.jacobian(q, ak), state.q, params.a_k)
+    else:
+        x = per_agent(params.robot, lambda r, q, ak, rt: placed(r, rt).forward_kinematics(q, ak), state.q,
+                      params.a_k, rot)
+        j = per_agent(params.robot, lambda r, q, ak, rt: placed(r, rt).jacobian(q, ak), state.q, params.a_k, rot)
+    x = x + params.base
     return x, jnp.einsum("nij,nj->ni", j, state.qd)
 
 
@@ -387,7 +416,8 @@ def messages(params: Params, state: State, x: jax.Array, xdot: jax.Array) -> dic
             return {**values(law.estimator, ge, y_law[0]), **values(law.controller, gc, y_law[1])}
         if not law.messages:
             return {}
-        return _per(lay, params.robot, lambda m, i, s: law.message_values(m, gains, i, s), inputs, y_law)
+        return _per(lay, params.robot, lambda m, i, s: law.message_values(m, gains, i, s), inputs, y_law,
+                    rotation=_rotation(params, lay))
 
     return from_minor(values(params.law, params.gains, y.law), False)
 
@@ -614,7 +644,8 @@ def _initial(params: Params, q, qd, given: dict, t0) -> State:
             return (se, start(law.controller, gc, oe.outputs))
         inputs = Inputs(q=y.q, qd=y.qd, x=x, xd=xdot, sums=sensed_sums, upstream=upstream)
         mine = {k: given[k] for k in law.initial}
-        return _per(lay, params.robot, lambda m, i, g_: law.init(m, gains, g_, i, shared), inputs, mine)
+        return _per(lay, params.robot, lambda m, i, g_: law.init(m, gains, g_, i, shared), inputs, mine,
+                    rotation=_rotation(params, lay))
 
     s = start(params.law, params.gains, {})
     return from_minor(State(q=y.q, qd=y.qd, law=s), False)

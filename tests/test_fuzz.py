@@ -141,7 +141,7 @@ FUZZ = settings(derandomize=True, max_examples=80, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 SCENARIOS = {name: mrmjax.read_config(name) for name in mrmjax.EMBEDDED}
 #: The serial arms' scenarios: each build of a mutated arm analyses its base parameters (about 0.5 s), so few examples.
-SERIAL = ("planar2_generic", "spatial3", "mixed3")
+SERIAL = ("planar2_generic", "spatial3", "mixed3", "ur5_team", "panda_team")
 
 
 @FUZZ
