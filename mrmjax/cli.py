@@ -49,7 +49,8 @@ def _config_json(sc) -> dict:
     """The scenario's merged configuration, its name set and a robot file's
     path absolute, so that :func:`load_run` rebuilds it from anywhere."""
     cfg = {**sc.config, "name": sc.name}
-    if "file" in cfg.get("robot", {}):
+    # a path on this machine, made absolute; a name that is not a file here (robot-data:...) as it is
+    if "file" in cfg.get("robot", {}) and pathlib.Path(cfg["robot"]["file"]).is_file():
         cfg["robot"] = {**cfg["robot"], "file": str(pathlib.Path(cfg["robot"]["file"]).resolve())}
     return cfg
 

@@ -95,13 +95,14 @@ def test_rotated_team_equals_each_arm_in_its_own_frame(planar_team):
     sc, params = planar_team
     state = _state(sc, 1)
     t = jnp.asarray(0.7)
-    d, aux = mrmjax.evaluate(params, state, t)
-    x, xd = mrmjax.measure(params, state)
+    evaluate, measure = jax.jit(mrmjax.evaluate), jax.jit(mrmjax.measure)  # one compilation for the five teams
+    d, aux = evaluate(params, state, t)
+    x, xd = measure(params, state)
     r, p = np.asarray(params.base_rotation), np.asarray(params.base)
     for i in range(4):
         pi, si = in_frame(params, state, i)
-        di, auxi = mrmjax.evaluate(pi, si, t)
-        xi, xdi = mrmjax.measure(pi, si)
+        di, auxi = evaluate(pi, si, t)
+        xi, xdi = measure(pi, si)
         np.testing.assert_allclose(x[i], r[i] @ xi[i] + p[i], rtol=0, atol=1e-14)
         np.testing.assert_allclose(xd[i], r[i] @ xdi[i], rtol=0, atol=1e-13)
         np.testing.assert_allclose(aux.tau[i], auxi.tau[i], rtol=1e-11, atol=1e-11)
@@ -143,21 +144,21 @@ def test_placed_kinematics_equal_a_turned_urdf(tmp_path):
     """``R h``, ``R J``, ``R Y_k`` of a general rotation (roll, pitch, yaw), against the URDF reader
     on the same arm whose base a fixed joint turns: the same ``a_k``, another chain."""
     rpy = (0.4, -0.7, 2.1)
-    arm = robots.from_urdf(DATA / "arm3.urdf", "world_base", "tool_link", tool=(0.05, -0.02, 0.03), gravity=(0, 0, 0))
-    turned = robots.from_urdf(_turned_urdf(tmp_path, rpy), "turned", "tool_link", tool=(0.05, -0.02, 0.03),
-                              gravity=(0, 0, 0))
+    kw = dict(tool=(0.05, -0.02, 0.03), gravity=(0, 0, 0), parameters="full")  # no base-set analysis: 3 s less
+    arm = robots.from_urdf(DATA / "arm3.urdf", "world_base", "tool_link", **kw)
+    turned = robots.from_urdf(_turned_urdf(tmp_path, rpy), "turned", "tool_link", **kw)
     assert turned.k_names == arm.k_names
     a_k = np.asarray(arm.nominal_params()[0]) * (1 + 0.1 * np.arange(arm.n_k))  # other values than the file's
     view = robots.Placed(arm, jnp.asarray(robots.rpy_matrix(rpy)))
     rng = np.random.default_rng(3)
     q, qd = rng.uniform(-2, 2, (4, 3)), rng.standard_normal((4, 3))
-    for name, fn in (("X", lambda m, q_, qd_: m.forward_kinematics(q_, a_k)),
-                     ("J", lambda m, q_, qd_: m.jacobian(q_, a_k)),
-                     ("Y_k", lambda m, q_, qd_: m.kinematic_regressor(q_, qd_)),
-                     ("points", lambda m, q_, qd_: m.joint_positions(q_, a_k))):
-        got = jax.vmap(lambda a, b: fn(view, a, b))(q, qd)
-        want = jax.vmap(lambda a, b: fn(turned, a, b))(q, qd)
-        np.testing.assert_allclose(got, want, rtol=0, atol=1e-14, err_msg=name)
+    names = ("X", "J", "Y_k", "points")
+    kinematics = lambda m, q_, qd_: (m.forward_kinematics(q_, a_k), m.jacobian(q_, a_k), m.kinematic_regressor(q_, qd_),
+                                     m.joint_positions(q_, a_k))
+    got = jax.jit(jax.vmap(lambda a, b: kinematics(view, a, b)))(q, qd)
+    want = jax.jit(jax.vmap(lambda a, b: kinematics(turned, a, b)))(q, qd)
+    for name, g, w in zip(names, got, want):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-14, err_msg=name)
     # the world-frame measurement through the team's parameters: X = R h + p
     sc_like = mrmjax.Params(graph=None, gains=None, leader=None, a_k=jnp.asarray(a_k)[None], a_d=jnp.zeros((1, 1)),
                             base=jnp.asarray([[0.1, 0.2, -0.3]]), w0=None, mu0=None, robot=arm,
@@ -184,7 +185,7 @@ def test_scenario_yaw_and_rpy_give_the_rotations():
     np.testing.assert_allclose(r, robots.yaw_matrix(0.5, 3) @ ry @ rx, atol=1e-15)
 
 
-SPATIAL_ROBOT = {"model": "dh", "convention": "standard", "gravity": True, "tool": [0.0, 0.0, 0.3],
+SPATIAL_ROBOT = {"model": "dh", "convention": "standard", "gravity": True, "tool": [0.0, 0.0, 0.3], "parameters": "full",
                  "table": [{"a": 0.0, "alpha": 1.5707963267948966, "mass": 1.0, "com": [0, 0, 0],
                             "inertia": [0.1, 0, 0, 0.1, 0, 0.1]},
                            {"a": 0.4, "mass": 2.0, "com": [-0.2, 0, 0], "inertia": [0.01, 0, 0, 0.05, 0, 0.05]},
@@ -226,3 +227,17 @@ def test_planar_tasks_turn_by_a_yaw_only():
         mrmjax.load_scenario(_sim2(base_yaw=0.3, gravity=True))
     with pytest.raises(robots.PoseError, match=r"not a rotation"):
         robots.check_rotation(robots.PlanarTwoLink(), np.array([[[1.0, 0.0], [0.0, -1.0]]]))
+
+
+def test_a_mixed_team_splits_the_rotations_with_its_groups():
+    """Each group's model sees its own agents' rotations (non-contiguous groups: taken and put back)."""
+    from mrmjax._minor import Layout
+    from mrmjax._system import _per
+
+    team = robots.MixedTeam((robots.PlanarTwoLink(), robots.PlanarTwoLink(gravity=True)), ((0, 2), (1, 3)))
+    yaw = np.array([0.1, 0.2, 0.3, 0.4])
+    rot = jnp.asarray(np.moveaxis(robots.yaw_matrix(yaw, 2), 0, -1))  # component-major (2, 2, N)
+    got = _per(Layout(), team, lambda m, x: (m.rotation[1, 0] + 0 * x, jnp.full_like(x, float(m.model.robot.gravity))), jnp.zeros(4),
+               rotation=rot)
+    np.testing.assert_allclose(got[0], np.sin(yaw), atol=1e-16)
+    np.testing.assert_allclose(got[1], [0, 1, 0, 1])  # which group ran each agent
