@@ -144,12 +144,13 @@ class ColumnField:
 
 def applies(params) -> bool:
     """Whether this implementation serves ``params``: the observer (8) feeding
-    controller (29) (any ``sign_eps``) on planar two-link arms."""
+    controller (29) (any ``sign_eps``) on planar two-link arms at base
+    offsets (it applies no base rotation: those take the generic pipeline)."""
     from mrmjax.laws import Composite, DistributedObserver, MeasuredVelocity
     from mrmjax.robots.planar2 import PlanarTwoLink
 
     law = params.law
-    return (isinstance(params.robot, PlanarTwoLink) and isinstance(law, Composite)
+    return (isinstance(params.robot, PlanarTwoLink) and params.base_rotation is None and isinstance(law, Composite)
             and type(law.estimator) is DistributedObserver and type(law.controller) is MeasuredVelocity)
 
 
