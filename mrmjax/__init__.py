@@ -19,7 +19,7 @@ from mrmjax import laws  # noqa: E402
 from mrmjax.laws.filtered import filtered_velocity_law, modified_reference_acceleration  # noqa: E402
 from mrmjax.laws.measured import measured_velocity_law, reference_velocity  # noqa: E402
 from mrmjax.network._graph import (  # noqa: E402
-    Graph, GraphError, SwitchingGraph, complete, consensus_error, from_edges, h_matrix, is_symmetric, lambda_min_h,
+    Graph, GraphError, SwitchingGraph, complete, from_edges, h_matrix, is_symmetric, lambda_min_h,
     laplacian, make_graph, min_real_eig_h, paper_graph, path, random_connected, ring, star, unreached, validate)
 from mrmjax.solvers._integrate import RK4, Adaptive, fusion_barrier, rk4_step, spectral_radius  # noqa: E402
 from mrmjax.solvers._integrate import segments as rk4_segments  # noqa: E402
@@ -29,6 +29,7 @@ from mrmjax.network._leader import (  # noqa: E402
     waypoints)
 from mrmjax._linalg import sr_inverse  # noqa: E402
 from mrmjax.laws.observer import observer, sign  # noqa: E402
+from mrmjax.network._minor import consensus_error  # noqa: E402
 from mrmjax.solvers._rollout import Health, Solution, checkpoint_schedule, default_save, rollout, rollout_batch, simulate  # noqa: E402
 from mrmjax.solvers._sampled import FILTER_UPDATES, SIGNALS as SENSOR_SIGNALS, Sampling, SamplingError, sampling  # noqa: E402
 from mrmjax.solvers._sampled import grid as sample_grid  # noqa: E402

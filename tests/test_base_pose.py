@@ -23,7 +23,7 @@ import pytest
 
 import mrmjax
 from mrmjax import robots
-from mrmjax._integrate import RK4
+from mrmjax import RK4
 
 DATA = pathlib.Path(__file__).parent / "data"
 QUARTERS = np.array([0.0, 0.5, 1.0, 1.5]) * np.pi
@@ -231,8 +231,8 @@ def test_planar_tasks_turn_by_a_yaw_only():
 
 def test_a_mixed_team_splits_the_rotations_with_its_groups():
     """Each group's model sees its own agents' rotations (non-contiguous groups: taken and put back)."""
-    from mrmjax._minor import Layout
-    from mrmjax._system import _per
+    from mrmjax.network._minor import Layout
+    from mrmjax.network._system import _per
 
     team = robots.MixedTeam((robots.PlanarTwoLink(), robots.PlanarTwoLink(gravity=True)), ((0, 2), (1, 3)))
     yaw = np.array([0.1, 0.2, 0.3, 0.4])

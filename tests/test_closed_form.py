@@ -144,26 +144,25 @@ def _batch(sc, batch=3):
 STIFF = {"sim2": (0.02, 2.5e-5), "sim3": (0.01, 6.25e-6)}
 
 
-def test_rollout_batch_equals_the_generic_rollout(monkeypatch):
-    """The hot path's batch-minor RK4 rollout (columns, (N, B)) against the
-    generic pipeline's batch (component-major (…, N, B), the params shared by
-    the members): two derivations of the same field, the same trajectories,
-    saved samples and health, through the singular start. A spy checks which
-    path each one took."""
+@pytest.mark.parametrize("implementation", ["auto", "jax_vjp"])
+def test_rollout_batch_equals_the_generic_rollout(implementation):
+    """Every registered implementation of (8)+(29) on the planar arm against
+    the generic pipeline (``Params.implementation``): the hot path's
+    batch-minor RK4 rollout (columns, (N, B)), with its hand-written adjoint
+    or JAX's, against the generic pipeline's batch (component-major (…, N,
+    B), the params shared by the members): two derivations of the same
+    field, the same trajectories, saved samples and health, through the
+    singular start."""
     sc = mrmjax.load_scenario("sim2")
     states = _batch(sc)
     horizon, dt = STIFF["sim2"]
     kw = dict(save_every=horizon / 2, integrator=mrmjax.RK4(dt=dt))
-    calls = []
-    rates = closed_form.c29_rates
-    monkeypatch.setattr(closed_form, "c29_rates", lambda *a, **k: calls.append(1) or rates(*a, **k))
-    # A new function object for each jit: jit caches traces by function identity.
-    got = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(sc.params, states)
-    assert calls, "the hot path was not taken"
-    calls.clear()
-    generic = sc.params.replace(implementation="generic")
-    ref = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))(generic, states)
-    assert not calls, "the generic path took the hot path"
+    fast, generic = (sc.params.replace(implementation=i) for i in (implementation, "generic"))
+    assert isinstance(mrmjax.system_for(fast).batched(False), closed_form.ColumnField)
+    assert mrmjax.implementation(generic) is None and isinstance(mrmjax.system_for(generic).batched(False),
+                                                                 mrmjax.network._system.MinorField)
+    run = jax.jit(lambda p, s: mrmjax.rollout_batch(p, s, horizon, **kw))
+    got, ref = run(fast, states), run(generic, states)
     assert not np.any(np.asarray(ref.health.nonfinite)) and float(jnp.max(ref.health.peak_torque)) < 1e6
     assert np.all(np.asarray(got.health.damping_active)[:, 3])  # agent 4 starts singular
     _assert_trees_close(got, ref, rtol=1e-9)

@@ -15,7 +15,7 @@ import pytest
 
 import mrmjax
 from mrmjax.laws.measured import measured_velocity_law
-from mrmjax.network._graph import consensus_error
+from mrmjax import consensus_error
 
 DATA = pathlib.Path(__file__).parent / "data"
 GRAVITY = [0.0, -9.81, 0.0]

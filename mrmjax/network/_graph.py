@@ -89,24 +89,6 @@ def h_matrix(graph: Graph) -> jax.Array:
     return laplacian(graph.adjacency) + b[..., None] * jnp.eye(b.shape[-1], dtype=b.dtype)
 
 
-def consensus_error(graph: Graph, z: jax.Array, z0: jax.Array) -> jax.Array:
-    """``Σ_j A_ij (z_i − z_j) + b_i (z_i − z0)`` for every agent: ``(H z − b z0)_i``.
-
-    ``z`` is (N, d), ``z0`` is (d,). This is the only place agents couple.
-    """
-    a, b = graph.adjacency, graph.leader_access
-    return jnp.sum(a, -1)[:, None] * z - a @ z + b[:, None] * (z - z0)
-
-
-def heard_consensus_error(graph: Graph, z: jax.Array, heard: jax.Array, z0: jax.Array) -> jax.Array:
-    """:func:`consensus_error` with the neighbours' values as received:
-    ``Σ_j A_ij z_i − heard_i + b_i (z_i − z0)``, ``heard_i = Σ_j A_ij m_ij``
-    over the copies ``m_ij`` of ``z_j`` that agent ``i`` last received
-    (spec section 10). ``z, heard`` (N, d), ``z0`` (d,)."""
-    a, b = graph.adjacency, graph.leader_access
-    return jnp.sum(a, -1)[:, None] * z - heard + b[:, None] * (z - z0)
-
-
 def lambda_min_h(graph: Graph) -> jax.Array:
     """Smallest eigenvalue of a symmetric ``H`` (Lemma 3's ``λmin(H)``); for a
     directed graph use :func:`min_real_eig_h`."""

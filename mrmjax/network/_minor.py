@@ -93,7 +93,10 @@ class Layout:
     def consensus(self, graph, z, z0, heard=None):
         """``Σ_j A_ij (z_i − z_j) + b_i (z_i − z0)`` of component-major ``z``
         (``(n_x, N[, B])``), Eqs. (9)-(10); ``heard`` (what a sampled controller
-        received, :func:`mrmjax.network._graph.heard_consensus_error`) in place of ``A z``."""
+        received: ``Σ_j A_ij m_ij`` over the copies ``m_ij`` of ``z_j`` that
+        agent ``i`` last received, spec section 10) in place of ``A z``. The
+        one implementation of the sums over neighbours: continuous, sampled,
+        delayed and lossy alike."""
         a, b = graph.adjacency, graph.leader_access
         deg = jnp.sum(a, -1)
         if self.batch_params:  # (B, N, N), (B, N)
@@ -115,3 +118,10 @@ class Layout:
         if not isinstance(robot, MixedTeam):
             return fn(robot, *args)
         return by_group(robot, fn, args, axis=self.agent_axis)
+
+
+def consensus_error(graph, z: jax.Array, z0: jax.Array) -> jax.Array:
+    """``Σ_j A_ij (z_i − z_j) + b_i (z_i − z0)`` for every agent, ``(H z − b z0)_i``,
+    of agent-first ``z`` (N, d) against the leader's ``z0`` (d,):
+    :meth:`Layout.consensus` on the transposed arrays."""
+    return Layout().consensus(graph, z.T, z0).T

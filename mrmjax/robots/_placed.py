@@ -14,7 +14,7 @@ about a vertical axis always does).
 
 :class:`Placed` is the one place the rotation is applied: the network hands
 every law, and its own measurement, the model through it
-(:func:`mrmjax._system._per`). A rotation is a parameter array
+(:func:`mrmjax.network._system._per`). A rotation is a parameter array
 (``Params.base_rotation``), not static structure, so a team of arms facing
 different ways stays one robot model and one compiled group.
 """
