@@ -187,3 +187,20 @@ def test_paper_laws_equal_the_field_written_before_the_protocol(name, over, samp
     np.testing.assert_allclose(new_aux.tau, old_tau, rtol=1e-13, atol=1e-13 * max(1.0, np.abs(old_tau).max()))
     if p.law.drives:
         np.testing.assert_allclose(new_aux.w, old_w, rtol=1e-13)
+
+
+def test_gains_copy_and_pickle_and_sign_eps_of_any_law():
+    import copy
+    import pickle
+
+    sc = mrmjax.load_scenario("sim2")
+    g = sc.params.gains
+    for twin in (copy.copy(g), copy.deepcopy(g), pickle.loads(pickle.dumps(g))):
+        assert list(twin) == list(g) and all(float(twin[k]) == float(g[k]) for k in g)
+    assert float(copy.deepcopy(sc.params).gains.k4) == 5.0
+    smooth = sc.params.replace(sign_eps=0.05)
+    assert smooth.sign_eps == 0.05 and smooth.law.controller == sc.params.law.controller
+    own = sc.params.replace(law=laws.Composite(laws.DistributedObserver(), laws.FilteredVelocity()))  # no alias
+    assert own.replace(sign_eps=0.2).law.estimator.sign_eps == 0.2
+    with pytest.raises(laws.LawError, match="p_consensus has no sign_eps"):
+        sc.params.replace(law=PConsensus()).replace(sign_eps=0.1)

@@ -65,6 +65,9 @@ class Gains(Mapping):
     def __getitem__(self, name):
         return self._values[name]
 
+    def __reduce__(self):  # copy, deepcopy and pickle rebuild it through __init__
+        return (Gains, (self._values,))
+
     def __iter__(self):
         return iter(self._values)
 

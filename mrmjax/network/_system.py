@@ -105,10 +105,21 @@ class Params:
     def replace(self, **kw) -> "Params":
         """New parameters; ``controller=`` and ``sign_eps=`` (names of the
         paper's laws) build the law as :func:`mrmjax.laws.resolve` does."""
-        if "controller" in kw or "sign_eps" in kw:
-            name = kw.pop("controller", self.controller)
-            kw["law"] = resolve(name, sign_eps=kw.pop("sign_eps", self.sign_eps))
+        if "controller" in kw:
+            kw["law"] = resolve(kw.pop("controller"), sign_eps=kw.pop("sign_eps", self.sign_eps))
+        elif "sign_eps" in kw:  # the switched estimator's smoothing, whatever the law
+            kw["law"] = _with_sign_eps(self.law, float(kw.pop("sign_eps")))
         return dataclasses.replace(self, **kw)
+
+
+def _with_sign_eps(law: Law, eps: float) -> Law:
+    """``law`` with its (or its estimator's) ``sign_eps`` set; a law without one
+    is a :class:`~mrmjax.laws.LawError`."""
+    if isinstance(law, Composite):
+        return dataclasses.replace(law, estimator=_with_sign_eps(law.estimator, eps))
+    if not any(f.name == "sign_eps" for f in dataclasses.fields(law)):
+        raise LawError(f"{law.name} has no sign_eps (no smoothed sgn) to set")
+    return dataclasses.replace(law, sign_eps=eps)
 
 
 @jax.tree_util.register_dataclass
@@ -265,8 +276,9 @@ def _law_rates(params: Params, law: Law, gains: Gains, y_law, inputs: Inputs, t,
     return _per(lay, robot, lambda m, i, s: law.rates(m, gains, i, s, shared), full, y_law, rotation=rot)
 
 
-def _order(law: Law) -> int:
-    """The leader's derivatives a law's evaluation needs."""
+def leader_order(law: Law) -> int:
+    """The leader's derivatives a law's evaluation needs (its messages' orders;
+    ``Ẍ0`` for an informed law)."""
     orders = list(law.messages.values()) or [0]
     return max(max(orders), 2 if law.informed else 1)
 
@@ -280,7 +292,7 @@ def network_rates(params: Params, y: State, t: jax.Array, signs=None, readings: 
     ``readings`` (one team) agent-first, as :class:`Readings` says. ``aux``:
     ``tau`` agent-first (``(N[, B], n_q)``) and ``w`` ``(N[, B])``."""
     law, robot = params.law, params.robot
-    lead = _leader(params, lay, t, _order(law), readings)
+    lead = _leader(params, lay, t, leader_order(law), readings)
     x, xdot = _sensed(params, lay, y, readings, bool(set(law.reads) & {"X", "Xd"}))
     inputs = Inputs(q=y.q, qd=y.qd, x=x, xd=xdot if "Xd" in law.reads else None, signs=signs)
     out = _law_rates(params, law, params.gains, y.law, inputs, t, lead, readings, lay)
@@ -354,7 +366,7 @@ def switching_alone(params: Params, state: State, t: jax.Array, signs=None):
     lay = Layout()
     y = to_minor(state, False)
     s = None if signs is None else to_minor(signs, False)
-    lead = _leader(params, lay, t, _order(part), None)
+    lead = _leader(params, lay, t, leader_order(part), None)
     need = bool(set(part.reads) & {"X", "Xd"})
     x, xdot = _sensed(params, lay, y, None, need)
     inputs = Inputs(q=y.q, qd=y.qd, x=x, xd=xdot if "Xd" in part.reads else None, signs=s)

@@ -29,7 +29,8 @@ import numpy as np
 from mrmjax.solvers._field import system_for
 from mrmjax.solvers._integrate import rk4_step
 from mrmjax._linalg import max_last
-from mrmjax.network._system import Aux, Params, Readings, State, forward_dynamics, measure, messages, records, saturate
+from mrmjax.network._system import (Aux, Params, Readings, State, forward_dynamics, leader_order, measure, messages,
+                                    records, saturate)
 from mrmjax.laws import CONTROLLERS, Law, LawError, resolve
 from mrmjax.robots.team import per_agent
 
@@ -331,7 +332,7 @@ def controller_update(params: Params, state: State, comms: Comms, k, t):
     leader = None
     if smp.leader_delay is not None:  # each agent's X0, Ẋ0 as sent at t_{k − d_i}
         sent_at = jnp.maximum(k - smp.leader_delay, 0).astype(state.q.dtype) * smp.sample_period(state.q.dtype)
-        order = 2 if params.law.informed else 1
+        order = leader_order(params.law)  # what the law's evaluation takes of the leader
         lead = jax.vmap(lambda t_: params.leader.derivatives(t_, order))(sent_at)
         leader = tuple(lead[:, i] for i in range(order + 1))
     rates, aux = system_for(params).state.rates(sensed, t, None, Readings(x, xdot, heard, leader))
