@@ -25,7 +25,7 @@ from mrmjax.solvers._integrate import RK4, Adaptive
 from mrmjax.network._leader import LeaderError, leader_from_config
 from mrmjax.solvers._sampled import SamplingError, grid as _sample_grid, sampling as _sampling
 from mrmjax.network._system import Params, State, initial_state
-from mrmjax.laws import CONTROLLERS, DEFAULT_CONTROLLER, LawError, check_gains, resolve
+from mrmjax.laws import CONTROLLERS, DEFAULT_CONTROLLER, LawError, check_gains, is_law_file, law_file_spec, resolve
 from mrmjax.robots import _robot_data
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
@@ -82,6 +82,9 @@ SCHEMA: dict[str, Any] = {
                    "locate_switches": _BOOL, "h_switch_min": _NUM},
 }
 
+
+#: The initial values of a law's state that ``[initial]`` gives (a law's ``initial`` names some of them).
+INITIAL_VALUES = ("vhat", "ahat_k", "ahat_d")
 
 #: A ``[[robot.group]]`` table: a ``[robot]`` table of one model, its agents
 #: (1-based) and their initial estimates (the models' parameter vectors differ).
@@ -144,6 +147,10 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
         if "file" in tab and not isinstance(source, dict) and not tab["file"].startswith(_robot_data.PREFIX):
             tab["file"] = str(pathlib.Path(where).parent / tab["file"]) if where not in EMBEDDED else str(
                 importlib.resources.files("mrmjax.scenarios").joinpath(tab["file"]))
+    if is_law_file(cfg.get("controller")):  # a law's file is relative to the scenario file, as a robot's
+        folder = (pathlib.Path.cwd() if isinstance(source, dict) else importlib.resources.files("mrmjax.scenarios")
+                  if where in EMBEDDED else pathlib.Path(where).parent)
+        cfg["controller"] = law_file_spec(cfg["controller"], folder)
     parent = cfg.pop("extends", None)
     if parent is not None and parent not in EMBEDDED and not isinstance(source, dict):
         sibling = pathlib.Path(where).parent / parent  # a relative path is relative to the extending file
@@ -239,6 +246,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     cfg = read_config(source)
     if overrides:
         _check_keys(overrides, SCHEMA, "")
+        if is_law_file(overrides.get("controller")):  # relative to the working directory
+            overrides = {**overrides, "controller": law_file_spec(overrides["controller"])}
         cfg = _overlay(cfg, overrides)
     defaults = DEFAULTS
     if _model(cfg) in SERIAL_MODELS:  # the paper arm's defaults are not a serial arm's
@@ -251,10 +260,20 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     name = cfg.get("name", pathlib.Path(str(source)).stem if not isinstance(source, dict) else "scenario")
 
     controller = cfg["controller"]
-    if controller not in CONTROLLERS:
-        raise ScenarioError(f"controller = {controller!r} is unknown; choose one of {', '.join(CONTROLLERS)}")
+    if controller not in CONTROLLERS and not is_law_file(controller):
+        raise ScenarioError(f"controller = {controller!r} is unknown; choose one of {', '.join(CONTROLLERS)}, or a "
+                            "law of your own, 'my_law.py:MyLaw' (relative to the scenario file; docs/laws.md)")
     sign_eps = _positive(cfg["observer"]["sign_eps"], "observer.sign_eps", strict=False)
-    law = resolve(controller, sign_eps=sign_eps)
+    try:
+        law = resolve(controller, sign_eps=sign_eps)
+    except LawError as err:
+        raise ScenarioError(f"controller: {err}") from None
+    given = sorted(set(law.initial) - set(INITIAL_VALUES))
+    if given:
+        raise ScenarioError(f"controller = {controller!r}: {law.name} starts from initial.{given[0]}, which a "
+                            f"scenario's [initial] does not give (it gives {', '.join(INITIAL_VALUES)}); start it "
+                            "from these, or build its state in Python with mrmjax.initial_state(params, q, qd, "
+                            f"{given[0]}=...)")
     horizon = _positive(cfg["horizon"], "horizon", strict=True)
     save_every = _positive(cfg["save_every"], "save_every", strict=True)
     n_save = round(horizon / save_every)
@@ -308,7 +327,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     mu0 = _positive(cfg["singularity"]["mu0"], "singularity.mu0", strict=True)
 
     # Initial state.
-    need = ("q", "qd", "vhat") if law.drives else ("vhat",)
+    need = (("q", "qd") if law.drives else ()) + tuple(k for k in ("vhat",) if k in law.initial)
     for key in need:
         if key not in init:
             width = robot.n_x if key == "vhat" else robot.n_q
@@ -316,7 +335,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     q0 = [[0.0, math.pi / 2]] * n if robot.n_q == 2 else [[0.0] * robot.n_q] * n
     q = _array(init.get("q", q0), (n, robot.n_q), "initial.q")
     qd = _array(init.get("qd", [[0.0] * robot.n_q] * n), (n, robot.n_q), "initial.qd")
-    vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat")
+    vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat") if "vhat" in init else None
     if estimates is not None:
         if any(f"{k}_error" in init for k in ("ahat_k", "ahat_d")):
             raise ScenarioError("initial.ahat_k_error, ahat_d_error: with [[robot.group]] tables each group gives "

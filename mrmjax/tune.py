@@ -343,18 +343,20 @@ def config_dict(cfg: TuneConfig) -> dict:
 def draw_states(cfg: TuneConfig, params, key: jax.Array, n: int):
     """``n`` initial states around the base scenario's: uniform perturbations of
     ``q``, ``q̇``, ``v̂`` (absolute) and ``â_k``, ``â_d`` (relative), sizes from
-    ``[distribution]``."""
+    ``[distribution]``; of ``v̂, â_k, â_d``, those the law's state has."""
     s0, d = cfg.base.state0, cfg.distribution
+    fields = s0.fields
 
     def one(k):
         ks = jax.random.split(k, 5)
         u = lambda kk, x, w: jax.random.uniform(kk, x.shape, x.dtype, -w, w)
         q = s0.q + u(ks[0], s0.q, d["q"])
         qd = s0.qd + u(ks[1], s0.qd, d["qd"])
-        vhat = s0.vhat + u(ks[2], s0.vhat, d["vhat"])
-        ak = s0.ahat_k * (1 + u(ks[3], s0.ahat_k, d["ahat_k"]))
-        ad = s0.ahat_d * (1 + u(ks[4], s0.ahat_d, d["ahat_d"]))
-        return initial_state(params, q, qd, vhat, ak, ad)
+        given = {"vhat": fields["vhat"] + u(ks[2], fields["vhat"], d["vhat"])} if "vhat" in fields else {}
+        for kk, name in ((ks[3], "ahat_k"), (ks[4], "ahat_d")):
+            if name in fields:
+                given[name] = fields[name] * (1 + u(kk, fields[name], d[name]))
+        return initial_state(params, q, qd, **given)
 
     return jax.vmap(one)(jax.random.split(key, n))
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from mrmjax._linalg import matvec, sr_solve, tmatvec
 from mrmjax.laws._base import Composite, Gains, Inputs, Law, LawError, Out, Shared, check_gains, field_dict, with_fields
+from mrmjax.laws._from_file import absolute as law_file_spec, is_law_file, load_law
 from mrmjax.laws.filtered import FilteredVelocity
 from mrmjax.laws.measured import MeasuredVelocity
 from mrmjax.laws.observer import DistributedObserver
@@ -35,9 +36,12 @@ def resolve(controller: str | Law = DEFAULT_CONTROLLER, *, sign_eps: float = 0.0
     """The law a scenario's ``controller`` names: ``"observer"`` (the observer
     (8) alone, the plant frozen), ``"c29"`` or ``"c43"`` (each fed by the
     observer (8), whose ``sgn`` is smoothed with ``sign_eps > 0``), or a
-    :class:`Law` itself (returned as it is)."""
+    :class:`Law` itself (returned as it is), or ``"path.py:Class"``, a law
+    from a file (:func:`load_law`, the path relative to the working directory)."""
     if isinstance(controller, Law):
         return controller
+    if is_law_file(controller):
+        return load_law(controller)
     if controller not in CONTROLLERS:
         raise LawError(f"controller = {controller!r} is unknown; choose one of {', '.join(CONTROLLERS)}")
     observer = DistributedObserver(sign_eps=float(sign_eps))
@@ -55,3 +59,4 @@ __all__ = ["CONTROLLERS", "Composite", "DEFAULT_CONTROLLER", "DistributedObserve
            "IMPLEMENTATIONS", "Inputs", "LEMMA3_GAINS", "Law", "LawError", "MeasuredVelocity", "OBSERVERS", "Out",
            "Shared", "check_gains", "driving_controllers", "field_dict", "matvec", "resolve",
            "sr_solve", "tmatvec", "with_fields"]
+__all__ += ["is_law_file", "law_file_spec", "load_law"]  # laws from files (mrmjax.laws._from_file)

@@ -175,10 +175,10 @@ def gain_rows(config: dict) -> list[list]:
     from mrmjax.laws import DEFAULT_CONTROLLER, LawError, resolve
 
     try:
-        names = resolve(config.get("controller", DEFAULT_CONTROLLER)).gain_names
+        law = resolve(config.get("controller", DEFAULT_CONTROLLER))
     except LawError:  # a manifest of a law this build does not know: its configuration still shows the gains
         return []
-    values = config.get("gains", {})
+    names, values = law.gain_names, {**law.default_gains, **config.get("gains", {})}
     rows = []
     for k in names:
         v = values.get(k)

@@ -26,7 +26,7 @@ from mrmjax._config import ANY as _ANY, BOOL as _BOOL, INT as _INT, INTS as _INT
 from mrmjax._config import check_keys, is_int as _is_int, is_number as _is_num, merge as _merge, require_x64
 from mrmjax._budget import BudgetError
 from mrmjax.sweep._errors import SweepError  # re-exported
-from mrmjax.laws import DEFAULT_CONTROLLER, LawError, driving_controllers, resolve
+from mrmjax.laws import DEFAULT_CONTROLLER, LawError, driving_controllers, is_law_file, law_file_spec, resolve
 from mrmjax.robots import PlanarTwoLink
 
 FAMILIES = ("random", "geometric", "ring", "path", "star", "complete")
@@ -166,6 +166,9 @@ def read_sweep(source: str | pathlib.Path | dict) -> dict:
         except tomllib.TOMLDecodeError as err:
             raise SweepError(f"{p}: not valid TOML: {err}") from None
     _check_keys(cfg, SCHEMA, "")
+    if is_law_file(cfg.get("controller")):  # relative to the sweep file; absolute, so every process finds it
+        cfg["controller"] = law_file_spec(cfg["controller"], None if isinstance(source, dict) else
+                                          pathlib.Path(source).resolve().parent)
     return cfg
 
 
@@ -201,7 +204,7 @@ def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, device
     try:
         law = resolve(cfg["controller"])
     except LawError as err:
-        raise SweepError(str(err)) from None
+        raise SweepError(f"controller: {err}" if is_law_file(cfg["controller"]) else str(err)) from None
     _require(law.drives, f"controller = {cfg['controller']!r}: a sweep runs a closed loop; choose a law that "
              f"commands a torque (known: {', '.join(driving_controllers())})")
     for key in ("horizon", "save_every", "settle_threshold", "diverged_error"):
@@ -285,6 +288,8 @@ def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, device
         _require(lo >= 0 and hi >= 0, f"gains.{k} = {v} is negative; gains must be ≥ 0")
         _require(lo <= hi, f"gains.{k} = {v}: low must be ≤ high")
         gains[k] = (float(lo), float(hi))
+    for k, v in law.default_gains.items():  # a law of one's own may give defaults for its gains
+        gains.setdefault(k, (float(v), float(v)))
     missing = [k for k in law.gain_names if k not in gains]
     _require(not missing, f"gains.{missing[0] if missing else ''} is missing: {law.name}'s gains are "
              f"{', '.join(law.gain_names)}, and the defaults give no value for it")

@@ -51,7 +51,8 @@ from mrmjax.sweep._sample import Draw
 #: ``damping_active``, ``nonfinite`` health flags; ``diverged`` finite but the
 #: final worst error above ``diverged_error``; ``observer_error`` max_i
 #: ‖v̂_i − Ẋ0‖ at the horizon; ``ahat_k_error``, ``ahat_d_error`` the largest
-#: final relative estimate error; ``lambda_min_h`` λmin(H) (with
+#: final relative estimate error (each NaN for a law without that estimate);
+#: ``lambda_min_h`` λmin(H) (with
 #: ``graph.sequence``, the smallest over the sequence's graphs); ``n_leader``
 #: leader-connected agents, ``n_edges`` follower edges (the first graph's).
 SUMMARY_FIELDS = (
@@ -141,8 +142,9 @@ def _summary(spec: SweepSpec, d: Draw, params, sol) -> dict:
     settle = jnp.where(settled, jnp.where(last_above >= 0, ts[jnp.minimum(last_above + 1, ts.shape[0] - 1)], 0.0),
                        jnp.inf)
     tau_max = jnp.max(sol.ys["tau_max"], -1)
-    final = sol.final
+    final = sol.final.fields  # a law of one's own may estimate none of v̂, â_k, â_d: NaN for what it lacks
     rel = lambda est, true: jnp.max(jnp.linalg.norm(est - true, axis=-1) / jnp.linalg.norm(true, axis=-1))
+    nan = jnp.full((), jnp.nan, ts.dtype)
     xd_end = params.leader.derivatives(ts[-1], 1)[1]
     out = dict(
         final_error=worst[-1], mean_final_error=jnp.mean(err[-1]), peak_error=jnp.max(worst),
@@ -151,8 +153,9 @@ def _summary(spec: SweepSpec, d: Draw, params, sol) -> dict:
         peak_torque=jnp.max(sol.health.peak_torque), peak_torque_after_1s=jnp.max(jnp.where(ts >= 1.0, tau_max, -jnp.inf)),
         min_w=jnp.min(sol.health.min_w), damping_active=jnp.any(sol.health.damping_active), nonfinite=nonfinite,
         diverged=~nonfinite & (worst[-1] > spec["diverged_error"]),
-        observer_error=jnp.max(jnp.linalg.norm(final.vhat - xd_end, axis=-1)),
-        ahat_k_error=rel(final.ahat_k, d.a_k), ahat_d_error=rel(final.ahat_d, d.a_d),
+        observer_error=jnp.max(jnp.linalg.norm(final["vhat"] - xd_end, axis=-1)) if "vhat" in final else nan,
+        ahat_k_error=rel(final["ahat_k"], d.a_k) if "ahat_k" in final else nan,
+        ahat_d_error=rel(final["ahat_d"], d.a_d) if "ahat_d" in final else nan,
         lambda_min_h=_lambda_min_h(params.graph), n_leader=jnp.sum(d.leader_access > 0),
         n_edges=jnp.sum(d.adjacency > 0) // 2)
     return out
