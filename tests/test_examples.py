@@ -26,8 +26,10 @@ CASES = {
 }
 
 
-#: Examples another test runs (its checks go further): test_tune.py's end-to-end test runs tune.py.
-ELSEWHERE = {"tune": "tests/test_tune.py::test_tune_end_to_end_and_its_tuned_toml_from_another_directory"}
+#: Examples another test runs (its checks go further): test_tune.py's end-to-end test runs tune.py,
+#: test_law_file.py runs my_law.py (the law examples/my_law.toml loads from a file) on its own program.
+ELSEWHERE = {"tune": "tests/test_tune.py::test_tune_end_to_end_and_its_tuned_toml_from_another_directory",
+             "my_law": "tests/test_law_file.py::test_the_example_law_runs_continuous_and_as_a_script"}
 
 
 def test_every_example_is_run():
