@@ -54,9 +54,12 @@ if __name__ == "__main__":
     import argparse
     import pathlib
 
+    import jax
+
     import mrmjax
     from mrmjax.quantity import tracking_error
 
+    jax.config.update("jax_enable_x64", True)  # float64, mrmjax's default dtype (import mrmjax sets nothing)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon", type=float, default=10.0)
     ap.add_argument("--save-every", type=float, default=0.01)

@@ -124,7 +124,7 @@ def test_gains_are_the_file_laws_own(tmp_path):
     # Extending sim2 keeps none of (29)'s gains; gamma from the law's default.
     sc = mrmjax.load_scenario(SCENARIO)
     assert sc.params.law == law and sc.config["controller"] == SPEC
-    assert {k: float(v) for k, v in sc.params.gains.items()} == {"kp": 40.0, "kv": 10.0, "kd": 2.0, "gamma": 0.5}
+    assert {k: float(v) for k, v in sc.params.gains.items()} == {"kp": 100.0, "kv": 20.0, "kd": 2.0, "gamma": 0.5}
     assert "vhat" not in sc.state0.fields and sc.state0.ahat_k.shape == (4, 2)
     with pytest.raises(mrmjax.ScenarioError, match=r"unknown key 'gains.k4': adaptive_pd has no gain 'k4'; its gains "
                                                     r"are kp, kv, kd, gamma"):
