@@ -41,6 +41,7 @@ from mrmjax.laws import Gains, Law  # noqa: E402
 
 #: Every gain of the registered laws, kept for compatibility: apps and user code
 #: read a law's own, ``params.law.gain_names`` (``mrmjax.laws.resolve(name).gain_names``).
-GAIN_NAMES = tuple(dict.fromkeys(g for name in CONTROLLERS for g in laws.resolve(name).gain_names))
+GAIN_NAMES = tuple(dict.fromkeys([g for name in CONTROLLERS for g in laws.resolve(name).gain_names]
+                                 + [g for name in laws.OBSERVERS for g in laws.resolve(name).gain_names]))
 
 __version__ = "0.1.0"

@@ -25,7 +25,7 @@ from mrmjax.solvers._integrate import RK4, Adaptive
 from mrmjax.network._leader import LeaderError, leader_from_config
 from mrmjax.solvers._sampled import SamplingError, grid as _sample_grid, sampling as _sampling
 from mrmjax.network._system import Params, State, initial_state
-from mrmjax.laws import CONTROLLERS, DEFAULT_CONTROLLER, LawError, check_gains, resolve
+from mrmjax.laws import CONTROLLERS, DEFAULT_CONTROLLER, OBSERVERS, LawError, check_gains, resolve
 from mrmjax.robots import _robot_data
 
 BUILTIN = ("sim1a", "sim1b", "sim2", "sim3")  # the paper's (what `mrmjax reproduce` runs)
@@ -71,7 +71,9 @@ SCHEMA: dict[str, Any] = {
               "group": _LIST},
     "gains": _NUMBERS,  # the law's own gain names (mrmjax.laws.Law.gain_names), checked against the law
     "singularity": {"w0": _NUM, "mu0": _NUM},
-    "observer": {"sign_eps": _NUM},
+    # observer = "NAME" (an estimator of mrmjax.laws.OBSERVERS, for a controller fed by one) is read as
+    # [observer] name = "NAME"; sign_eps smooths its sgn (for gradients)
+    "observer": {"name": _STR, "sign_eps": _NUM},
     "implementation": {"tau_max": ANY, "control_period": _NUM, "substeps": _INT, "filter_update": _STR,
                        "noise_q": _NUM, "noise_dq": _NUM, "noise_X": _NUM, "noise_dX": _NUM, "quantization_q": _NUM,
                        "seed": _INT, "delay": ANY, "loss": ANY, "leader_delay": ANY},
@@ -131,6 +133,7 @@ def read_config(source: str | pathlib.Path | dict, _depth: int = 0) -> dict:
             cfg = tomllib.loads(text)
         except tomllib.TOMLDecodeError as err:
             raise ScenarioError(f"{where}: not valid TOML: {err}") from None
+    _observer_table(cfg)
     _check_keys(cfg, SCHEMA, "")
     rob = cfg.get("robot", {})
     tables = [rob]
@@ -164,19 +167,42 @@ def _kind(cfg: dict) -> str | None:
     return cfg.get("leader", {}).get("kind")
 
 
+def _observer_table(cfg: dict) -> None:
+    """``observer = "NAME"`` as the table ``[observer] name = "NAME"`` (in place),
+    so that a file extending it, or an override of ``observer.sign_eps``, merges
+    key by key."""
+    obs = cfg.get("observer")
+    if isinstance(obs, str):
+        cfg["observer"] = {"name": obs}
+    elif obs is not None and not isinstance(obs, dict):
+        raise ScenarioError(f"'observer' must be an estimator's name ({', '.join(OBSERVERS)}) or a table "
+                            f"([observer] sign_eps = ...), got {obs!r}")
+
+
+def _law_names(cfg: dict) -> tuple:
+    """``(controller, observer name)`` that a (merged or partial) config names."""
+    obs = cfg.get("observer")
+    return cfg.get("controller", DEFAULTS["controller"]), obs.get("name") if isinstance(obs, dict) else None
+
+
 def _overlay(base: dict, over: dict) -> dict:
     """``over`` merged over ``base``; another robot model or another kind of
     leader in ``over`` replaces ``base``'s whole ``[robot]`` / ``[leader]`` table,
-    and an estimate given one way (values or relative errors) the other."""
+    an estimate given one way (values or relative errors) the other, and
+    another law (``controller`` or ``observer``) keeps only its own of the
+    gains inherited."""
     base = dict(base)
     if _model(over) is not None and _model(over) != (_model(base) or "planar2"):
         base.pop("robot", None)
     if _kind(over) is not None and _kind(over) != (_kind(base) or "circle"):
         base.pop("leader", None)
-    if "controller" in over and over["controller"] != base.get("controller", DEFAULTS["controller"]) and "gains" in base:
+    old_ctl, old_obs = _law_names(base)
+    new_ctl = over.get("controller", old_ctl)
+    new_obs = _law_names(over)[1] or old_obs
+    if (new_ctl, new_obs) != (old_ctl, old_obs) and "gains" in base:
         # Another law: the gains inherited are those of the law extended; keep only the new law's.
         try:
-            names = resolve(over["controller"]).gain_names
+            names = resolve(new_ctl, observer=new_obs).gain_names
         except LawError:
             names = ()
         base["gains"] = {k: v for k, v in base["gains"].items() if k in names}
@@ -238,6 +264,8 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     require_x64(dtype, ScenarioError, "load_scenario")
     cfg = read_config(source)
     if overrides:
+        overrides = copy.deepcopy(overrides)
+        _observer_table(overrides)
         _check_keys(overrides, SCHEMA, "")
         cfg = _overlay(cfg, overrides)
     defaults = DEFAULTS
@@ -254,7 +282,13 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     if controller not in CONTROLLERS:
         raise ScenarioError(f"controller = {controller!r} is unknown; choose one of {', '.join(CONTROLLERS)}")
     sign_eps = _positive(cfg["observer"]["sign_eps"], "observer.sign_eps", strict=False)
-    law = resolve(controller, sign_eps=sign_eps)
+    observer = cfg["observer"].get("name")
+    if observer is not None and observer not in OBSERVERS:
+        raise ScenarioError(f"observer = {observer!r} is unknown; choose one of {', '.join(OBSERVERS)}")
+    try:
+        law = resolve(controller, observer=observer, sign_eps=sign_eps)
+    except LawError as err:
+        raise ScenarioError(str(err)) from None
     horizon = _positive(cfg["horizon"], "horizon", strict=True)
     save_every = _positive(cfg["save_every"], "save_every", strict=True)
     n_save = round(horizon / save_every)
@@ -308,7 +342,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     mu0 = _positive(cfg["singularity"]["mu0"], "singularity.mu0", strict=True)
 
     # Initial state.
-    need = ("q", "qd", "vhat") if law.drives else ("vhat",)
+    need = (("q", "qd") if law.drives else ()) + (("vhat",) if "vhat" in law.initial else ())
     for key in need:
         if key not in init:
             width = robot.n_x if key == "vhat" else robot.n_q
@@ -316,7 +350,7 @@ def parse_scenario(source: str | pathlib.Path | dict, *, dtype=jnp.float64, over
     q0 = [[0.0, math.pi / 2]] * n if robot.n_q == 2 else [[0.0] * robot.n_q] * n
     q = _array(init.get("q", q0), (n, robot.n_q), "initial.q")
     qd = _array(init.get("qd", [[0.0] * robot.n_q] * n), (n, robot.n_q), "initial.qd")
-    vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat")
+    vhat = _array(init["vhat"], (n, robot.n_x), "initial.vhat") if "vhat" in init else None  # for laws that estimate Ẋ0
     if estimates is not None:
         if any(f"{k}_error" in init for k in ("ahat_k", "ahat_d")):
             raise ScenarioError("initial.ahat_k_error, ahat_d_error: with [[robot.group]] tables each group gives "

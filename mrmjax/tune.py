@@ -351,7 +351,7 @@ def draw_states(cfg: TuneConfig, params, key: jax.Array, n: int):
         u = lambda kk, x, w: jax.random.uniform(kk, x.shape, x.dtype, -w, w)
         q = s0.q + u(ks[0], s0.q, d["q"])
         qd = s0.qd + u(ks[1], s0.qd, d["qd"])
-        vhat = s0.vhat + u(ks[2], s0.vhat, d["vhat"])
+        vhat = s0.vhat + u(ks[2], s0.vhat, d["vhat"]) if "vhat" in s0.fields else None  # a law estimating Ẋ0
         ak = s0.ahat_k * (1 + u(ks[3], s0.ahat_k, d["ahat_k"]))
         ad = s0.ahat_d * (1 + u(ks[4], s0.ahat_d, d["ahat_d"]))
         return initial_state(params, q, qd, vhat, ak, ad)

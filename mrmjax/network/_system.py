@@ -242,6 +242,17 @@ def _shared(params: Params, lay: Layout, law: Law, t, lead: list) -> Shared:
     return Shared(t=t, w0=params.w0, mu0=params.mu0, leader=leader)
 
 
+def _per_law(lay: Layout, robot, fn, shared: Shared, agents: tuple, *trees, rotation=None):
+    """:func:`_per` of ``fn(model, shared, *trees)``: an informed law's leader
+    values laid out per agent (``(n_x, *agents)``), so that a mixed team's
+    groups each get their own agents' (a delayed leader differs per agent)."""
+    if shared.leader is None:
+        return _per(lay, robot, lambda m, *a: fn(m, shared, *a), *trees, rotation=rotation)
+    leader = tuple(jnp.broadcast_to(a, a.shape[:1] + agents) for a in shared.leader)
+    return _per(lay, robot, lambda m, ld, *a: fn(m, dataclasses.replace(shared, leader=ld), *a), leader, *trees,
+                rotation=rotation)
+
+
 def _law_rates(params: Params, law: Law, gains: Gains, y_law, inputs: Inputs, t, lead, readings,
                lay: Layout) -> Out:
     """One law's messages, the network's sums of them, then its rates, for
@@ -262,7 +273,8 @@ def _law_rates(params: Params, law: Law, gains: Gains, y_law, inputs: Inputs, t,
                   rotation=rot) if law.messages else {}
     sums = _sums(params, lay, values, law.messages, lead, readings)
     full = dataclasses.replace(inputs, sums=sums)
-    return _per(lay, robot, lambda m, i, s: law.rates(m, gains, i, s, shared), full, y_law, rotation=rot)
+    return _per_law(lay, robot, lambda m, sh, i, s: law.rates(m, gains, i, s, sh), shared, inputs.q.shape[1:], full,
+                    y_law, rotation=rot)
 
 
 def _order(law: Law) -> int:
@@ -644,8 +656,8 @@ def _initial(params: Params, q, qd, given: dict, t0) -> State:
             return (se, start(law.controller, gc, oe.outputs))
         inputs = Inputs(q=y.q, qd=y.qd, x=x, xd=xdot, sums=sensed_sums, upstream=upstream)
         mine = {k: given[k] for k in law.initial}
-        return _per(lay, params.robot, lambda m, i, g_: law.init(m, gains, g_, i, shared), inputs, mine,
-                    rotation=_rotation(params, lay))
+        return _per_law(lay, params.robot, lambda m, sh, i, g_: law.init(m, gains, g_, i, sh), shared, y.q.shape[1:],
+                        inputs, mine, rotation=_rotation(params, lay))
 
     s = start(params.law, params.gains, {})
     return from_minor(State(q=y.q, qd=y.qd, law=s), False)

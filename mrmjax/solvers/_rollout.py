@@ -145,7 +145,7 @@ def rollout(params: Params, state0: State, horizon: float, *, save_every: float 
                                                dtype, _locates(params, integrator), params.tau_max)
         y = layout.to_state(y, state0)
     elif isinstance(integrator, Adaptive):
-        located = integrator.locate_switches and params.sign_eps == 0.0
+        located = integrator.locate_switches and params.law.locates
 
         def fields(t_mid):
             p = _in_force(params, t_mid)
@@ -208,8 +208,9 @@ def _in_force(params: Params, t) -> Params:
 
 def _locates(params, integrator: RK4) -> bool:
     """Whether fixed steps locate the observer's switches (:func:`switched_rk4_step`):
-    asked for, and the sign exact."""
-    return integrator.locate_switches and params.sign_eps == 0.0
+    asked for, and the law declares switches to locate with its sign exact
+    (:attr:`mrmjax.laws.Law.locates`)."""
+    return integrator.locate_switches and params.law.locates
 
 
 def _stepper(field, remat: bool, located: bool):

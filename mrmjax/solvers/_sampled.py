@@ -285,6 +285,8 @@ class Comms:
 def initial_comms(smp: Sampling, msgs: dict) -> Comms:
     """Before any message arrives a receiver holds the value at t = 0 (spec
     section 10): every slot and every copy is sample 0's message."""
+    if not msgs:  # a law that broadcasts nothing (an informed one without consensus)
+        return Comms({}, {})
     n = next(iter(msgs.values())).shape[0]
     sent = {k: jnp.broadcast_to(m, (smp.buffer,) + m.shape) for k, m in msgs.items()}
     last = {k: jnp.broadcast_to(m[None], (n,) + m.shape) for k, m in msgs.items()}

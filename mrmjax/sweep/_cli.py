@@ -175,7 +175,8 @@ def gain_rows(config: dict) -> list[list]:
     from mrmjax.laws import DEFAULT_CONTROLLER, LawError, resolve
 
     try:
-        names = resolve(config.get("controller", DEFAULT_CONTROLLER)).gain_names
+        names = resolve(config.get("controller", DEFAULT_CONTROLLER),
+                        observer=config.get("observer", {}).get("name")).gain_names
     except LawError:  # a manifest of a law this build does not know: its configuration still shows the gains
         return []
     values = config.get("gains", {})

@@ -55,7 +55,7 @@ SCHEMA: dict[str, Any] = {
                 "q": _LIST, "q_spread": _NUM, "min_abs_det_j": _NUM},  # q, q_spread, min_abs_det_j: a serial arm's
     "gains": _RANGES,  # the law's gains (checked against law.gain_names in parse_sweep)
     "singularity": {"w0": _NUM, "mu0": _NUM},
-    "observer": {"sign_eps": _NUM},
+    "observer": {"name": _STR, "sign_eps": _NUM},  # observer = "NAME" is read as [observer] name = "NAME"
     "trajectories": {"indices": _LIST, "every": _NUM},
     # A digital controller on a network, drawn per scenario (mrmjax.sweep._implementation; not in DEFAULTS:
     # without it the continuous model).
@@ -165,6 +165,8 @@ def read_sweep(source: str | pathlib.Path | dict) -> dict:
             cfg = tomllib.loads(p.read_text())
         except tomllib.TOMLDecodeError as err:
             raise SweepError(f"{p}: not valid TOML: {err}") from None
+    if isinstance(cfg.get("observer"), str):  # the estimator's name (mrmjax.laws.OBSERVERS)
+        cfg["observer"] = {"name": cfg["observer"]}
     _check_keys(cfg, SCHEMA, "")
     return cfg
 
@@ -199,7 +201,7 @@ def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, device
              f"device_batch = {cfg['device_batch']} must be ≥ 1 and divide chunk_size = {cfg['chunk_size']}")
     _require(cfg["seed"] >= 0, f"seed = {cfg['seed']} must be ≥ 0")
     try:
-        law = resolve(cfg["controller"])
+        law = resolve(cfg["controller"], observer=cfg["observer"].get("name"))
     except LawError as err:
         raise SweepError(str(err)) from None
     _require(law.drives, f"controller = {cfg['controller']!r}: a sweep runs a closed loop; choose a law that "
@@ -278,6 +280,7 @@ def parse_sweep(source: str | pathlib.Path | dict, *, memory_budget=None, device
     foreign = [k for k in raw.get("gains", {}) if k not in law.gain_names]
     _require(not foreign, f"gains.{foreign[0] if foreign else ''}: {law.name} has no such gain; its gains are "
              f"{', '.join(law.gain_names)}")
+    cfg["gains"] = {**{k: v for k, v in law.default_gains.items() if k not in cfg["gains"]}, **cfg["gains"]}
     for k, v in cfg["gains"].items():
         if k not in law.gain_names:  # a default of another law
             continue

@@ -159,7 +159,7 @@ def parse(cfg: dict, raw: dict) -> dict:
     filt = table.get("filter_update", "euler")
     if filt not in FILTER_UPDATES:
         raise SweepError(f"implementation.filter_update = {filt!r}; use 'euler' (default) or 'exact'")
-    law = resolve(cfg["controller"])
+    law = resolve(cfg["controller"], observer=cfg.get("observer", {}).get("name"))
     if filt == "exact" and not law.exact_filters:
         with_filters = ", ".join(k for k in CONTROLLERS if resolve(k).exact_filters)
         raise SweepError(f"implementation.filter_update = 'exact' applies to controller {with_filters} (a law with "

@@ -108,7 +108,8 @@ def params_of(spec: SweepSpec, d: Draw) -> Params:
     return Params(
         graph=graph, gains=gains, leader=leader,
         a_k=d.a_k, a_d=d.a_d, base=jnp.zeros((n, robot.n_x)), w0=f(sing["w0"]), mu0=f(sing["mu0"]),
-        robot=robot, law=resolve(spec["controller"], sign_eps=float(spec["observer"]["sign_eps"])), sampling=sampling)
+        robot=robot, law=resolve(spec["controller"], observer=spec["observer"].get("name"),
+                                        sign_eps=float(spec["observer"]["sign_eps"])), sampling=sampling)
 
 
 def summarize_batch(spec: SweepSpec, ds: Draw) -> dict:
@@ -151,7 +152,8 @@ def _summary(spec: SweepSpec, d: Draw, params, sol) -> dict:
         peak_torque=jnp.max(sol.health.peak_torque), peak_torque_after_1s=jnp.max(jnp.where(ts >= 1.0, tau_max, -jnp.inf)),
         min_w=jnp.min(sol.health.min_w), damping_active=jnp.any(sol.health.damping_active), nonfinite=nonfinite,
         diverged=~nonfinite & (worst[-1] > spec["diverged_error"]),
-        observer_error=jnp.max(jnp.linalg.norm(final.vhat - xd_end, axis=-1)),
+        observer_error=(jnp.max(jnp.linalg.norm(final.vhat - xd_end, axis=-1)) if "vhat" in final.fields
+                        else jnp.asarray(jnp.nan, xd_end.dtype)),  # a law that does not estimate Ẋ0
         ahat_k_error=rel(final.ahat_k, d.a_k), ahat_d_error=rel(final.ahat_d, d.a_d),
         lambda_min_h=_lambda_min_h(params.graph), n_leader=jnp.sum(d.leader_access > 0),
         n_edges=jnp.sum(d.adjacency > 0) // 2)
