@@ -62,7 +62,10 @@ class AdaptiveJacobian(Law):
     name: ClassVar[str] = "cheah2006"
     label: ClassVar[str] = "adaptive Jacobian tracking (Cheah et al. 2006)"
     gain_names: ClassVar[tuple] = ("a", "kp", "kv", "gamma_d", "gamma_k")
-    default_gains: ClassVar[dict] = {"a": 2.0, "kp": 20.0, "kv": 10.0, "gamma_d": 3.0, "gamma_k": 0.05}
+    # Defaults from 5 s runs on sim2's arms and Table 1 start (examples/cheah2006.toml): with gamma_k = 0.05
+    # agent 1's kinematic estimate collapses to 0 within 1 s (its update is driven by the 1.8 m position
+    # error, (kp + a kv) ΔX) and it stalls 1.05 m off; 0.001 with kp = 40 gives 0.035 m at 5 s.
+    default_gains: ClassVar[dict] = {"a": 2.0, "kp": 40.0, "kv": 10.0, "gamma_d": 3.0, "gamma_k": 0.001}
     reads: ClassVar[tuple] = ("q", "qd", "X", "Xd")
     informed: ClassVar[bool] = True
     initial: ClassVar[tuple] = ("ahat_k", "ahat_d")
