@@ -175,7 +175,7 @@ def gain_rows(config: dict) -> list[list]:
     from mrmjax.laws import DEFAULT_CONTROLLER, LawError, resolve
 
     try:
-        law = resolve(config.get("controller", DEFAULT_CONTROLLER))
+        law = resolve(config.get("controller", DEFAULT_CONTROLLER), observer=config.get("observer", {}).get("name"))
     except LawError:  # a manifest of a law this build does not know: its configuration still shows the gains
         return []
     names, values = law.gain_names, {**law.default_gains, **config.get("gains", {})}

@@ -109,7 +109,8 @@ def params_of(spec: SweepSpec, d: Draw) -> Params:
     return Params(
         graph=graph, gains=gains, leader=leader,
         a_k=d.a_k, a_d=d.a_d, base=jnp.zeros((n, robot.n_x)), w0=f(sing["w0"]), mu0=f(sing["mu0"]),
-        robot=robot, law=resolve(spec["controller"], sign_eps=float(spec["observer"]["sign_eps"])), sampling=sampling)
+        robot=robot, law=resolve(spec["controller"], observer=spec["observer"].get("name"),
+                                        sign_eps=float(spec["observer"]["sign_eps"])), sampling=sampling)
 
 
 def summarize_batch(spec: SweepSpec, ds: Draw) -> dict:
