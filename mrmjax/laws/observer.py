@@ -81,7 +81,25 @@ class ObserverState:
 
 
 @dataclasses.dataclass(frozen=True)
-class DistributedObserver(Law):
+class VelocityEstimator(Law):
+    """What every distributed estimator of the leader's velocity declares: it
+    broadcasts its estimate ``vhat`` (compared with ``Ẋ0``), reads no sensor,
+    commands no torque, hands ``v = v̂`` and ``dv = dv̂/dt`` to the controller
+    it feeds, starts from ``initial.vhat`` and records it."""
+
+    messages: ClassVar[dict] = {"vhat": 1}
+    reads: ClassVar[tuple] = ()
+    drives: ClassVar[bool] = False
+    provides: ClassVar[tuple] = ("v", "dv")
+    initial: ClassVar[tuple] = ("vhat",)
+    records: ClassVar[tuple] = ("vhat",)
+
+    def message_values(self, model, gains, inputs, state):
+        return {"vhat": state.vhat}
+
+
+@dataclasses.dataclass(frozen=True)
+class DistributedObserver(VelocityEstimator):
     """The distributed velocity observer (8)-(9) (spec section 3), as a law:
     it broadcasts ``v̂``, hands ``v̂`` and ``dv̂/dt`` to the controller it feeds,
     and declares ``v̄ = ē^v̂`` its switching function. Run alone, the plant is
@@ -96,21 +114,12 @@ class DistributedObserver(Law):
     label: ClassVar[str] = "observer (8)"
     gain_names: ClassVar[tuple] = ("k1", "k2", "k3")
     default_gains: ClassVar[dict] = {"k1": 2.0, "k2": 8.0, "k3": 5.0}
-    messages: ClassVar[dict] = {"vhat": 1}
-    reads: ClassVar[tuple] = ()
-    drives: ClassVar[bool] = False
-    provides: ClassVar[tuple] = ("v", "dv")
-    initial: ClassVar[tuple] = ("vhat",)
-    records: ClassVar[tuple] = ("vhat",)
     unchecked: ClassVar[tuple] = ("vhat", "xi")
     switched: ClassVar[str] = "vhat"
 
     def init(self, model, gains, given, inputs, shared):
         vhat = given["vhat"]
         return ObserverState(vhat=vhat, xi=jnp.zeros_like(vhat))
-
-    def message_values(self, model, gains, inputs, state):
-        return {"vhat": state.vhat}
 
     def rates(self, model, gains, inputs, state, shared):
         dvhat, dxi = observer(state.vhat, state.xi, inputs.sums["vhat"], gains.k1, gains.k2, gains.k3,

@@ -27,8 +27,8 @@ from typing import ClassVar
 
 import jax
 
-from mrmjax.laws._base import Law, Out
-from mrmjax.laws.observer import sign
+from mrmjax.laws._base import Out
+from mrmjax.laws.observer import VelocityEstimator, sign
 
 
 @jax.tree_util.register_dataclass
@@ -40,7 +40,7 @@ class SignEstimatorState:
 
 
 @dataclasses.dataclass(frozen=True)
-class SignEstimator(Law):
+class SignEstimator(VelocityEstimator):
     """The first-order sliding-mode estimator: it broadcasts ``v̂`` (compared
     with ``Ẋ0``) and hands ``v = v̂``, ``dv = dv̂/dt`` to the controller it feeds.
 
@@ -53,20 +53,11 @@ class SignEstimator(Law):
     label: ClassVar[str] = "sign estimator (Cao & Ren 2012)"
     gain_names: ClassVar[tuple] = ("beta",)
     default_gains: ClassVar[dict] = {"beta": 2.0}
-    messages: ClassVar[dict] = {"vhat": 1}
-    reads: ClassVar[tuple] = ()
-    drives: ClassVar[bool] = False
-    provides: ClassVar[tuple] = ("v", "dv")
-    initial: ClassVar[tuple] = ("vhat",)
-    records: ClassVar[tuple] = ("vhat",)
     unchecked: ClassVar[tuple] = ("vhat",)
     switched: ClassVar[None] = None  # relative degree 1: no located switches (module docstring)
 
     def init(self, model, gains, given, inputs, shared):
         return SignEstimatorState(vhat=given["vhat"])
-
-    def message_values(self, model, gains, inputs, state):
-        return {"vhat": state.vhat}
 
     def rates(self, model, gains, inputs, state, shared):
         dvhat = -gains.beta * sign(inputs.sums["vhat"], self.sign_eps)
