@@ -7,7 +7,6 @@ traceback only with ``mrmjax --debug COMMAND ...``."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
 import sys

@@ -354,36 +354,34 @@ class Composite(Law):
         sums = {k: v for k, v in inputs.sums.items() if k in law.messages}
         return dataclasses.replace(inputs, sums=sums, upstream=upstream or {}, signs=signs)
 
-    def _split(self, gains: Gains):
+    def split(self, gains: Gains):
+        """``(estimator gains, controller gains)``."""
         pick = lambda law: Gains({k: gains[k] for k in law.gain_names})
         return pick(self.estimator), pick(self.controller)
 
     def message_values(self, model, gains, inputs, state):
-        (ge, gc), (se, sc) = self._split(gains), state
+        (ge, gc), (se, sc) = self.split(gains), state
         return {**self.estimator.message_values(model, ge, inputs, se),
                 **self.controller.message_values(model, gc, inputs, sc)}
 
     def rates(self, model, gains, inputs, state, shared):
-        (ge, gc), (se, sc), est, ctl = self._split(gains), state, self.estimator, self.controller
+        (ge, gc), (se, sc), est, ctl = self.split(gains), state, self.estimator, self.controller
         oe = est.rates(model, ge, self._part(est, inputs, signs=inputs.signs), se, shared)
         oc = ctl.rates(model, gc, self._part(ctl, inputs, oe.outputs), sc, shared)
         return Out(rates=(oe.rates, oc.rates), tau=oc.tau, outputs={**oe.outputs, **oc.outputs},
                    w=oc.w if oc.w is not None else oe.w)
 
     def switching_rates(self, gains, state, rates):
-        return self.estimator.switching_rates(self._split(gains)[0], state[0], rates[0])
+        return self.estimator.switching_rates(self.split(gains)[0], state[0], rates[0])
 
     def sign_coefficient(self, gains):
-        return self.estimator.sign_coefficient(self._split(gains)[0])
+        return self.estimator.sign_coefficient(self.split(gains)[0])
 
     def sampled_update(self, gains, state, rates, h, exact=False):
-        (ge, gc) = self._split(gains)
+        (ge, gc) = self.split(gains)
         return (self.estimator.sampled_update(ge, state[0], rates[0], h, exact),
                 self.controller.sampled_update(gc, state[1], rates[1], h, exact))
 
-    def split(self, gains: Gains):
-        """``(estimator gains, controller gains)``."""
-        return self._split(gains)
 
 
 def field_dict(state) -> dict:

@@ -14,7 +14,6 @@ path into an absolute one).
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import importlib.util
 import math

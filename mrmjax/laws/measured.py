@@ -14,7 +14,6 @@ import dataclasses
 from typing import ClassVar
 
 import jax
-import jax.numpy as jnp
 
 from mrmjax._linalg import matvec, sr_solve, tmatvec
 from mrmjax.laws._base import Law, Out

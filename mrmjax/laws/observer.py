@@ -4,7 +4,6 @@ law :class:`DistributedObserver` built from them."""
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import ClassVar
 
 import jax
@@ -40,17 +39,6 @@ def switching_rates(k1, cons, lead, vhat, dvhat, dxi):
     """
     ddv = -(k1 + 1.0) * dvhat - dxi
     return cons(vhat, lead[1]), cons(dvhat, lead[2]), cons(ddv, lead[3])
-
-
-def switching_gain(k3, cons, shape) -> jax.Array:
-    """``∂σ̈/∂sgn``, ``(n, n)`` with ``n = prod(shape)`` (row-major): how the
-    second derivative of Eq. (9)'s ``v̄`` answers to the signs held in (8).
-    The signs enter only through ``dξ/dt = … + k3 sgn(v̄)``, so ``σ̈`` is
-    affine in them and this is exact; ``cons`` as in :func:`switching_rates`.
-    """
-    n = math.prod(shape)
-    lin = lambda u: cons(-k3 * u.reshape(shape), jnp.zeros(shape[1:], u.dtype)).reshape(n)
-    return jax.jacfwd(lin)(jnp.zeros(n, jnp.result_type(k3)))
 
 
 def observer(vhat: jax.Array, xi: jax.Array, vbar: jax.Array, k1, k2, k3, sign_eps: float = 0.0, signs=None):

@@ -267,17 +267,10 @@ def _per_law(lay: Layout, robot, fn, shared: Shared, agents: tuple, *trees, rota
 def _law_rates(params: Params, law: Law, gains: Gains, y_law, inputs: Inputs, t, lead, readings,
                lay: Layout) -> Out:
     """One law's messages, the network's sums of them, then its rates, for
-    every agent; a :class:`~mrmjax.laws.Composite`'s estimator first, its
-    outputs handed to the controller."""
+    every agent (a :class:`~mrmjax.laws.Composite` evaluates its estimator,
+    then hands its outputs to its controller, itself)."""
     robot = params.robot
     shared = _shared(params, lay, law, t, lead)
-    if isinstance(law, Composite):
-        ge, gc = law.split(gains)
-        oe = _law_rates(params, law.estimator, ge, y_law[0], inputs, t, lead, readings, lay)
-        ctl_in = dataclasses.replace(inputs, upstream=oe.outputs, signs=None)
-        oc = _law_rates(params, law.controller, gc, y_law[1], ctl_in, t, lead, readings, lay)
-        return Out(rates=(oe.rates, oc.rates), tau=oc.tau, outputs={**oe.outputs, **oc.outputs},
-                   w=oc.w if oc.w is not None else oe.w)
     rot = _rotation(params, lay)
     bare = dataclasses.replace(inputs, sums={}, signs=None)
     values = _per(lay, robot, lambda m, i, s: law.message_values(m, gains, i, s), bare, y_law,
@@ -354,11 +347,9 @@ def switching_minor(params: Params, y: State, dy: State, t, lay: Layout = Layout
     at ``y`` and of its first two derivatives along the rates ``dy``
     (:meth:`mrmjax.laws.Law.switching_rates`), against the leader's."""
     law = params.law
-    part = _switched(law)
     order = law.messages[law.switched]
     lead = lay.leader(params.leader, t, order + 2)
-    m, dm, ddm = part.switching_rates(_switched_gains(law, params.gains), _switched_state(law, y.law),
-                                      _switched_state(law, dy.law))
+    m, dm, ddm = law.switching_rates(params.gains, y.law, dy.law)
     cons = lambda z, z0: lay.consensus(params.graph, z, z0)
     return cons(m, lead[order]), cons(dm, lead[order + 1]), cons(ddm, lead[order + 2])
 
@@ -398,11 +389,8 @@ def switching_gain(params: Params, state: State) -> jax.Array:
     :meth:`~mrmjax.laws.Law.sign_coefficient` times the signs (``σ̈`` is
     affine in the signs held, so this is exact)."""
     law = params.law
-    part = _switched(law)
-    gains = _switched_gains(law, params.gains)
-    coef = part.sign_coefficient(gains)
-    y_part = _switched_state(law, state.law)
-    shape = part.switching_rates(gains, y_part, y_part)[0].shape  # (N, n), agent-first
+    coef = law.sign_coefficient(params.gains)
+    shape = law.switching_rates(params.gains, state.law, state.law)[0].shape  # (N, n), agent-first
     n = shape[0] * shape[1]
     cons = lambda z: Layout().consensus(params.graph, z, jnp.zeros(shape[1:], z.dtype))
     lin = lambda u: from_minor(cons(to_minor(coef * u.reshape(shape), False)), False).reshape(n)
@@ -435,9 +423,6 @@ def messages(params: Params, state: State, x: jax.Array, xdot: jax.Array) -> dic
     inputs = Inputs(q=y.q, qd=y.qd, x=to_minor(x, False), xd=to_minor(xdot, False))
 
     def values(law, gains, y_law):
-        if isinstance(law, Composite):
-            ge, gc = law.split(gains)
-            return {**values(law.estimator, ge, y_law[0]), **values(law.controller, gc, y_law[1])}
         if not law.messages:
             return {}
         return _per(lay, params.robot, lambda m, i, s: law.message_values(m, gains, i, s), inputs, y_law,

@@ -29,7 +29,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from mrmjax._linalg import matvec
-from mrmjax.robots._base import forward_dynamics
 
 
 def _rotate(r: jax.Array, v: jax.Array) -> jax.Array:
@@ -54,25 +53,12 @@ class Placed:
     model: Any
     rotation: jax.Array
 
-    @property
-    def n_q(self) -> int:
-        return self.model.n_q
-
-    @property
-    def n_x(self) -> int:
-        return self.model.n_x
-
-    @property
-    def n_k(self) -> int:
-        return self.model.n_k
-
-    @property
-    def n_d(self) -> int:
-        return self.model.n_d
-
-    @property
-    def name(self) -> str:
-        return self.model.name
+    def __getattr__(self, name):
+        # Everything a rotation leaves alone (n_q, n_x, n_k, n_d, name, and the
+        # dynamics: M, C, G, Y_d, the plant) is the model's own.
+        if name in ("model", "rotation") or name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(self.model, name)
 
     def forward_kinematics(self, q, a_k):
         """``R h(q; a_k)``: Eq. (4) in the world frame, without the base offset."""
@@ -91,20 +77,6 @@ class Placed:
         """``R Y_k(q, q̇)``: Eq. (6) in the world frame, ``R J q̇ = (R Y_k) a_k``."""
         return _rotate_columns(self.rotation, self.model.kinematic_regressor(q, qd))
 
-    def inertia(self, q, a_d):
-        return self.model.inertia(q, a_d)
-
-    def coriolis(self, q, qd, a_d):
-        return self.model.coriolis(q, qd, a_d)
-
-    def gravity_torque(self, q, a_d):
-        return self.model.gravity_torque(q, a_d)
-
-    def dynamic_regressor(self, q, qd, qd_r, qdd_r):
-        return self.model.dynamic_regressor(q, qd, qd_r, qdd_r)
-
-    def forward_dynamics(self, q, qd, tau, a_d):
-        return forward_dynamics(self.model, q, qd, tau, a_d)
 
 
 def placed(model, rotation):

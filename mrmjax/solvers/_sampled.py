@@ -28,7 +28,6 @@ import numpy as np
 
 from mrmjax.solvers._field import system_for
 from mrmjax.solvers._integrate import rk4_step
-from mrmjax._linalg import max_last
 from mrmjax.network._system import (Aux, Params, Readings, State, forward_dynamics, leader_order, measure, messages,
                                     records, saturate)
 from mrmjax.laws import CONTROLLERS, Law, LawError, resolve
@@ -409,10 +408,6 @@ class SampledField:
 
     params: Params
     per_sample: int = 1
-    unroll_rk4 = False
-
-    def _chunks(self) -> int:
-        return self.per_sample
 
     def _sample_tick(self, j):
         """``(is a sample tick, the sample's index)`` of chunk boundary ``j``."""
@@ -452,7 +447,7 @@ class SampledField:
         w = jnp.full(state0.q.shape[:-1], jnp.inf, dtype)
         held = Held(state=state0, comms=comms0, j=jnp.asarray(0, jnp.int32), tau=jnp.zeros_like(state0.q), w=w,
                     pending=state0.law)
-        return dataclasses.replace(self._sample(held), j=jnp.asarray(0, jnp.int32))
+        return self._sample(held)
 
     def to_y(self, state):
         return self.start(state)
